@@ -1,0 +1,1 @@
+"""Neural networks (torch): RQ-VAE, condition encoders, RQ-Transformer, sampling, checkpoints."""
