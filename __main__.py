@@ -1,0 +1,7 @@
+"""``python -m speech_gestures`` = the ``speech-gestures`` command line tool."""
+
+import sys
+
+from .core.cli import main
+
+sys.exit(main())

@@ -1,0 +1,194 @@
+"""Command line tool: ``speech-gestures <command>`` (also ``python -m speech_gestures``).
+
+Commands: generate, train-vae, train-prior, train-fgd, evaluate, engine. User errors print one
+clear message (what was wrong, what to do) and exit with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from .errors import InputError, SpeechGesturesError
+
+log = logging.getLogger("speech_gestures")
+
+
+def _overrides(pairs: list[str]) -> dict[str, str]:
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise InputError(f"--set expects key=value, not '{p}'.", "Example: --set temporal_layers=4")
+        k, v = p.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _train_options(a: argparse.Namespace):
+    from .train import TrainOptions
+    return TrainOptions(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
+                        train_fraction=a.train_fraction, mirror=not a.no_mirror, resume=a.resume,
+                        progress=not a.quiet)
+
+
+def cmd_generate(a: argparse.Namespace) -> int:
+    from .audio import load_audio
+    from .generate import Generator
+    from .motion import save_motion
+    from .transcript import load_transcript
+
+    t0 = time.monotonic()
+    wav = load_audio(a.audio)
+    words = load_transcript(a.transcript, wav=wav) if a.transcript else []
+    if not a.transcript:
+        log.warning("no transcript given: generating from the audio alone")
+    gen = Generator(a.model, a.device)
+    t_load = time.monotonic()
+    takes = gen.generate(wav, words, candidates=a.candidates, top_k=a.top_k, temperature=a.temperature,
+                         seed=a.seed, fps=a.fps)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for k in range(a.candidates):
+        save_motion(out / f"candidate_{k + 1}.npz", takes.motion(k))
+    tokens = {
+        "model": takes.model_id, "seed": takes.seed, "candidates": a.candidates, "top_k": a.top_k,
+        "temperature": a.temperature, "fps": takes.fps, "num_frames": takes.num_frames,
+        "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
+        "audio": str(Path(a.audio).resolve()),
+        "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(a.candidates)},
+    }
+    (out / "tokens.json").write_text(json.dumps(tokens))
+    t1 = time.monotonic()
+    print(f"wrote {a.candidates} takes of {takes.duration:.1f} s ({takes.num_frames} frames at {takes.fps:g} fps) "
+          f"to {out}  [model load {t_load - t0:.1f} s, generation {t1 - t_load:.1f} s]")
+    return 0
+
+
+def cmd_train_vae(a: argparse.Namespace) -> int:
+    from ..models.config import RQVAEConfig
+    from .train import apply_overrides, train_vae
+
+    cfg = apply_overrides(RQVAEConfig(), _overrides(a.set))
+    row = train_vae(a.data, a.out, cfg, _train_options(a))
+    print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
+    return 0
+
+
+def cmd_train_prior(a: argparse.Namespace) -> int:
+    from ..models.config import PriorConfig
+    from .train import apply_overrides, train_prior
+
+    cfg = apply_overrides(PriorConfig(), _overrides(a.set))
+    row = train_prior(a.data, a.model, cfg, _train_options(a), fasttext=a.fasttext)
+    print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
+    return 0
+
+
+def cmd_train_fgd(a: argparse.Namespace) -> int:
+    from .evaluate import train_fgd
+    path = train_fgd(a.data, a.out, epochs=a.epochs, seed=a.seed, train_fraction=a.train_fraction)
+    print(f"FGD feature autoencoder -> {path}")
+    return 0
+
+
+def cmd_evaluate(a: argparse.Namespace) -> int:
+    from .evaluate import evaluate, format_table
+    result = evaluate(a.model, a.data, fgd_dir=a.fgd, candidates=a.candidates, top_k=a.top_k, seed=a.seed,
+                      train_fraction=a.train_fraction)
+    print(format_table(result))
+    out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_engine(a: argparse.Namespace) -> int:
+    from .engine import serve
+    return serve()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="speech-gestures", description="Speech to co-speech gesture motion (SMPL-X).")
+    p.add_argument("-v", "--verbose", action="store_true", help="log more")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="generate candidate takes for a speech recording")
+    g.add_argument("--audio", required=True, help="speech audio (wav, flac, ogg, mp3)")
+    g.add_argument("--transcript", help="TextGrid, SRT, WebVTT, JSON word timestamps or plain text")
+    g.add_argument("--model", help="model folder (default: the bundled model)")
+    g.add_argument("--candidates", type=int, default=4, help="number of takes (default 4)")
+    g.add_argument("--top-k", type=int, default=10, help="top-k sampling, 0 = no filter (default 10)")
+    g.add_argument("--temperature", type=float, default=1.0, help="sampling temperature (default 1.0)")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
+    g.add_argument("--device", default="cpu", choices=["cpu", "gpu", "auto"], help="where to run the model")
+    g.add_argument("--out", required=True, help="output folder")
+    g.set_defaults(func=cmd_generate)
+
+    def train_args(q, epochs: int) -> None:
+        q.add_argument("--data", required=True, help="folder of <name>.npz/.wav/.TextGrid triplets or BEAT2 layout")
+        q.add_argument("--epochs", type=int, default=epochs)
+        q.add_argument("--batch-size", type=int, default=32)
+        q.add_argument("--lr", type=float, default=5e-4)
+        q.add_argument("--seed", type=int, default=0)
+        q.add_argument("--train-fraction", type=float, default=0.85, help="first part of each take that trains")
+        q.add_argument("--no-mirror", action="store_true", help="no left/right mirror augmentation")
+        q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field")
+
+    v = sub.add_parser("train-vae", help="train the RQ-VAE (stage 1)")
+    train_args(v, 200)
+    v.add_argument("--out", required=True, help="model folder to write")
+    v.set_defaults(func=cmd_train_vae)
+
+    t = sub.add_parser("train-prior", help="train the RQ-Transformer (stage 2) on a trained RQ-VAE")
+    train_args(t, 200)
+    t.add_argument("--model", required=True, help="model folder holding the trained RQ-VAE")
+    t.add_argument("--fasttext", help="FastText .bin or .vec word vectors (default: train on the transcripts)")
+    t.set_defaults(func=cmd_train_prior)
+
+    f = sub.add_parser("train-fgd", help="train the feature autoencoder used for FGD on the data at hand")
+    f.add_argument("--data", required=True)
+    f.add_argument("--out", required=True, help="folder for fgd.safetensors / fgd.json")
+    f.add_argument("--epochs", type=int, default=300)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--train-fraction", type=float, default=0.85)
+    f.set_defaults(func=cmd_train_fgd)
+
+    e = sub.add_parser("evaluate", help="evaluate a model on the validation part of a data folder")
+    e.add_argument("--model", required=True)
+    e.add_argument("--data", required=True)
+    e.add_argument("--fgd", help="FGD autoencoder folder (default: <model>/fgd, trained if missing)")
+    e.add_argument("--candidates", type=int, default=5)
+    e.add_argument("--top-k", type=int, default=10)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--train-fraction", type=float, default=0.85)
+    e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
+    e.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("engine", help="run the engine process (JSON lines on stdin/stdout)")
+    s.set_defaults(func=cmd_engine)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        return args.func(args)
+    except SpeechGesturesError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,265 @@
+"""Training of the two stages: ``train_vae`` (RQ-VAE) and ``train_prior`` (RQ-Transformer).
+
+Both write into one model folder (see models/checkpoint.py), log one CSV row per epoch, draw the
+loss curves as a PNG, save a resumable checkpoint every epoch, and are seeded: the same data, config
+and seed give the same weights on the same machine.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..models.checkpoint import (load_json, load_module, load_state, load_train_state, save_json,
+                                 save_module, save_train_state)
+from ..models.config import PriorConfig, RQVAEConfig
+from ..models.rq_transformer import RQTransformer
+from ..models.rqvae import RQVAE
+from .dataset import Normalizer, WindowSet, load_split, make_windows
+from .errors import InputError
+from .plot import plot_curves
+from .progress import ProgressBar
+from .vocab import Vocabulary, build_vocabulary, word_vectors
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    epochs: int = 100             # passes over the training windows
+    batch_size: int = 32          # windows per step (paper: 128; our corpus is far smaller)
+    lr: float = 5e-4              # AdamW learning rate (paper)
+    weight_decay: float = 0.01    # AdamW weight decay
+    seed: int = 0                 # seeds torch, numpy and the batch order
+    train_fraction: float = 0.85  # first part of each take trains, the rest validates
+    mirror: bool = True           # add left/right mirrored copies of the training takes
+    window_step: int = 10         # frames between window starts (paper: 10 at 20 fps)
+    resume: bool = False          # continue from the checkpoint in the output folder
+    progress: bool = True         # draw a progress bar on stderr
+
+
+def apply_overrides(cfg, overrides: dict[str, str]):
+    """Return ``cfg`` with string overrides (``{"hidden": "32,64,64"}``) parsed to each field's type."""
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    values = {}
+    for key, text in overrides.items():
+        if key not in fields:
+            raise InputError(f"Unknown config field '{key}' for {type(cfg).__name__}.",
+                             f"Known fields: {', '.join(fields)}.")
+        current = getattr(cfg, key)
+        try:
+            if isinstance(current, tuple):
+                values[key] = tuple(type(current[0])(v) for v in text.split(","))
+            elif isinstance(current, bool):
+                values[key] = text.lower() in ("1", "true", "yes")
+            else:
+                values[key] = type(current)(text)
+        except ValueError as e:
+            raise InputError(f"Config field '{key}' cannot be '{text}'.", f"Expected {type(current).__name__}.") from e
+    return dataclasses.replace(cfg, **values)
+
+
+def _seed_all(seed: int) -> torch.Generator:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+def _batches(n: int, batch_size: int, gen: torch.Generator):
+    order = torch.randperm(n, generator=gen)
+    for i in range(0, n, batch_size):
+        yield order[i:i + batch_size]
+
+
+class _Log:
+    """CSV log (one row per epoch) + loss plot, appended to across resumed runs."""
+
+    def __init__(self, folder: Path, part: str, resume: bool) -> None:
+        self.csv = folder / f"{part}_log.csv"
+        self.png = folder / f"{part}_loss.png"
+        self.rows: list[dict] = []
+        if resume and self.csv.is_file():
+            with self.csv.open() as f:
+                self.rows = [dict(r) for r in csv.DictReader(f)]
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        with self.csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            w.writeheader()
+            w.writerows(self.rows)
+        curves = {k: [float(r[k]) for r in self.rows] for k in row if k.endswith("loss")}
+        plot_curves(self.png, curves)
+
+
+def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(model.parameters(), lr=opts.lr, betas=(0.9, 0.95), weight_decay=opts.weight_decay)
+
+
+def _start_epoch(folder: Path, part: str, model: torch.nn.Module, optim, opts: TrainOptions) -> int:
+    if not opts.resume:
+        return 0
+    info = load_train_state(folder, part, optim)
+    if info is None:
+        log.info("no %s training state in %s: starting from scratch", part, folder)
+        return 0
+    model.load_state_dict(load_state(folder, part))
+    log.info("resuming %s from epoch %d", part, info["epoch"])
+    return int(info["epoch"])
+
+
+# ---- stage 1 -------------------------------------------------------------------------------------
+
+def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(),
+              opts: TrainOptions = TrainOptions()) -> dict:
+    """Train the RQ-VAE on the triplets in ``data``; write rqvae.* and normalization.json to ``out``.
+
+    Returns the last CSV row (floats).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    gen = _seed_all(opts.seed)
+    train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
+    norm = Normalizer.fit(train_clips)
+    save_json(out, "normalization.json", norm.to_json())
+    train = make_windows(train_clips, norm, cfg.window_frames, opts.window_step)
+    val = make_windows(val_clips, norm, cfg.window_frames, opts.window_step) if val_clips else None
+    log.info("RQ-VAE: %d training windows, %d validation windows", len(train), len(val) if val else 0)
+
+    model = RQVAE(cfg)
+    optim = _optimizer(model, opts)
+    first = _start_epoch(out, "rqvae", model, optim, opts)
+    x_train = torch.from_numpy(train.features)           # (M, F, 126)
+    x_val = torch.from_numpy(val.features) if val else None
+    logger = _Log(out, "rqvae", opts.resume)
+    bar = ProgressBar(opts.epochs - first, "train-vae") if opts.progress else None
+    row: dict = {}
+    for epoch in range(first, opts.epochs):
+        t0 = time.monotonic()
+        model.train()
+        sums = np.zeros(3)
+        for idx in _batches(len(x_train), opts.batch_size, gen):
+            o = model(x_train[idx])
+            optim.zero_grad(set_to_none=True)
+            o.loss.backward()
+            optim.step()
+            sums += np.array([o.loss.item(), o.recon_loss.item(), o.commit_loss.item()]) * len(idx)
+        sums /= len(x_train)
+        row = {"epoch": epoch + 1, "train_loss": sums[0], "train_recon_loss": sums[1], "commit": sums[2]}
+        if x_val is not None:
+            row.update(_vae_validation(model, x_val))
+        row["seconds"] = time.monotonic() - t0
+        logger.add(row)
+        save_module(out, "rqvae", model, cfg, {"epoch": epoch + 1, "normalization": "normalization.json"})
+        save_train_state(out, "rqvae", optim, {"epoch": epoch + 1, "seed": opts.seed})
+        if bar:
+            bar.update(1, f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
+    if bar:
+        bar.close()
+    return row
+
+
+@torch.no_grad()
+def _vae_validation(model: RQVAE, x: torch.Tensor) -> dict:
+    model.eval()
+    o = model(x)
+    usage = o.usage.tolist()
+    return {"val_recon_loss": o.recon_loss.item(), **{f"usage_d{d + 1}": u for d, u in enumerate(usage)}}
+
+
+# ---- stage 2 -------------------------------------------------------------------------------------
+
+def load_vae(folder: str | Path) -> tuple[RQVAE, Normalizer]:
+    model, _ = load_module(folder, "rqvae", RQVAE)
+    model.eval()
+    return model, Normalizer.from_json(load_json(folder, "normalization.json"))
+
+
+@torch.no_grad()
+def encode_windows(vae: RQVAE, windows: WindowSet, batch: int = 64) -> torch.Tensor:
+    """Token stacks of every window: (M, T, D) long."""
+    x = torch.from_numpy(windows.features)
+    return torch.cat([vae.encode(x[i:i + batch]) for i in range(0, len(x), batch)])
+
+
+def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None = None,
+                opts: TrainOptions = TrainOptions(), fasttext: str | Path | None = None) -> dict:
+    """Train the RQ-Transformer on tokens of the trained RQ-VAE in ``model_dir``; write prior.* + vocab.json."""
+    model_dir = Path(model_dir)
+    gen = _seed_all(opts.seed)
+    vae, norm = load_vae(model_dir)
+    vcfg = vae.cfg
+    train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
+    train = make_windows(train_clips, norm, vcfg.window_frames, opts.window_step)
+    val = make_windows(val_clips, norm, vcfg.window_frames, opts.window_step) if val_clips else None
+
+    # The vocabulary and its FastText vectors come from the training transcripts (or the user's
+    # FastText file); both are stored in the checkpoint so inference never needs gensim.
+    sentences = [[w.text for w in c.words] for c in train_clips]
+    if opts.resume and (model_dir / "vocab.json").is_file():
+        vocab = Vocabulary.from_json(load_json(model_dir, "vocab.json"))
+        vectors = None
+    else:
+        vocab = build_vocabulary(sentences)
+        vectors = word_vectors(vocab, fasttext_path=fasttext, sentences=sentences, seed=opts.seed)
+        save_json(model_dir, "vocab.json", vocab.to_json())
+    base = cfg or PriorConfig()
+    cfg = dataclasses.replace(base, vocab_size=len(vocab), codebook_size=vcfg.codebook_size, depth=vcfg.depth,
+                              slots=vcfg.window_frames // vcfg.downsample, frames=vcfg.window_frames)
+    model = RQTransformer(cfg)
+    if vectors is not None:
+        model.set_word_vectors(torch.from_numpy(vectors))
+    optim = _optimizer(model, opts)
+    first = _start_epoch(model_dir, "prior", model, optim, opts)
+
+    def tensors(ws: WindowSet):
+        codes = encode_windows(vae, ws)                                       # (M, T, D)
+        ids = torch.from_numpy(np.stack([vocab.encode(f) for f in ws.frame_words]))  # (M, F)
+        return torch.from_numpy(ws.wav), ids, codes
+
+    wav, ids, codes = tensors(train)
+    val_t = tensors(val) if val else None
+    log.info("RQ-Transformer: %d training windows, vocabulary %d words", len(wav), len(vocab))
+    logger = _Log(model_dir, "prior", opts.resume)
+    bar = ProgressBar(opts.epochs - first, "train-prior") if opts.progress else None
+    row: dict = {}
+    for epoch in range(first, opts.epochs):
+        t0 = time.monotonic()
+        model.train()
+        total = 0.0
+        for idx in _batches(len(wav), opts.batch_size, gen):
+            loss = model.loss(model.condition(wav[idx], ids[idx]), codes[idx])
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optim.step()
+            total += loss.item() * len(idx)
+        row = {"epoch": epoch + 1, "train_loss": total / len(wav)}
+        if val_t is not None:
+            row.update(_prior_validation(model, *val_t))
+        row["seconds"] = time.monotonic() - t0
+        logger.add(row)
+        save_module(model_dir, "prior", model, cfg, {"epoch": epoch + 1})
+        save_train_state(model_dir, "prior", optim, {"epoch": epoch + 1, "seed": opts.seed})
+        if bar:
+            bar.update(1, f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}")
+    if bar:
+        bar.close()
+    return row
+
+
+@torch.no_grad()
+def _prior_validation(model: RQTransformer, wav, ids, codes) -> dict:
+    model.eval()
+    cond = model.condition(wav, ids)
+    logits = model(cond, codes)                                   # (M, T, D, N)
+    nll = torch.nn.functional.cross_entropy(logits.flatten(0, 2), codes.flatten()).item()
+    acc = (logits.argmax(-1) == codes).float().mean().item()
+    return {"val_loss": nll, "val_accuracy": acc}

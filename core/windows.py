@@ -1,0 +1,94 @@
+"""Token slots and sliding windows on one global 0.2 s grid.
+
+The model sees windows of ``window_slots`` slots (16 slots = 64 frames = 3.2 s). A clip of any length
+is covered by windows whose starts lie on the slot grid, consecutive windows sharing ``overlap_slots``
+slots. The paper blends 10 frames; we use 2 slots = 8 frames so that every window boundary falls on the
+global 0.2 s grid: each global slot then has exactly one stack of D tokens, which is what a reroll
+addresses and what the .blend stores.
+
+Sampling order (see core/generate.py): even windows do not overlap each other (stride * 2 >= window),
+so they are sampled together in one batch; odd windows are sampled in a second batch with their
+overlap slots locked to the tokens the even windows chose. Two batched passes, whatever the length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SLOT_SECONDS = 0.2
+MODEL_FPS = 20.0
+SLOT_FRAMES = 4  # frames per slot at MODEL_FPS
+
+
+@dataclass(frozen=True)
+class WindowPlan:
+    num_slots: int            # slots that cover the audio (the last one may be partly silent)
+    window_slots: int         # slots per window (T)
+    overlap_slots: int        # slots shared by consecutive windows
+    starts: tuple[int, ...]   # first global slot of each window
+
+    @property
+    def stride(self) -> int:
+        return self.window_slots - self.overlap_slots
+
+    @property
+    def padded_slots(self) -> int:
+        """Slots covered by all windows together (>= num_slots)."""
+        return self.starts[-1] + self.window_slots
+
+    def passes(self) -> tuple[list[int], list[int]]:
+        """Window indices of the two sampling passes: even windows, then odd windows."""
+        idx = list(range(len(self.starts)))
+        return idx[0::2], idx[1::2]
+
+
+def num_slots_for(duration: float) -> int:
+    """Slots on the 0.2 s grid needed to cover ``duration`` seconds (at least one)."""
+    return max(1, math.ceil(duration / SLOT_SECONDS - 1e-6))
+
+
+def plan_windows(num_slots: int, window_slots: int = 16, overlap_slots: int = 2) -> WindowPlan:
+    if not 0 <= overlap_slots <= window_slots // 2:
+        raise ValueError("overlap_slots must be in [0, window_slots / 2] so even windows never overlap")
+    stride = window_slots - overlap_slots
+    count = 1 if num_slots <= window_slots else 1 + math.ceil((num_slots - window_slots) / stride)
+    return WindowPlan(num_slots, window_slots, overlap_slots, tuple(i * stride for i in range(count)))
+
+
+def blend_windows(frames: np.ndarray, plan: WindowPlan, slot_frames: int = SLOT_FRAMES) -> np.ndarray:
+    """Join decoded windows into one sequence, cross-fading linearly where windows overlap.
+
+    frames: (W, F, C) with F = window_slots * slot_frames  ->  (padded_slots * slot_frames, C)
+    """
+    w_count, f, c = frames.shape
+    if w_count != len(plan.starts) or f != plan.window_slots * slot_frames:
+        raise ValueError(f"frames {frames.shape} do not match the plan ({len(plan.starts)} windows)")
+    out = np.zeros((plan.padded_slots * slot_frames, c), dtype=np.float64)
+    weight = np.zeros(out.shape[0], dtype=np.float64)
+    o = plan.overlap_slots * slot_frames
+    # Ramp weights (0, 1) at the edges a window shares with a neighbour; 1 elsewhere. Where two
+    # windows overlap their ramps sum to exactly 1, so the division below is a no-op except at the
+    # ends of the clip.
+    ramp = (np.arange(o) + 0.5) / o if o else np.zeros(0)
+    for i, s in enumerate(plan.starts):
+        w = np.ones(f)
+        if i > 0 and o:
+            w[:o] = ramp
+        if i < w_count - 1 and o:
+            w[f - o:] = ramp[::-1]
+        a = s * slot_frames
+        out[a:a + f] += frames[i] * w[:, None]
+        weight[a:a + f] += w
+    return (out / weight[:, None]).astype(frames.dtype)
+
+
+def slot_of_time(seconds: float) -> int:
+    """Global slot index under a time (seconds from the clip start)."""
+    return int(math.floor(seconds / SLOT_SECONDS + 1e-9))
+
+
+def slot_time_range(slot: int) -> tuple[float, float]:
+    return slot * SLOT_SECONDS, (slot + 1) * SLOT_SECONDS
