@@ -1,0 +1,130 @@
+"""``speech-gestures evaluate`` / ``train-fgd``: objective metrics on the validation part of a data folder.
+
+Two groups, as the paper's ablation table:
+- VAE reconstruction: the RQ-VAE encodes and decodes the real validation windows (L1 on normalised
+  features, FGD, codebook usage per depth).
+- Transformer inference: the full model generates K takes for the validation speech (FGD against the
+  real windows, diversity, beat consistency, wrist speed relative to the real motion).
+
+FGD uses a feature autoencoder trained here on the data at hand (``train-fgd``), so its values are
+NOT comparable with published FGD numbers, which use extractors trained on TED / Trinity.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..models.checkpoint import load_module, save_module
+from ..models.config import FGDConfig
+from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
+from .dataset import Clip, load_split
+from .generate import Generator
+from .metrics import beat_consistency, codebook_usage, diversity, frechet_distance, wrist_speed_ratio
+from .motion import features_to_poses
+from .rotations import matrix_to_6d, quat_to_matrix
+from .skeleton import joint_positions
+from .windows import MODEL_FPS
+
+log = logging.getLogger(__name__)
+
+FGD_NOTE = ("FGD uses a feature autoencoder trained on this data folder; it is not comparable with "
+            "published FGD values.")
+DIVERSITY_SEGMENT = 32  # frames (1.6 s at 20 fps): validation parts are short, 64-frame segments give too few pairs
+
+
+def _windows(features: np.ndarray, frames: int = 64, step: int = 10) -> np.ndarray:
+    """(N, C) -> (M, frames, C) windows every ``step`` frames."""
+    starts = range(0, features.shape[0] - frames + 1, step)
+    return np.stack([features[a:a + frames] for a in starts]) if len(starts) else np.zeros((0, frames, features.shape[1]))
+
+
+def train_fgd(data: str | Path, out: str | Path, epochs: int = 300, seed: int = 0,
+              train_fraction: float = 0.85) -> Path:
+    """Train the FGD feature autoencoder on the training part of ``data`` (mirrored too)."""
+    train, _ = load_split(data, train_fraction, mirror=True)
+    cfg = FGDConfig()
+    windows = np.concatenate([_windows(c.features, cfg.window_frames) for c in train]).astype(np.float32)
+    model = train_fgd_autoencoder(windows, cfg, epochs=epochs, seed=seed)
+    save_module(out, "fgd", model, cfg, {"windows": int(len(windows)), "epochs": epochs, "seed": seed})
+    return Path(out)
+
+
+def _joints(features: np.ndarray) -> np.ndarray:
+    """(N, 126) 6D body features -> (N, 55, 3) joint positions (root fixed at rest)."""
+    return joint_positions(features_to_poses(features))
+
+
+def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None = None, candidates: int = 5,
+             top_k: int = 10, seed: int = 0, train_fraction: float = 0.85) -> dict:
+    gen = Generator(model_dir)
+    _, val = load_split(data, train_fraction, mirror=False)
+    fgd_dir = Path(fgd_dir) if fgd_dir else Path(model_dir) / "fgd"
+    if not (fgd_dir / "fgd.json").is_file():
+        log.info("no FGD autoencoder in %s: training one on %s", fgd_dir, data)
+        train_fgd(data, fgd_dir, seed=seed, train_fraction=train_fraction)
+    fgd_model, _ = load_module(fgd_dir, "fgd", FGDAutoencoder)
+    fgd_model.eval()
+
+    real_w, recon_w, gen_w = [], [], []
+    l1s, codes_all, bc_gen, bc_real, div_gen, div_between, speed = [], [], [], [], [], [], []
+    for clip in val:
+        if clip.num_frames < 64:
+            continue
+        real_w.append(_windows(clip.features))
+        # -- VAE reconstruction of the real windows (normalised features, as the training loss)
+        xn = torch.from_numpy(gen.norm.normalize(real_w[-1]))
+        with torch.no_grad():
+            out = gen.vae(xn)
+        l1s.append(float((out.recon - xn).abs().mean()))
+        codes_all.append(out.codes.reshape(-1, out.codes.shape[-1]).numpy())
+        recon_w.append(gen.norm.denormalize(out.recon.numpy()))
+        # -- Transformer inference on the validation speech
+        takes = gen.generate(clip.wav, clip.words, candidates=candidates, top_k=top_k, seed=seed,
+                             fps=MODEL_FPS, num_frames=clip.num_frames)
+        real_joints = _joints(clip.features)
+        bc_real.append(beat_consistency(real_joints, clip.wav, MODEL_FPS))
+        feats = []
+        for k in range(candidates):
+            f = matrix_to_6d(quat_to_matrix(takes.quats[k].astype(np.float64))).reshape(-1, 126).astype(np.float32)
+            feats.append(f)
+            gen_w.append(_windows(f))
+            joints = _joints(f)
+            bc_gen.append(beat_consistency(joints, clip.wav, MODEL_FPS))
+            div_gen.append(diversity(joints.reshape(len(joints), -1), DIVERSITY_SEGMENT))
+            speed.append(wrist_speed_ratio(joints, real_joints, MODEL_FPS))
+        # Mean L1 between the joint positions of different takes for the same speech.
+        jj = [_joints(f).reshape(len(f), -1) for f in feats]
+        div_between += [float(np.abs(jj[a] - jj[b]).mean()) for a in range(candidates) for b in range(a + 1, candidates)]
+
+    real, recon, gen_all = (np.concatenate(w).astype(np.float32) for w in (real_w, recon_w, gen_w))
+    usage, perplexity = codebook_usage(np.concatenate(codes_all), gen.vae.cfg.codebook_size)
+    result = {
+        "model": gen.id, "data": str(data), "validation_windows": int(len(real)), "candidates": candidates,
+        "top_k": top_k, "seed": seed, "note": FGD_NOTE,
+        "vae": {"l1": float(np.mean(l1s)), "fgd": fgd(fgd_model, real, recon),
+                "codebook_usage": usage.tolist(), "codebook_perplexity": perplexity.tolist()},
+        "inference": {"fgd": fgd(fgd_model, real, gen_all), "diversity": float(np.mean(div_gen)),
+                      "diversity_between_takes": float(np.mean(div_between)) if div_between else 0.0,
+                      "beat_consistency": float(np.mean(bc_gen)), "beat_consistency_real": float(np.mean(bc_real)),
+                      "wrist_speed_ratio": float(np.mean(speed))},
+    }
+    return result
+
+
+def format_table(r: dict) -> str:
+    v, i = r["vae"], r["inference"]
+    usage = " / ".join(f"{u:.2f}" for u in v["codebook_usage"])
+    lines = [
+        f"model {r['model']}  ({r['validation_windows']} validation windows, {r['candidates']} takes, top-k {r['top_k']})",
+        "| VAE FGD | VAE L1 | codebook usage per depth | Inf. FGD | Diversity | Div. between takes | Beat (real) | Wrist speed / real |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {v['fgd']:.3f} | {v['l1']:.3f} | {usage} | {i['fgd']:.3f} | {i['diversity']:.3f} | "
+        f"{i['diversity_between_takes']:.3f} | {i['beat_consistency']:.3f} ({i['beat_consistency_real']:.3f}) | "
+        f"{i['wrist_speed_ratio']:.2f} |",
+        r["note"],
+    ]
+    return "\n".join(lines)
