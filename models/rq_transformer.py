@@ -1,0 +1,140 @@
+"""RQ-Transformer prior over gesture tokens (B, T, D), conditioned on one window of speech.
+
+Two levels, as kakaobrain's RQ-Transformer (Lee et al. 2022) and the paper's Methods:
+
+* temporal (spatial) transformer, causal over [cond_1 .. cond_F, u_1 .. u_T]. The speech condition
+  is a prefix, so every slot sees the whole window's speech (a gesture may anticipate a word).
+  u_1 = start + PE_T(1); u_t = PE_T(t) + sum_d e(S_{t-1,d}). h_t = output at u_t's position.
+* depth transformer, causal over the D codes of one slot:
+  v_{t,1} = PE_D(1) + h_t; v_{t,d} = PE_D(d) + sum_{d'<d} e_D(S_{t,d'}); logits from a classifier.
+
+``forward`` is teacher forced (one pass, the depth transformer batched over B * T). The pieces
+``prefix_embeddings`` / ``temporal_inputs`` / ``temporal`` / ``depth_inputs`` / ``depth`` are what
+``sampling.sample_codes`` runs step by step, with or without a KV cache.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ..core.errors import InputError
+from .attention import KV, SelfAttentionBlock, run_blocks
+from .config import PriorConfig
+from .encoders import AudioEncoder, TextEncoder
+
+
+class RQTransformer(nn.Module):
+    def __init__(self, cfg: PriorConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        w, n = cfg.width, cfg.codebook_size
+        # Condition encoders.
+        self.audio_encoder = AudioEncoder(cfg)
+        self.text_encoder = TextEncoder(cfg)
+        # Prefix: condition features -> width, plus a learned position per frame.
+        self.cond_proj = nn.Linear(cfg.condition_features, w)
+        self.cond_pos = nn.Parameter(torch.zeros(1, cfg.frames, w))
+        # Temporal input: start embedding, token embedding e, learned PE_T.
+        self.start = nn.Parameter(torch.zeros(1, 1, w))
+        self.temporal_tok = nn.Embedding(n, w)
+        self.temporal_pos = nn.Parameter(torch.zeros(1, cfg.slots, w))
+        # Depth input: its own token embedding e_D and learned PE_D.
+        self.depth_tok = nn.Embedding(n, w)
+        self.depth_pos = nn.Parameter(torch.zeros(1, cfg.depth, w))
+        self.drop = nn.Dropout(cfg.dropout)
+        self.temporal_blocks = nn.ModuleList(
+            SelfAttentionBlock(w, cfg.heads, cfg.dropout) for _ in range(cfg.temporal_layers))
+        # Final LayerNorm of the pre-LN temporal stack (nanoGPT's ln_f), so h_t is normalised.
+        self.temporal_ln = nn.LayerNorm(w)
+        self.depth_blocks = nn.ModuleList(
+            SelfAttentionBlock(w, cfg.heads, cfg.dropout) for _ in range(cfg.depth_layers))
+        self.classifier = nn.Sequential(nn.LayerNorm(w), nn.Linear(w, n))
+        self._init_transformer()
+
+    def _init_transformer(self) -> None:
+        # GPT-2 init for the transformer parts; the encoders keep PyTorch's conv defaults.
+        for part in (self.cond_proj, self.temporal_tok, self.depth_tok, self.temporal_blocks,
+                     self.depth_blocks, self.classifier):
+            for m in part.modules():
+                if isinstance(m, (nn.Linear, nn.Embedding)):
+                    nn.init.normal_(m.weight, mean=0.0, std=0.02)
+                if isinstance(m, nn.Linear) and m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        for p in (self.cond_pos, self.start, self.temporal_pos, self.depth_pos):
+            nn.init.normal_(p, mean=0.0, std=0.02)
+
+    def set_word_vectors(self, matrix: np.ndarray | Tensor) -> None:
+        """Initialise the text encoder's embedding from a (V, word_dim) FastText matrix."""
+        self.text_encoder.set_word_vectors(matrix)
+
+    # ----------------------------------------------------------------------------------------------
+    # Condition and the pieces of one pass
+
+    def condition(self, wav: Tensor, word_ids: Tensor) -> Tensor:
+        """wav (B, S), word_ids (B, F) long -> condition (B, F, audio_features + text_features)."""
+        return torch.cat((self.audio_encoder(wav), self.text_encoder(word_ids)), dim=-1)
+
+    def prefix_embeddings(self, cond: Tensor) -> Tensor:
+        """cond (B, F, C) -> temporal prefix (B, F, W)."""
+        if cond.dim() != 3 or cond.shape[1:] != (self.cfg.frames, self.cfg.condition_features):
+            raise InputError(
+                f"condition must be (B, {self.cfg.frames}, {self.cfg.condition_features}), "
+                f"got {tuple(cond.shape)}",
+                "build it with RQTransformer.condition on windows of cfg.frames frames")
+        return self.cond_proj(cond) + self.cond_pos  # (B, F, W)
+
+    def temporal_inputs(self, codes: Tensor, start: int, stop: int) -> Tensor:
+        """u for slots start..stop-1 (0-based) from the codes of slots start-1..stop-2.
+
+        codes (B, >= stop - 1, D) long -> (B, stop - start, W). Slot 0 takes the start embedding.
+        """
+        b = codes.shape[0]
+        emb = self.temporal_tok(codes[:, max(start - 1, 0): stop - 1]).sum(dim=2)  # (B, L', W)
+        if start == 0:
+            emb = torch.cat((self.start.expand(b, -1, -1), emb), dim=1)  # (B, L, W)
+        return emb + self.temporal_pos[:, start:stop]
+
+    def temporal(self, x: Tensor, past: list[KV] | None = None) -> tuple[Tensor, list[KV]]:
+        """Temporal transformer on new positions x (B, L, W) after ``past`` -> (B, L, W), present."""
+        x, present = run_blocks(self.temporal_blocks, self.drop(x), past)
+        return self.temporal_ln(x), present
+
+    def depth_inputs(self, h: Tensor, slot_codes: Tensor, start: int, stop: int) -> Tensor:
+        """v for depths start..stop-1 (0-based) of one slot.
+
+        h (B', W) temporal context; slot_codes (B', >= stop - 1) long codes of this slot ->
+        (B', stop - start, W). v_0 = h + PE_D(0); v_d = PE_D(d) + sum_{d' < d} e_D(S_d').
+        """
+        cum = self.depth_tok(slot_codes[:, : max(stop - 1, 0)]).cumsum(dim=1)  # (B', stop-1, W)
+        v = torch.cat((h.unsqueeze(1), cum), dim=1)[:, start:stop]  # (B', stop - start, W)
+        return v + self.depth_pos[:, start:stop]
+
+    def depth(self, v: Tensor, past: list[KV] | None = None) -> tuple[Tensor, list[KV]]:
+        """Depth transformer on new positions v (B', L, W) -> logits (B', L, N), present."""
+        x, present = run_blocks(self.depth_blocks, self.drop(v), past)
+        return self.classifier(x), present
+
+    # ----------------------------------------------------------------------------------------------
+    # Teacher-forced pass
+
+    def forward(self, cond: Tensor, codes: Tensor) -> Tensor:
+        """cond (B, F, C), codes (B, T, D) long -> logits (B, T, D, N) of p(S_{t,d} | earlier, cond)."""
+        b, t, d = codes.shape
+        if t > self.cfg.slots or d != self.cfg.depth:
+            raise InputError(f"codes must be (B, <= {self.cfg.slots}, {self.cfg.depth}), "
+                             f"got {tuple(codes.shape)}", "encode windows with the matching RQ-VAE")
+        prefix = self.prefix_embeddings(cond)  # (B, F, W)
+        u = self.temporal_inputs(codes, 0, t)  # (B, T, W)
+        x, _ = self.temporal(torch.cat((prefix, u), dim=1))  # (B, F + T, W)
+        h = x[:, prefix.shape[1]:].reshape(b * t, -1)  # (B * T, W)
+        v = self.depth_inputs(h, codes.reshape(b * t, d), 0, d)  # (B * T, D, W)
+        logits, _ = self.depth(v)  # (B * T, D, N)
+        return logits.view(b, t, d, -1)
+
+    def loss(self, cond: Tensor, codes: Tensor) -> Tensor:
+        """Mean negative log-likelihood over all (t, d) of the batch."""
+        logits = self(cond, codes)  # (B, T, D, N)
+        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))

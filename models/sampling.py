@@ -1,0 +1,106 @@
+"""Autoregressive sampling of gesture tokens (B, T, D) from an RQTransformer.
+
+The batch is K candidates x windows, drawn with one ``torch.Generator`` so a seed reproduces the
+whole batch. Locked tokens (>= 0 in ``locked``) are teacher forced: the locked code, not the sample,
+feeds the following steps, so a reroll keeps everything but the free slots.
+
+With ``use_cache`` the speech prefix runs once and every later step feeds only its new position,
+reusing the keys/values returned by the attention blocks; ``use_cache=False`` recomputes the whole
+sequence at every step and is the reference the cached path is tested against.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..core.errors import InputError
+from .attention import KV
+from .rq_transformer import RQTransformer
+
+
+def top_k_filter(logits: Tensor, k: int | None) -> Tensor:
+    """Keep the k largest logits of the last dim, set the rest to -inf. k <= 0 or None: no filter.
+
+    logits (..., N) -> (..., N); k is clipped to N.
+    """
+    if k is None or k <= 0 or k >= logits.shape[-1]:
+        return logits
+    kth = torch.topk(logits, k, dim=-1).values[..., -1:]  # (..., 1) the k-th largest
+    return logits.masked_fill(logits < kth, float("-inf"))
+
+
+def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
+          generator: torch.Generator | None) -> Tensor:
+    """One step for every row: logits (B, N), locked (B,) -> codes (B,) long."""
+    # Scale by the temperature, then keep only the top k candidates.
+    logits = top_k_filter(logits / temperature, top_k)
+    probs = torch.softmax(logits, dim=-1)  # (B, N)
+    # Draw for every row, locked or not, so the random stream does not depend on what is locked.
+    code = torch.multinomial(probs, 1, generator=generator).squeeze(1)  # (B,)
+    # A locked code overrides the sample and is what the next steps see.
+    return torch.where(locked >= 0, locked, code)
+
+
+@torch.no_grad()
+def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
+                 top_k: int | None = 10, temperature: float = 1.0,
+                 generator: torch.Generator | None = None, use_cache: bool = True) -> Tensor:
+    """Sample codes for each window of the batch.
+
+    cond (B, F, C) condition (``model.condition``); locked (B, T, D) long, -1 = free, else the code
+    to keep (None: all free, T = cfg.slots). The generator must live on the model's device.
+    Returns codes (B, T, D) long.
+    """
+    cfg = model.cfg
+    b = cond.shape[0]
+    if locked is None:
+        locked = torch.full((b, cfg.slots, cfg.depth), -1, dtype=torch.long, device=cond.device)
+    if locked.dim() != 3 or locked.shape[0] != b or locked.shape[1] > cfg.slots \
+            or locked.shape[2] != cfg.depth:
+        raise InputError(f"locked must be ({b}, <= {cfg.slots}, {cfg.depth}), "
+                         f"got {tuple(locked.shape)}", "use -1 for every free token")
+    if locked.numel() and int(locked.max()) >= cfg.codebook_size:
+        raise InputError(f"a locked code is >= the codebook size {cfg.codebook_size}",
+                         "lock codes from the matching RQ-VAE")
+    if temperature <= 0:
+        raise InputError(f"temperature must be > 0, got {temperature}",
+                         "use a small value such as 0.1 for near-greedy sampling")
+    locked = locked.to(device=cond.device, dtype=torch.long)
+    _, t_slots, depth = locked.shape
+
+    # Dropout would make the cached and uncached paths differ; sample in eval mode, then restore.
+    was_training = model.training
+    model.eval()
+    try:
+        codes = torch.zeros_like(locked)  # (B, T, D) filled slot by slot
+        # 1. The speech prefix: with the cache, run it once; its keys/values are the start of the
+        #    temporal cache.
+        prefix = model.prefix_embeddings(cond)  # (B, F, W)
+        temporal_past: list[KV] | None = None
+        if use_cache:
+            _, temporal_past = model.temporal(prefix)
+        for t in range(t_slots):
+            # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
+            if use_cache:
+                u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
+                out, temporal_past = model.temporal(u, temporal_past)
+            else:
+                u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
+                out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
+            h = out[:, -1]  # (B, W)
+            # 3. Depth steps within slot t; each slot starts its own depth cache.
+            depth_past: list[KV] | None = None
+            for d in range(depth):
+                if use_cache:
+                    v = model.depth_inputs(h, codes[:, t], d, d + 1)  # (B, 1, W)
+                    logits, depth_past = model.depth(v, depth_past)
+                else:
+                    v = model.depth_inputs(h, codes[:, t], 0, d + 1)  # (B, d + 1, W)
+                    logits, _ = model.depth(v)
+                # 4. Temperature, top-k, draw; a locked token replaces the draw.
+                codes[:, t, d] = _draw(logits[:, -1], locked[:, t, d], top_k, temperature,
+                                       generator)
+        return codes
+    finally:
+        model.train(was_training)

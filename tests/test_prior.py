@@ -1,0 +1,255 @@
+"""Stage 2 prior: condition encoders, RQ-Transformer (teacher forced) and sampling with a KV cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.models.attention import SelfAttentionBlock
+from speech_gestures.models.config import PriorConfig
+from speech_gestures.models.encoders import AudioEncoder, TextEncoder
+from speech_gestures.models.rq_transformer import RQTransformer
+from speech_gestures.models.sampling import sample_codes, top_k_filter
+
+# 16 frames = 0.8 s at 20 fps -> 12800 samples at 16 kHz; the audio conv output is interpolated.
+TINY = PriorConfig(codebook_size=16, depth=3, slots=4, frames=16, audio_features=8, vocab_size=20,
+                   word_dim=12, tcn_channels=16, tcn_blocks=2, text_features=8, width=32, heads=2,
+                   temporal_layers=2, depth_layers=1, dropout=0.1)
+SAMPLES = 12800
+
+
+def tiny_model(seed: int = 0) -> RQTransformer:
+    torch.manual_seed(seed)
+    return RQTransformer(TINY).eval()
+
+
+def tiny_batch(b: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    wav = torch.randn(b, SAMPLES, generator=g) * 0.1
+    ids = torch.randint(0, TINY.vocab_size, (b, TINY.frames), generator=g)
+    codes = torch.randint(0, TINY.codebook_size, (b, TINY.slots, TINY.depth), generator=g)
+    return wav, ids, codes
+
+
+@pytest.fixture(scope="module")
+def model_cond():
+    model = tiny_model()
+    # Larger random weights than the GPT init, so the logits are far from uniform and a wrong
+    # cache or mask changes sampled tokens rather than only the 7th decimal of a probability.
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.dim() >= 2:  # weights and embeddings; LayerNorm / bias vectors keep their init
+                p.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(p.numel()))
+    wav, ids, _ = tiny_batch()
+    with torch.no_grad():
+        cond = model.condition(wav, ids)
+    return model, cond
+
+
+# -------------------------------------------------------------------------------------------------
+# Encoders
+
+
+def test_audio_encoder_paper_numbers_give_64_frames_without_interpolation():
+    enc = AudioEncoder(PriorConfig())
+    raw = enc.feat_extractor(torch.zeros(1, 1, 51200))
+    assert raw.shape == (1, 32, 64)
+
+
+def test_text_encoder_is_causal_and_word_vectors_load():
+    torch.manual_seed(0)
+    enc = TextEncoder(TINY).eval()
+    ids = torch.randint(1, TINY.vocab_size, (2, TINY.frames))
+    changed = ids.clone()
+    changed[:, 9] = (changed[:, 9] % (TINY.vocab_size - 1)) + 1
+    with torch.no_grad():
+        a, b = enc(ids), enc(changed)
+    assert a.shape == (2, TINY.frames, TINY.text_features)
+    assert torch.allclose(a[:, :9], b[:, :9])
+    assert not torch.allclose(a[:, 9:], b[:, 9:])
+
+    vectors = np.arange(TINY.vocab_size * TINY.word_dim, dtype=np.float32).reshape(
+        TINY.vocab_size, TINY.word_dim)
+    enc.set_word_vectors(vectors)
+    assert torch.equal(enc.embedding.weight[1:], torch.from_numpy(vectors[1:]))
+    assert torch.count_nonzero(enc.embedding.weight[0]) == 0  # padding stays silent
+    with pytest.raises(ModelError):
+        enc.set_word_vectors(vectors[:-1])
+
+
+# -------------------------------------------------------------------------------------------------
+# Teacher-forced model
+
+
+def test_shapes_and_initial_loss():
+    model = tiny_model()
+    wav, ids, codes = tiny_batch()
+    with torch.no_grad():
+        cond = model.condition(wav, ids)
+    assert cond.shape == (3, TINY.frames, TINY.condition_features)
+    with torch.no_grad():
+        logits = model(cond, codes)
+        loss = model.loss(cond, codes)
+    assert logits.shape == (3, TINY.slots, TINY.depth, TINY.codebook_size)
+    # Near-uniform predictions at initialisation.
+    assert abs(loss.item() - np.log(TINY.codebook_size)) < 0.5
+    with pytest.raises(InputError):
+        model(cond[:, :-1], codes)
+
+
+def test_attention_cache_with_several_new_positions_matches_full_pass():
+    torch.manual_seed(0)
+    block = SelfAttentionBlock(32, 2, 0.0).eval()
+    x = torch.randn(2, 10, 32)
+    full, (k, v) = block(x)
+    first, past = block(x[:, :4])
+    rest, present = block(x[:, 4:], past)  # 6 new positions after 4 cached: the explicit mask path
+    assert torch.allclose(torch.cat((first, rest), dim=1), full, atol=1e-5)
+    assert torch.allclose(present[0], k, atol=1e-6) and present[0].shape == (2, 2, 10, 16)
+
+
+@pytest.mark.parametrize("t", [0, 1, 2])
+def test_temporal_causality(model_cond, t):
+    model, cond = model_cond
+    _, _, codes = tiny_batch()
+    changed = codes.clone()
+    changed[:, t] = (changed[:, t] + 5) % TINY.codebook_size
+    with torch.no_grad():
+        a, b = model(cond, codes), model(cond, changed)
+    # Slot t's own logits may depend on codes (t, < d) only through the depth transformer, which
+    # the depth test covers; here the whole slot changes, so compare slots < t fully and slot t
+    # at depth 0, which sees no code of slot t.
+    assert torch.allclose(a[:, :t], b[:, :t], atol=1e-6)
+    assert torch.allclose(a[:, t, 0], b[:, t, 0], atol=1e-6)
+    assert not torch.allclose(a[:, t + 1:], b[:, t + 1:], atol=1e-4)
+
+
+@pytest.mark.parametrize("t,d", [(0, 0), (1, 1), (3, 0), (2, 2)])
+def test_depth_causality(model_cond, t, d):
+    model, cond = model_cond
+    _, _, codes = tiny_batch()
+    changed = codes.clone()
+    changed[:, t, d] = (changed[:, t, d] + 3) % TINY.codebook_size
+    with torch.no_grad():
+        a, b = model(cond, codes), model(cond, changed)
+    assert torch.allclose(a[:, :t], b[:, :t], atol=1e-6)
+    assert torch.allclose(a[:, t, : d + 1], b[:, t, : d + 1], atol=1e-6)
+    if d + 1 < TINY.depth:
+        assert not torch.allclose(a[:, t, d + 1:], b[:, t, d + 1:], atol=1e-4)
+
+
+def test_last_condition_frame_reaches_first_slot(model_cond):
+    model, cond = model_cond
+    _, _, codes = tiny_batch()
+    changed = cond.clone()
+    changed[:, -1] += 1.0
+    with torch.no_grad():
+        a, b = model(cond, codes), model(changed, codes)
+    assert not torch.allclose(a[:, 0, 0], b[:, 0, 0], atol=1e-4)
+
+
+# -------------------------------------------------------------------------------------------------
+# Sampling
+
+
+def test_top_k_filter():
+    logits = torch.tensor([[0.1, 3.0, -1.0, 2.0, 0.5]])
+    kept = torch.isfinite(top_k_filter(logits, 2))
+    assert kept.tolist() == [[False, True, False, True, False]]
+    for k in (None, 0, -3, 5, 99):
+        assert torch.equal(top_k_filter(logits, k), logits)
+
+
+def random_locked(b: int, seed: int, fraction: float = 0.3) -> torch.Tensor:
+    g = torch.Generator().manual_seed(100 + seed)
+    codes = torch.randint(0, TINY.codebook_size, (b, TINY.slots, TINY.depth), generator=g)
+    keep = torch.rand(codes.shape, generator=g) < fraction
+    return torch.where(keep, codes, torch.full_like(codes, -1))
+
+
+@pytest.mark.parametrize("seed,top_k,temperature,with_locked", [
+    (0, 10, 1.0, False), (1, None, 1.0, True), (2, 3, 0.7, True), (3, 1, 1.0, False),
+    (4, 0, 2.0, True), (5, 50, 1.3, False),
+])
+def test_cached_sampling_equals_uncached(model_cond, seed, top_k, temperature, with_locked):
+    model, cond = model_cond
+    locked = random_locked(cond.shape[0], seed) if with_locked else None
+    out = []
+    for use_cache in (True, False):
+        g = torch.Generator().manual_seed(seed)
+        out.append(sample_codes(model, cond, locked, top_k, temperature, g, use_cache=use_cache))
+    assert out[0].shape == (cond.shape[0], TINY.slots, TINY.depth)
+    assert torch.equal(out[0], out[1])
+
+
+@pytest.mark.parametrize("top_k", [1, 2, 5])
+def test_samples_stay_in_top_k_and_locked_tokens_kept(model_cond, top_k):
+    model, cond = model_cond
+    locked = random_locked(cond.shape[0], top_k)
+    g = torch.Generator().manual_seed(top_k)
+    codes = sample_codes(model, cond, locked, top_k=top_k, temperature=1.5, generator=g)
+    is_locked = locked >= 0
+    assert torch.equal(codes[is_locked], locked[is_locked])
+    # The teacher-forced logits on the sampled codes are the logits each step sampled from.
+    with torch.no_grad():
+        logits = model(cond, codes)  # (B, T, D, N)
+    chosen = logits.gather(-1, codes.unsqueeze(-1))  # (B, T, D, 1)
+    rank = (logits > chosen).sum(-1)  # (B, T, D) how many codes scored higher
+    assert int(rank[~is_locked].max()) < top_k
+    if top_k == 1:
+        assert torch.equal(codes[~is_locked], logits.argmax(-1)[~is_locked])
+
+
+def test_seed_reproducibility_and_training_mode_restored(model_cond):
+    model, cond = model_cond
+    model.train()
+    try:
+        def run(seed):
+            return sample_codes(model, cond, None, top_k=None, temperature=1.0,
+                                generator=torch.Generator().manual_seed(seed))
+        a, b, c = run(7), run(7), run(8)
+        assert model.training
+    finally:
+        model.eval()
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_sampling_rejects_bad_arguments(model_cond):
+    model, cond = model_cond
+    with pytest.raises(InputError):
+        sample_codes(model, cond, None, temperature=0.0)
+    with pytest.raises(InputError):
+        sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth + 1), -1))
+    with pytest.raises(InputError):
+        sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), TINY.codebook_size))
+
+
+# -------------------------------------------------------------------------------------------------
+# Training and the paper's configuration
+
+
+def test_training_on_a_fixed_batch_reduces_loss():
+    model = tiny_model(1).train()
+    wav, ids, codes = tiny_batch(4, seed=1)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, betas=(0.9, 0.95))
+    losses = []
+    for _ in range(150):
+        loss = model.loss(model.condition(wav, ids), codes)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def test_paper_config_builds():
+    cfg = PriorConfig()
+    model = RQTransformer(cfg)
+    params = sum(p.numel() for p in model.parameters())
+    # 8 + 4 blocks of width 256 (~0.79 M each), 4040 x 300 word vectors, TCN 8 x 300.
+    assert 13_000_000 < params < 15_000_000
+    assert model.classifier[-1].out_features == cfg.codebook_size
+    assert len(model.temporal_blocks) == 8 and len(model.depth_blocks) == 4
