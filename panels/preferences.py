@@ -1,0 +1,75 @@
+"""Add-on preferences: which Python runs the engine, which model it loads, on which device.
+
+These are per-user settings (stored in Blender's preferences, not in the .blend), so a file made on
+a machine with a CUDA environment still opens and generates on a laptop that only has the CPU wheels.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import bpy
+from bpy.props import EnumProperty, StringProperty
+
+# Blender looks preferences up by the add-on's module name, which for an extension is
+# `bl_ext.<repo>.speech_gestures` and for a plain import `speech_gestures`: the parent of this package.
+ADDON_PACKAGE = __package__.rpartition(".")[0]
+
+
+class SpeechGesturesPreferences(bpy.types.AddonPreferences):
+    """Engine settings shown under Edit > Preferences > Add-ons > Speech Gestures."""
+
+    bl_idname = ADDON_PACKAGE
+
+    engine_python: StringProperty(
+        name="Engine Python",
+        description=(
+            "Python interpreter that runs the generation engine (for example one with CUDA torch). "
+            "Empty: Blender's own Python with the extension's bundled wheels"
+        ),
+        default="",
+        subtype="FILE_PATH",
+    )
+    model_dir: StringProperty(
+        name="Model Folder",
+        description="Folder of a trained model (config, weights, vocabulary). Empty: the bundled default model",
+        default="",
+        subtype="DIR_PATH",
+    )
+    device: EnumProperty(
+        name="Device",
+        description="Where the engine runs the network",
+        items=(
+            ("AUTO", "Auto", "CUDA when the engine's torch has a GPU, otherwise the CPU"),
+            ("CPU", "CPU", "Always the CPU"),
+            ("CUDA", "CUDA", "An NVIDIA GPU; the engine reports an error if its torch has none"),
+        ),
+        default="AUTO",
+    )
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+
+        col = layout.column()
+        col.prop(self, "engine_python")
+        # Say what an empty field means right where it is left empty.
+        if not self.engine_python:
+            col.label(text=f"Using Blender's Python: {default_engine_python()}", icon="INFO")
+        col.prop(self, "model_dir")
+        if not self.model_dir:
+            col.label(text="Using the bundled default model", icon="INFO")
+        col.prop(self, "device")
+
+
+def default_engine_python() -> str:
+    """Interpreter used when the preference is empty: the one running Blender (or the bpy module)."""
+    return sys.executable
+
+
+def get_preferences(context: bpy.types.Context | None = None) -> SpeechGesturesPreferences | None:
+    """This add-on's preferences, or None when it is not enabled (e.g. imported without registering)."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences if addon is not None else None
