@@ -89,14 +89,15 @@ class _Log:
             with self.csv.open() as f:
                 self.rows = [dict(r) for r in csv.DictReader(f)]
 
-    def add(self, row: dict) -> None:
+    def add(self, row: dict, last: bool) -> None:
         self.rows.append(row)
         with self.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row))
             w.writeheader()
             w.writerows(self.rows)
-        curves = {k: [float(r[k]) for r in self.rows] for k in row if k.endswith("loss")}
-        plot_curves(self.png, curves)
+        if last or len(self.rows) % 10 == 0:  # the plot is for people: every 10 epochs is plenty
+            curves = {k: [float(r[k]) for r in self.rows] for k in row if k.endswith("loss")}
+            plot_curves(self.png, curves)
 
 
 def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
@@ -156,7 +157,7 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
         if x_val is not None:
             row.update(_vae_validation(model, x_val))
         row["seconds"] = time.monotonic() - t0
-        logger.add(row)
+        logger.add(row, last=epoch + 1 == opts.epochs)
         save_module(out, "rqvae", model, cfg, {"epoch": epoch + 1, "normalization": "normalization.json"})
         save_train_state(out, "rqvae", optim, {"epoch": epoch + 1, "seed": opts.seed})
         if bar:
@@ -245,7 +246,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         if val_t is not None:
             row.update(_prior_validation(model, *val_t))
         row["seconds"] = time.monotonic() - t0
-        logger.add(row)
+        logger.add(row, last=epoch + 1 == opts.epochs)
         save_module(model_dir, "prior", model, cfg, {"epoch": epoch + 1})
         save_train_state(model_dir, "prior", optim, {"epoch": epoch + 1, "seed": opts.seed})
         if bar:

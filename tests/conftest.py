@@ -35,3 +35,32 @@ def extension_build_full(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
     root = tmp_path_factory.mktemp("extension_full")
     return build_extension_zip(root / "dist", with_wheels=True, stage_dir=root / "stage")
+
+
+# --- A tiny trained model (real training on the BEAT2 clip, 2 epochs each stage), once per session ---
+
+TINY_VAE = ["--set", "hidden=32,32,32", "--set", "attn_blocks=1", "--set", "res_blocks=1"]
+TINY_PRIOR = ["--set", "width=64", "--set", "temporal_layers=2", "--set", "depth_layers=1",
+              "--set", "tcn_blocks=2", "--set", "tcn_channels=64"]
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
+    """A model folder trained for a few epochs with tiny sizes: real files, real code path, seconds."""
+    from speech_gestures.core.cli import main
+
+    folder = tmp_path_factory.mktemp("tiny_model")
+    beat2 = str(shared_data / "beat2")
+    assert main(["train-vae", "--data", beat2, "--out", str(folder), "--epochs", "3", "--quiet", *TINY_VAE]) == 0
+    assert main(["train-prior", "--data", beat2, "--model", str(folder), "--epochs", "3", "--quiet", *TINY_PRIOR]) == 0
+    return folder
+
+
+def pytest_configure(config):
+    # The test models are tiny: one thread is as fast as two, and it cannot thrash when the
+    # machine is shared (two OpenMP pools on two cores slowed tiny training loops ~20x here).
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)

@@ -1,0 +1,89 @@
+"""Training on the real BEAT2 clip: losses drop, checkpoints reload without pickle, resume continues."""
+
+import csv
+import json
+import pickle
+from pathlib import Path
+
+import pytest
+import torch
+
+from speech_gestures.core.train import TrainOptions, apply_overrides, train_prior, train_vae
+from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.models.checkpoint import load_module
+from speech_gestures.models.config import PriorConfig, RQVAEConfig
+from speech_gestures.models.rqvae import RQVAE
+
+TINY_VAE = RQVAEConfig(hidden=(32, 64, 64), attn_blocks=1, res_blocks=1)
+TINY_PRIOR = PriorConfig(width=64, heads=4, temporal_layers=2, depth_layers=1, tcn_blocks=2, tcn_channels=64)
+
+
+def _log(folder: Path, part: str) -> list[dict]:
+    with (folder / f"{part}_log.csv").open() as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, shared_data):
+    folder = tmp_path_factory.mktemp("trained")
+    # A higher learning rate than the paper's so that a handful of epochs shows the drop.
+    train_vae(shared_data / "beat2", folder, TINY_VAE, TrainOptions(epochs=16, lr=2e-3, progress=False))
+    train_prior(shared_data / "beat2", folder, TINY_PRIOR, TrainOptions(epochs=6, lr=2e-3, progress=False))
+    return folder
+
+
+def test_vae_loss_clearly_drops_on_real_beat2(trained):
+    rows = _log(trained, "rqvae")
+    assert len(rows) == 16
+    assert rows[-1]["train_recon_loss"] < 0.85 * rows[0]["train_recon_loss"]
+    assert all(0 < rows[-1][f"usage_d{d}"] <= 1 for d in range(1, 5))
+    assert (trained / "rqvae_loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_prior_loss_clearly_drops_on_real_beat2(trained):
+    rows = _log(trained, "prior")
+    assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
+    vocab = json.loads((trained / "vocab.json").read_text())
+    assert len(vocab["words"]) > 50  # the BEAT2 transcript's words
+
+
+def test_checkpoint_reloads_without_pickle(trained, monkeypatch):
+    # Any attempt to unpickle during loading fails the test.
+    def refuse(*a, **k):
+        raise AssertionError("model loading tried to unpickle")
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr(torch, "load", refuse)
+    model, meta = load_module(trained, "rqvae", RQVAE)
+    assert meta["config"] == TINY_VAE
+    assert meta["epoch"] == 16
+
+
+def test_resume_continues_from_the_saved_epoch(tmp_path, shared_data):
+    opts = TrainOptions(epochs=2, progress=False)
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, opts)
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=4, progress=False, resume=True))
+    rows = _log(tmp_path, "rqvae")
+    assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
+
+
+def test_same_seed_same_weights(tmp_path, shared_data):
+    opts = TrainOptions(epochs=1, progress=False)
+    for name in ("a", "b"):
+        train_vae(shared_data / "beat2", tmp_path / name, TINY_VAE, opts)
+    a = (tmp_path / "a" / "rqvae.safetensors").read_bytes()
+    assert a == (tmp_path / "b" / "rqvae.safetensors").read_bytes()
+
+
+def test_config_overrides_are_typed_and_checked():
+    cfg = apply_overrides(RQVAEConfig(), {"hidden": "16,32,32", "depth": "2", "beta": "0.5"})
+    assert cfg.hidden == (16, 32, 32) and cfg.depth == 2 and cfg.beta == 0.5
+    with pytest.raises(InputError, match="Unknown config field"):
+        apply_overrides(RQVAEConfig(), {"nope": "1"})
+    with pytest.raises(InputError):
+        apply_overrides(RQVAEConfig(), {"depth": "four"})
+
+
+def test_missing_model_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(ModelError, match="rqvae.json"):
+        load_module(tmp_path, "rqvae", RQVAE)
