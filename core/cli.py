@@ -180,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
                         stream=sys.stderr)
+    # gensim logs every FastText epoch at INFO; our own log lines say what matters.
+    logging.getLogger("gensim").setLevel(logging.WARNING)
     try:
         return args.func(args)
     except SpeechGesturesError as e:
