@@ -21,9 +21,9 @@ import torch
 from ..models.checkpoint import load_module, save_module
 from ..models.config import FGDConfig
 from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
-from .dataset import Clip, load_split
+from .dataset import load_split
 from .generate import Generator
-from .metrics import beat_consistency, codebook_usage, diversity, frechet_distance, wrist_speed_ratio
+from .metrics import beat_consistency, codebook_usage, diversity, wrist_speed_ratio
 from .motion import features_to_poses
 from .rotations import matrix_to_6d, quat_to_matrix
 from .skeleton import joint_positions
