@@ -78,26 +78,38 @@ def _batches(n: int, batch_size: int, gen: torch.Generator):
         yield order[i:i + batch_size]
 
 
-class _Log:
-    """CSV log (one row per epoch) + loss plot, appended to across resumed runs."""
+class _Run:
+    """Per-epoch bookkeeping of one training stage: CSV log (appended to across resumed runs), loss
+    plot, resumable checkpoint and progress bar."""
 
-    def __init__(self, folder: Path, part: str, resume: bool) -> None:
+    def __init__(self, folder: Path, part: str, opts: TrainOptions, first_epoch: int) -> None:
+        self.folder, self.part, self.opts = folder, part, opts
         self.csv = folder / f"{part}_log.csv"
         self.png = folder / f"{part}_loss.png"
         self.rows: list[dict] = []
-        if resume and self.csv.is_file():
+        if opts.resume and self.csv.is_file():
             with self.csv.open() as f:
-                self.rows = [dict(r) for r in csv.DictReader(f)]
+                self.rows = [dict(r) for r in csv.DictReader(f)][:first_epoch]
+        self.bar = ProgressBar(opts.epochs - first_epoch, f"train-{part}") if opts.progress else None
 
-    def add(self, row: dict, last: bool) -> None:
+    def end_epoch(self, row: dict, model: torch.nn.Module, optim: torch.optim.Optimizer, cfg,
+                  extra: dict, summary: str) -> None:
+        epoch = int(row["epoch"])
         self.rows.append(row)
         with self.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row))
             w.writeheader()
             w.writerows(self.rows)
-        if last or len(self.rows) % 10 == 0:  # the plot is for people: every 10 epochs is plenty
+        last = epoch == self.opts.epochs
+        if last or epoch % 10 == 0:  # the plot is for people: every 10 epochs is plenty
             curves = {k: [float(r[k]) for r in self.rows] for k in row if k.endswith("loss")}
             plot_curves(self.png, curves)
+        save_module(self.folder, self.part, model, cfg, {"epoch": epoch, **extra})
+        save_train_state(self.folder, self.part, optim, {"epoch": epoch, "seed": self.opts.seed})
+        if self.bar:
+            self.bar.update(1, summary)
+            if last:
+                self.bar.close()
 
 
 def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
@@ -139,8 +151,7 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
     first = _start_epoch(out, "rqvae", model, optim, opts)
     x_train = torch.from_numpy(train.features)           # (M, F, 126)
     x_val = torch.from_numpy(val.features) if val else None
-    logger = _Log(out, "rqvae", opts.resume)
-    bar = ProgressBar(opts.epochs - first, "train-vae") if opts.progress else None
+    run = _Run(out, "rqvae", opts, first)
     row: dict = {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
@@ -157,13 +168,8 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
         if x_val is not None:
             row.update(_vae_validation(model, x_val))
         row["seconds"] = time.monotonic() - t0
-        logger.add(row, last=epoch + 1 == opts.epochs)
-        save_module(out, "rqvae", model, cfg, {"epoch": epoch + 1, "normalization": "normalization.json"})
-        save_train_state(out, "rqvae", optim, {"epoch": epoch + 1, "seed": opts.seed})
-        if bar:
-            bar.update(1, f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
-    if bar:
-        bar.close()
+        run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json"},
+                      f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
     return row
 
 
@@ -228,8 +234,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     wav, ids, codes = tensors(train)
     val_t = tensors(val) if val else None
     log.info("RQ-Transformer: %d training windows, vocabulary %d words", len(wav), len(vocab))
-    logger = _Log(model_dir, "prior", opts.resume)
-    bar = ProgressBar(opts.epochs - first, "train-prior") if opts.progress else None
+    run = _Run(model_dir, "prior", opts, first)
     row: dict = {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
@@ -246,13 +251,8 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         if val_t is not None:
             row.update(_prior_validation(model, *val_t))
         row["seconds"] = time.monotonic() - t0
-        logger.add(row, last=epoch + 1 == opts.epochs)
-        save_module(model_dir, "prior", model, cfg, {"epoch": epoch + 1})
-        save_train_state(model_dir, "prior", optim, {"epoch": epoch + 1, "seed": opts.seed})
-        if bar:
-            bar.update(1, f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}")
-    if bar:
-        bar.close()
+        run.end_epoch(row, model, optim, cfg, {},
+                      f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}")
     return row
 
 
