@@ -9,6 +9,20 @@ from __future__ import annotations
 
 import bpy
 
-classes: tuple[type, ...] = ()
+from . import sidebar
 
-register, unregister = bpy.utils.register_classes_factory(classes)
+classes: tuple[type, ...] = (
+    *sidebar.classes,
+)
+
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register() -> None:
+    _register_classes()
+    sidebar.register_properties()
+
+
+def unregister() -> None:
+    sidebar.unregister_properties()
+    _unregister_classes()

@@ -249,6 +249,32 @@ def build(
     }
 
 
+EXTENSION_REPO = "user_default"
+EXTENSION_MODULE = f"bl_ext.{EXTENSION_REPO}.speech_gestures"
+
+
+def install_extension(zip_path: str | Path) -> str:
+    """Install and enable the zip in the running Blender (``bpy`` module); return the module name.
+
+    Call it in a process whose ``BLENDER_USER_RESOURCES`` named a throw-away folder *before* bpy
+    was first imported (bpy reads it then): the extension, its wheels and the preferences go there,
+    never into a real user's Blender. Raises BuildError when Blender does not install or enable it.
+    """
+    user = os.environ.get("BLENDER_USER_RESOURCES", "")
+    if not user:
+        raise BuildError("BLENDER_USER_RESOURCES is not set; refusing to install into the real user folder")
+    import bpy  # only here: importing bpy starts Blender
+
+    try:
+        ret = bpy.ops.extensions.package_install_files(
+            filepath=str(Path(zip_path).resolve()), repo=EXTENSION_REPO, enable_on_install=True)
+    except RuntimeError as err:
+        raise BuildError(f"installing {zip_path} failed: {err}") from err
+    if ret != {"FINISHED"} or EXTENSION_MODULE not in bpy.context.preferences.addons:
+        raise BuildError(f"installing {zip_path} returned {ret}; {EXTENSION_MODULE} is not enabled")
+    return EXTENSION_MODULE
+
+
 def _version() -> str:
     return tomllib.loads((REPO / MANIFEST).read_text(encoding="utf-8"))["version"]
 
