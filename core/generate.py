@@ -68,7 +68,14 @@ class Takes:
 class Generator:
     """A loaded model (RQ-VAE + RQ-Transformer + vocabulary + normalisation), ready to sample."""
 
-    def __init__(self, model_dir: str | Path | None = None, device: str = "cpu") -> None:
+    def __init__(self, model_dir: str | Path | None = None, device: str = "cpu", use_cache: bool = True,
+                 threads: int | None = 1) -> None:
+        self.use_cache = use_cache  # KV cache in sampling; False only to benchmark against
+        # Sampling runs many small sequential steps: one CPU thread is as fast as several, and it
+        # never thrashes when Blender or a second process shares the cores (measured here: 60 s of
+        # speech x 5 takes took 1.8 s with 1 thread and 80 s with 2 threads on a busy 2-core machine).
+        if threads:
+            torch.set_num_threads(threads)
         self.model_dir = Path(model_dir) if model_dir else DEFAULT_MODEL
         if not (self.model_dir / "prior.json").is_file():
             raise ModelError(f"No trained model in {self.model_dir}.",
@@ -119,7 +126,7 @@ class Generator:
             lock = torch.stack([tokens[:, s:s + t] for s in starts], 1).reshape(k * len(wins), t, d)
             c = cond[wins].unsqueeze(0).expand(k, -1, -1, -1).reshape(k * len(wins), *cond.shape[1:])
             codes = sample_codes(self.prior, c, lock.to(self.device), top_k=top_k, temperature=temperature,
-                                 generator=gen).cpu().reshape(k, len(wins), t, d)
+                                 generator=gen, use_cache=self.use_cache).cpu().reshape(k, len(wins), t, d)
             for j, s in enumerate(starts):
                 tokens[:, s:s + t] = codes[:, j]
         return tokens[:, : plan.num_slots].numpy()
