@@ -10,11 +10,28 @@ from __future__ import annotations
 import bpy
 
 from ..panels.preferences import SpeechGesturesPreferences
+from . import cli_command, engine_client
+from .export import SPEECH_GESTURES_OT_export
+from .generate import (
+    SPEECH_GESTURES_OT_add_armature,
+    SPEECH_GESTURES_OT_delete_take,
+    SPEECH_GESTURES_OT_generate,
+    SPEECH_GESTURES_OT_jump_to_slot,
+    SPEECH_GESTURES_OT_use_candidate,
+)
 from .properties import SpeechGesturesSceneSettings
+from .reroll import SPEECH_GESTURES_OT_reroll_slot
 
 classes = (
     SpeechGesturesPreferences,
     SpeechGesturesSceneSettings,
+    SPEECH_GESTURES_OT_generate,
+    SPEECH_GESTURES_OT_reroll_slot,
+    SPEECH_GESTURES_OT_use_candidate,
+    SPEECH_GESTURES_OT_delete_take,
+    SPEECH_GESTURES_OT_add_armature,
+    SPEECH_GESTURES_OT_jump_to_slot,
+    SPEECH_GESTURES_OT_export,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
@@ -27,8 +44,12 @@ def register() -> None:
         name="Speech Gestures",
         description="Speech Gestures settings of this scene",
     )
+    engine_client.register()
+    cli_command.register()
 
 
 def unregister() -> None:
+    cli_command.unregister()
+    engine_client.unregister()
     del bpy.types.Scene.speech_gestures
     _unregister_classes()

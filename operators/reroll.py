@@ -1,0 +1,156 @@
+"""Reroll one 0.2 s token slot of the playing take and splice it in with a cross-fade.
+
+Everything the request needs comes from the take's tags (tokens, seed, audio range, words, fps,
+frame count, sampling settings), so a reroll works after save and reload or an engine restart.
+The engine resamples the slot's D tokens with all others locked and decodes the whole take; only
+the slot's frames plus ``fade`` seconds on each side are written back: inside the fade the key is
+``slerp(old, new, w)`` with ``w`` ramping 0 -> 1 towards the slot, and keys with ``w = 0`` are not
+touched at all (the splice keeps them bitwise).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any
+
+import bpy
+import numpy as np
+from bpy.props import FloatProperty, IntProperty
+
+from ..core.audio import file_hash
+from ..core.errors import AudioError, InputError, ModelError, MotionError
+from ..core.rotations import quat_normalize, quat_slerp
+from . import takes as tk
+from .actions import read_bone_quaternions, splice_bone_quaternions
+from .engine_client import EngineJob, EngineJobOperator, engine_params
+from .generate import find_armature, load_result_npz
+from .rig import smplx_to_bone_quats
+
+log = logging.getLogger(__name__)
+
+DEFAULT_FADE_S = 0.3
+MAX_FADE_S = 0.5
+_SEED_MOD = 2**31 - 1
+
+
+def reroll_seed(tags: dict) -> int:
+    """A new seed for the next reroll of a take: from its seed, candidate and reroll count, so
+    rerolls are reproducible and differ between takes and between successive rerolls."""
+    seed, candidate, rerolls = int(tags["seed"]), int(tags.get("candidate", 1)), int(tags["rerolls"])
+    return (seed * 1_000_003 + candidate * 7_919 + rerolls + 1) % _SEED_MOD
+
+
+def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1,
+                   fade: float = DEFAULT_FADE_S) -> EngineJob:
+    """Validate and build the reroll job for the active armature's playing take; changes nothing."""
+    arm, bones = find_armature(context)
+    action = tk.active_take(arm)
+    if action is None:
+        raise InputError(f"{arm.name!r} plays no Speech Gestures take.",
+                         "Generate takes, or pick one with 'Use Take', before rerolling a slot.")
+    tags = tk.check_tags(tk.read_tags(action), repr(action.name))
+    if slot < 0:
+        frame = context.scene.frame_current
+        slot = tk.slot_at_frame(tags, frame)
+        if slot is None:
+            first, last = tags["frame_start"], tags["frame_start"] + tags["num_frames"] - 1
+            raise InputError(f"The playhead (frame {frame}) is outside the take (frames {first}-{last}).",
+                             "Move the playhead onto the slot to reroll, or pick it in the slot list.")
+    tk.slot_frame_range(tags, slot)  # InputError when out of range
+    audio = tags["audio"]
+    if not os.path.isfile(audio):
+        raise AudioError(f"The take's audio file is missing: {audio}.",
+                         "Put the file back where it was (the take remembers its path), or generate again.")
+    if file_hash(audio) != tags["audio_hash"]:
+        raise AudioError(f"The audio file {os.path.basename(audio)} changed since this take was generated.",
+                         "Restore the original recording, or generate new takes for the new one.")
+    fade = float(min(max(fade, 0.0), MAX_FADE_S))
+    seed = reroll_seed(tags) if seed < 0 else int(seed)
+    params = dict(engine_params(context), audio=audio, start=tags["sound_start"], end=tags["sound_end"],
+                  words=tk.take_words(tags), tokens=tk.take_tokens(tags).tolist(), slots=[int(slot)], seed=seed,
+                  top_k=tags["top_k"], temperature=tags["temperature"], fps=tags["fps"],
+                  num_frames=tags["num_frames"], candidates=1)
+    state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
+             "seed": seed, "fade": fade}
+    return EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
+
+
+def splice_reroll(action: Any, arm: Any, bones: list[str], tags: dict, slot: int, new_bone_quats: np.ndarray,
+                  fade: float) -> tuple[int, int]:
+    """Write ``new_bone_quats`` (N, B, 4) over ``slot`` with a ``fade``-second cross-fade each side.
+
+    Returns the spliced scene frames ``(first, last)`` (inclusive).
+    """
+    w = tk.crossfade_weights(tags, slot, fade)  # (N,)
+    idx = np.flatnonzero(w > 0)
+    if not len(idx):
+        raise InputError(f"Slot {slot} holds no frame at {tags['fps']:g} fps.", "Pick a neighbouring slot.")
+    frames = tags["frame_start"] + idx.astype(np.float64)  # (M,) contiguous
+    old_f, old_q = read_bone_quaternions(action, arm, bones)  # (K,), (K, B, 4)
+    # Old rotation at each spliced frame: exact where keyed (np.interp returns knots as they are).
+    old = np.stack([np.stack([np.interp(frames, old_f, old_q[:, b, c]) for c in range(4)], -1)
+                    for b in range(len(bones))], 1)  # (M, B, 4)
+    old = quat_normalize(old)
+    new = np.asarray(new_bone_quats, dtype=np.float64)[idx]  # (M, B, 4)
+    weight = np.broadcast_to(w[idx, None], new.shape[:2])  # (M, B)
+    splice_bone_quaternions(action, arm, bones, frames, quat_slerp(old, new, weight))
+    return int(frames[0]), int(frames[-1])
+
+
+def apply_reroll(state: dict, result: dict) -> str:
+    """Splice the engine's new motion into the take and update its tokens and reroll count."""
+    arm = bpy.data.objects.get(state["armature"])
+    action = bpy.data.actions.get(state["action"])
+    if arm is None or action is None:
+        raise InputError("The armature or take of this reroll is gone.", "Reroll again.")
+    tags = tk.read_tags(action)
+    if tags is None or tags["tokens"] != state["tags"]["tokens"]:
+        raise MotionError(f"{action.name!r} changed while its slot was rerolled.", "Reroll again.")
+    if result.get("model_id") and tags["model"] and result["model_id"] != tags["model"]:
+        raise ModelError(f"This take was made with model {tags['model']}, but the engine now loads "
+                         f"{result['model_id']}; rerolling would mix two models.",
+                         "Set the model folder in the preferences back to the take's model, or generate new takes.")
+    quats, tokens = load_result_npz(result)  # (1, N, 21, 4), (1, S, D)
+    n, s, d = tags["num_frames"], tags["num_slots"], tags["depth"]
+    if quats.shape != (1, n, len(state["bones"]), 4) or tokens.shape != (1, s, d):
+        raise MotionError(f"The engine returned motion {quats.shape} / tokens {tokens.shape}, expected "
+                          f"(1, {n}, {len(state['bones'])}, 4) / (1, {s}, {d}).",
+                          "The take's audio range or model changed; generate new takes.")
+    bone_q = smplx_to_bone_quats(arm, state["bones"], quats[0])
+    first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q, state["fade"])
+    group = action[tk.TAG]
+    group["tokens"] = tk.tokens_to_flat(tokens[0])
+    group["rerolls"] = tags["rerolls"] + 1
+    return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "
+            f"frames {first}-{last} rewritten")
+
+
+class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, bpy.types.Operator):
+    """Resample one 0.2 s slot of the playing take, keeping the rest, and splice it in with a cross-fade"""
+
+    bl_idname = "speech_gestures.reroll_slot"
+    bl_label = "Reroll Slot"
+    bl_options = {"REGISTER", "UNDO"}
+
+    slot: IntProperty(name="Slot", description="Slot to resample (-1: the slot under the playhead)", default=-1,
+                      min=-1)
+    seed: IntProperty(name="Seed", description="Random seed (-1: a new one derived from the take's seed)",
+                      default=-1, min=-1)
+    fade: FloatProperty(name="Cross-fade (s)",
+                        description="Seconds on each side of the slot over which the new motion blends into the old",
+                        default=DEFAULT_FADE_S, min=0.0, max=MAX_FADE_S)
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = context.active_object
+        if obj is None or obj.type != "ARMATURE" or tk.active_take(obj) is None:
+            cls.poll_message_set("The active object plays no Speech Gestures take; generate or pick one first")
+            return False
+        if context.mode not in {"OBJECT", "POSE"}:
+            cls.poll_message_set("Switch to Object or Pose mode first")
+            return False
+        return cls.engine_poll(context)
+
+    def prepare(self, context: bpy.types.Context) -> EngineJob:
+        return prepare_reroll(context, slot=self.slot, seed=self.seed, fade=self.fade)
