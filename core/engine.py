@@ -306,12 +306,15 @@ class _Server:
         start = float(req.get("start") or 0.0)
         end = req.get("end")
         end = len(wav_full) / SAMPLE_RATE if end is None else float(end)
-        if not 0 <= start < end:
+        if not start < end:
             raise InputError(f"The audio range {start:.2f}-{end:.2f} s is empty.", "Check the strip's trims.")
-        # The slice may run past the end of the file (a strip longer than its sound): zero-pad.
+        # The range may start before the file (a delayed sound: Blender's sound offset) or end after
+        # it (a strip longer than its sound): those parts are silence.
         wav = np.zeros(int(round((end - start) * SAMPLE_RATE)), np.float32)
-        part = wav_full[int(round(start * SAMPLE_RATE)):int(round(end * SAMPLE_RATE))]
-        wav[: len(part)] = part
+        a, b = int(round(start * SAMPLE_RATE)), int(round(end * SAMPLE_RATE))
+        part = wav_full[max(a, 0):max(b, 0)]
+        lead = max(-a, 0)
+        wav[lead:lead + len(part)] = part[: len(wav) - lead]
         if req.get("words") is not None:
             words = [Word(str(t), float(a), float(b)) for t, a, b in req["words"]]
         elif req.get("transcript"):

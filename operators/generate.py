@@ -133,10 +133,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
         raise InputError(f"The seed must be >= 0, not {seed}.", "")
     arm, bone_names = find_armature(context)
     rng = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
-    if rng.sound_start < 0:
-        raise InputError(f"Strip {rng.name!r} starts {-rng.sound_start:.2f} s before its sound (sound offset).",
-                         "Set the strip's sound offset to 0, or trim its start so the sound plays from its "
-                         "first frame.")
+    # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
     words, source = resolve_transcript(transcript, rng.name, rng.filepath)
     params = dict(engine_params(context), audio=rng.filepath, start=rng.sound_start, end=rng.sound_end,
                   candidates=int(candidates), top_k=int(top_k), temperature=float(temperature), seed=int(seed),

@@ -96,3 +96,10 @@ def test_crash_is_reported_and_the_next_request_restarts(request_args):
 def test_a_missing_engine_python_is_a_clear_error():
     with pytest.raises(EngineError, match="does not exist"):
         EngineClient(python="/no/such/python").request("ping", timeout=10)
+
+
+def test_a_range_starting_before_the_file_is_padded_with_silence(client, request_args):
+    # Blender's sound offset delays a sound: the strip's range then starts before the file.
+    r = client.request("generate", timeout=300, **dict(request_args, start=-1.0, end=4.0, num_frames=125))
+    assert r["num_frames"] == 125 and r["num_slots"] == 25
+    assert all(w[1] >= 0.0 for w in r["words"])
