@@ -1,0 +1,60 @@
+"""Layering rules of DESIGN.md section 1, checked on the real package."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_core_and_models_never_import_bpy():
+    offenders = [str(p.relative_to(ROOT)) for d in ("core", "models") for p in (ROOT / d).rglob("*.py")
+                 if {"bpy", "bpy_extras", "mathutils"} & _imports(p)]
+    assert offenders == []
+
+
+def test_blender_side_never_imports_torch():
+    offenders = [str(p.relative_to(ROOT)) for d in ("operators", "panels") for p in (ROOT / d).rglob("*.py")
+                 if {"torch", "safetensors", "gensim", "librosa"} & _imports(p)]
+    offenders += ["__init__.py"] if {"torch", "bpy"} & _imports(ROOT / "__init__.py") else []
+    assert offenders == []
+
+
+def test_package_imports_without_bpy_and_light_modules_without_torch():
+    # A fresh interpreter where bpy cannot be imported at all.
+    code = (
+        "import sys; sys.modules['bpy'] = None\n"
+        "import speech_gestures, speech_gestures.core, speech_gestures.models\n"
+        "import speech_gestures.core.engine, speech_gestures.core.transcript, speech_gestures.core.motion\n"
+        "import speech_gestures.core.rotations, speech_gestures.core.audio, speech_gestures.core.windows\n"
+        "assert 'torch' not in sys.modules, 'a light module imported torch'\n"
+        "import speech_gestures.models.rqvae, speech_gestures.core.generate, speech_gestures.core.cli\n"
+        "print('ok')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_no_pickle_in_model_loading():
+    for path in (ROOT / "models").rglob("*.py"):
+        text = path.read_text()
+        assert "torch.load(" not in text and "pickle" not in _imports(path), path
+
+
+def test_console_script_and_module_entry_point():
+    for cmd in ([sys.executable, "-m", "speech_gestures", "--help"],
+                [str(Path(sys.executable).parent / "speech-gestures"), "--help"]):
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd="/")
+        assert r.returncode == 0 and "generate" in r.stdout and "train-vae" in r.stdout, r.stderr
