@@ -4,13 +4,18 @@
 # Sizes are reduced from the paper's where 54 s of training motion cannot feed them (see
 # models/pretrained/default/MODEL_CARD.md). A stage whose checkpoint already reached its epoch count
 # is skipped, so the script can be re-run after an interruption (add --resume by hand to continue one).
+# Epoch counts: the RQ-VAE ran 307 epochs (a 500-epoch run stopped for time; with no learning-rate
+# schedule, the weights at epoch 307 are those of a 307-epoch run). The prior stops at epoch 57: it
+# memorises the 54 s of training motion soon after (train NLL 0.08, validation NLL 10.6 at epoch 200),
+# and epoch 57 gave lower validation FGD and more diverse takes than epochs 33, 82 and 200 (evaluate
+# on the validation part, top-k 10, 5 takes; see the model card).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-../shared/data/beat2}
 RUNS=${RUNS:-runs}
 SG=".venv/bin/speech-gestures"
 VAE_EPOCHS=307
-PRIOR_EPOCHS=200
+PRIOR_EPOCHS=57
 VAE_SIZES="--set hidden=64,96,128"
 PRIOR_SIZES="--set width=192 --set heads=4 --set temporal_layers=4 --set depth_layers=2 --set tcn_blocks=4 --set tcn_channels=128"
 
