@@ -8,8 +8,10 @@
   ``generate.py`` / ``reroll.py``); :class:`JobRunner` runs it either blocking (``execute()``,
   scripts, ``blender -b``) or step by step (the modal operators' timer).
 - :class:`EngineJobOperator` is the shared invoke/modal/execute of the operators that run a job:
-  status-bar progress, Esc / right-click cancels, nothing in the scene changes until the result
-  is there.
+  status-bar and sidebar progress, Esc / right-click cancels, nothing in the scene changes until
+  the result is there.
+- :func:`current_job` is the public, read-only view of the job a modal operator is running (what
+  the sidebar draws); :func:`busy` says whether there is one.
 
 Nothing here imports torch: the engine is another process (DESIGN.md section 1).
 """
@@ -125,7 +127,47 @@ def stop_client() -> None:
 
 def busy() -> bool:
     """Whether a modal operator is waiting for the engine."""
-    return any(not r.finished for r in _running)
+    return current_job() is not None
+
+
+@dataclass(frozen=True)
+class JobStatus:
+    """A snapshot of a running engine job, for drawing (copied, so draw code cannot change the job)."""
+
+    kind: str        # engine command: "generate" | "reroll"
+    title: str       # e.g. "Generating 4 takes"
+    fraction: float  # 0..1, as the engine last reported
+    message: str     # the engine's last progress message
+
+
+def current_job() -> JobStatus | None:
+    """What the job a modal operator waits for is doing, or None when the engine is idle (for the UI)."""
+    runner = next((r for r in _running if not r.finished), None)
+    if runner is None:
+        return None
+    return JobStatus(kind=runner.job.cmd, title=runner.job.title,
+                     fraction=max(0.0, min(1.0, float(runner.fraction))), message=runner.message)
+
+
+def tag_sidebar_redraw(window_manager: Any) -> int:
+    """Ask every 3D Viewport's sidebar (UI region) to redraw; returns how many regions were tagged.
+
+    Blender redraws a region only when something tags it; a running job changes no ID data, so the
+    progress bar in the sidebar would stay frozen without this (the status bar redraws by itself).
+    """
+    count = 0
+    for window in window_manager.windows:
+        screen = window.screen
+        if screen is None:
+            continue
+        for area in screen.areas:
+            if area.type != "VIEW_3D":
+                continue
+            for region in area.regions:
+                if region.type == "UI":
+                    region.tag_redraw()
+                    count += 1
+    return count
 
 
 def register() -> None:
@@ -262,6 +304,10 @@ class EngineJobOperator:
 
     @classmethod
     def engine_poll(cls, context: bpy.types.Context) -> bool:
+        """Shared poll: Object or Pose mode, and no other job running (poll message says which)."""
+        if context.mode not in {"OBJECT", "POSE"}:
+            cls.poll_message_set("Switch to Object or Pose mode first")
+            return False
         if busy():
             cls.poll_message_set("Speech Gestures is busy with another request; wait for it or press Esc")
             return False
@@ -339,6 +385,7 @@ class EngineJobOperator:
         context.window_manager.progress_update(pct)
         if context.workspace is not None:
             context.workspace.status_text_set(f"{r.job.title}: {r.message} ({pct}%)   Esc: cancel")
+        tag_sidebar_redraw(context.window_manager)
 
     def _end(self, context: bpy.types.Context) -> None:
         wm = context.window_manager
@@ -348,3 +395,4 @@ class EngineJobOperator:
         wm.progress_end()
         if context.workspace is not None:
             context.workspace.status_text_set(None)
+        tag_sidebar_redraw(wm)  # the Generate button comes back in place of the progress bar

@@ -135,9 +135,9 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     rng = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
     words, source = resolve_transcript(transcript, rng.name, rng.filepath)
-    params = dict(engine_params(context), audio=rng.filepath, start=rng.sound_start, end=rng.sound_end,
-                  candidates=int(candidates), top_k=int(top_k), temperature=float(temperature), seed=int(seed),
-                  fps=rng.fps, num_frames=rng.num_frames, **words)
+    params = request_params(context, audio=rng.filepath, start=rng.sound_start, end=rng.sound_end, words=words,
+                            candidates=candidates, top_k=top_k, temperature=temperature, seed=seed, fps=rng.fps,
+                            num_frames=rng.num_frames)
     state = {"armature": arm.name, "bones": bone_names, "range": rng, "generation": uuid.uuid4().hex,
              "audio_hash": file_hash(rng.filepath), "transcript": source}
     job = EngineJob("generate", params, f"Generating {candidates} take{'s' if candidates > 1 else ''}",
@@ -146,12 +146,43 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     return job
 
 
+def request_params(context: bpy.types.Context | None, *, audio: str, start: float, end: float, words: dict,
+                   candidates: int, top_k: int, temperature: float, seed: int, fps: float, num_frames: int,
+                   **extra: Any) -> dict:
+    """The engine request shared by generate and reroll (contract "Engine"): model and device from
+    the preferences, the audio range in file seconds, ``words`` (one of ``words`` / ``transcript`` /
+    ``transcript_text``), sampling settings, output rate and length; ``extra`` adds e.g. tokens and slots."""
+    return dict(engine_params(context), audio=audio, start=float(start), end=float(end), candidates=int(candidates),
+                top_k=int(top_k), temperature=float(temperature), seed=int(seed), fps=float(fps),
+                num_frames=int(num_frames), **words, **extra)
+
+
 def load_result_npz(result: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(quats (K, N, 21, 4) float64, tokens (K, S, D) int64) from the engine's result file."""
     path = result.get("npz")
     if not path or not os.path.isfile(path):
         raise EngineError(f"The engine's result file is missing: {path!r}.", "Try again; report it if it persists.")
     with np.load(path) as data:
         return np.asarray(data["quats"], dtype=np.float64), np.asarray(data["tokens"], dtype=np.int64)
+
+
+def result_bone_quats(result: dict, arm: Any, bones: list[str], candidates: int, num_frames: int,
+                      tokens_shape: tuple[int, int] | None, hint: str) -> tuple[np.ndarray, np.ndarray]:
+    """The engine's motion as the armature's bone quaternions (K, N, B, 4), and its tokens (K, S, D).
+
+    Raises MotionError (with ``hint``) when the shapes are not the requested ``candidates`` x
+    ``num_frames`` x bones, or the tokens are not ``(K, *tokens_shape)`` (any (K, S, D) when None).
+    """
+    quats, tokens = load_result_npz(result)
+    want_q = (candidates, num_frames, len(bones), 4)
+    tokens_ok = tokens.ndim == 3 and tokens.shape[0] == candidates
+    if tokens_shape is not None:
+        tokens_ok = tokens_ok and tokens.shape[1:] == tuple(tokens_shape)
+    if quats.shape != want_q or not tokens_ok:
+        want_t = f" / ({candidates}, {', '.join(map(str, tokens_shape))})" if tokens_shape is not None else ""
+        raise MotionError(f"The engine returned motion of shape {quats.shape} / tokens {tokens.shape}, expected "
+                          f"{want_q}{want_t}.", hint)
+    return smplx_to_bone_quats(arm, bones, quats), tokens
 
 
 def apply_generate(state: dict, params: dict, result: dict) -> str:
@@ -161,11 +192,9 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
         raise InputError(f"The armature {state['armature']!r} is gone.", "Generate again with an armature selected.")
     rng: StripRange = state["range"]
     bones = state["bones"]
-    quats, tokens = load_result_npz(result)  # (K, N, 21, 4), (K, S, D)
     k, n = params["candidates"], rng.num_frames
-    if quats.shape != (k, n, len(bones), 4) or tokens.ndim != 3 or tokens.shape[0] != k:
-        raise MotionError(f"The engine returned motion of shape {quats.shape} / tokens {tokens.shape}, expected "
-                          f"({k}, {n}, {len(bones)}, 4).", "The extension and engine versions may differ.")
+    bone_quats, tokens = result_bone_quats(result, arm, bones, k, n, None,
+                                           "The extension and engine versions may differ.")  # (K, N, B, 4), (K, S, D)
     frames = rng.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
     made = []
@@ -177,7 +206,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             # Only one take can be assigned; the others would have no user and Blender drops
             # zero-user data-blocks on save (checked on 5.0.1), so every take keeps a fake user.
             act.use_fake_user = True
-            write_bone_quaternions(act, arm, bones, frames, smplx_to_bone_quats(arm, bones, quats[c]))
+            write_bone_quaternions(act, arm, bones, frames, bone_quats[c])
             tk.write_tags(act, tk.build_tags(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
                 tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=rng.name,
@@ -232,9 +261,6 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
         if context.scene is None:
             cls.poll_message_set("No scene")
             return False
-        if context.mode not in {"OBJECT", "POSE"}:
-            cls.poll_message_set("Switch to Object or Pose mode first")
-            return False
         return cls.engine_poll(context)
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
@@ -247,40 +273,37 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 def use_take(obj: Any, index: int = 1, action_name: str = "") -> Any:
     """Assign take ``index`` (1-based among the active take's generation) or the take named
     ``action_name`` to ``obj``; returns it."""
-    takes = tk.list_takes(obj)
-    if not takes:
+    if not tk.list_takes(obj):
         raise InputError(f"{obj.name!r} has no Speech Gestures takes.", "Generate takes first.")
-    if action_name:
-        act = next((a for a in takes if a.name == action_name), None)
-        if act is None:
-            raise InputError(f"{action_name!r} is not a take of {obj.name!r}.", "Pick one from the take list.")
-    else:
-        gen = tk.generation_takes(obj)
-        if not 1 <= index <= len(gen):
-            raise InputError(f"Take {index} does not exist; this generation has takes 1..{len(gen)}.", "")
-        act = gen[index - 1]
+    act = _pick_take(obj, index, action_name, zero_is_playing=False)
     assign_action(obj, act)
     return act
+
+
+def _pick_take(obj: Any, index: int, action_name: str, zero_is_playing: bool = True) -> Any:
+    """The take named ``action_name``, else take ``index`` (1-based) of the active generation, or
+    for ``index`` 0 (when ``zero_is_playing``) the playing take; InputError saying what exists otherwise."""
+    if action_name:
+        act = next((a for a in tk.list_takes(obj) if a.name == action_name), None)
+        if act is None:
+            raise InputError(f"{action_name!r} is not a take of {obj.name!r}.", "Pick one from the take list.")
+        return act
+    if index == 0 and zero_is_playing:
+        act = tk.active_take(obj)
+        if act is None:
+            raise InputError(f"{obj.name!r} plays no take.", "Pick the take to delete by its number.")
+        return act
+    gen = tk.generation_takes(obj)
+    if not 1 <= index <= len(gen):
+        raise InputError(f"Take {index} does not exist; this generation has takes 1..{len(gen)}.", "")
+    return gen[index - 1]
 
 
 def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     """Remove a take (``index`` 1-based among the active take's generation, 0 = the active take, or
     by ``action_name``). If it was playing, another take of its generation plays, else none.
     Returns the removed action's name."""
-    takes = tk.list_takes(obj)
-    if action_name:
-        act = next((a for a in takes if a.name == action_name), None)
-        if act is None:
-            raise InputError(f"{action_name!r} is not a take of {obj.name!r}.", "Pick one from the take list.")
-    elif index == 0:
-        act = tk.active_take(obj)
-        if act is None:
-            raise InputError(f"{obj.name!r} plays no take.", "Pick the take to delete by its number.")
-    else:
-        gen = tk.generation_takes(obj)
-        if not 1 <= index <= len(gen):
-            raise InputError(f"Take {index} does not exist; this generation has takes 1..{len(gen)}.", "")
-        act = gen[index - 1]
+    act = _pick_take(obj, index, action_name)
     playing = tk.active_take(obj) == act
     siblings = tk.generation_takes(obj, tk.read_tags(act)["generation"])
     rest = [a for a in siblings if a != act]
@@ -296,18 +319,38 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     return name
 
 
-def _active_armature_with_takes(cls: Any, context: bpy.types.Context) -> bool:
-    obj = context.active_object
-    if obj is None or obj.type != "ARMATURE":
-        cls.poll_message_set("Make the armature with the takes active")
-        return False
-    if not tk.list_takes(obj):
-        cls.poll_message_set(f"{obj.name} has no Speech Gestures takes; generate some first")
-        return False
-    return True
+class _TakeOperator:
+    """Shared poll and execute of the operators that act on one take of the active armature.
+
+    Subclasses declare ``index`` and ``action`` properties and implement ``act_on(obj) -> str``
+    (the INFO report; raise our errors to cancel with an ERROR report).
+    """
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = context.active_object
+        if obj is None or obj.type != "ARMATURE":
+            cls.poll_message_set("Make the armature with the takes active")
+            return False
+        if not tk.list_takes(obj):
+            cls.poll_message_set(f"{obj.name} has no Speech Gestures takes; generate some first")
+            return False
+        return True
+
+    def act_on(self, obj: Any) -> str:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        try:
+            message = self.act_on(context.active_object)
+        except SpeechGesturesError as err:
+            self.report({"ERROR"}, error_report(err))
+            return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
 
 
-class SPEECH_GESTURES_OT_use_candidate(bpy.types.Operator):
+class SPEECH_GESTURES_OT_use_candidate(_TakeOperator, bpy.types.Operator):
     """Play another take of the same generation on the active armature"""
 
     bl_idname = "speech_gestures.use_candidate"
@@ -318,21 +361,11 @@ class SPEECH_GESTURES_OT_use_candidate(bpy.types.Operator):
                        max=64)
     action: StringProperty(name="Action", description="Name of the take's Action (overrides the number)", default="")
 
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _active_armature_with_takes(cls, context)
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            act = use_take(context.active_object, self.index, self.action)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Playing {act.name!r}")
-        return {"FINISHED"}
+    def act_on(self, obj: Any) -> str:
+        return f"Playing {use_take(obj, self.index, self.action).name!r}"
 
 
-class SPEECH_GESTURES_OT_delete_take(bpy.types.Operator):
+class SPEECH_GESTURES_OT_delete_take(_TakeOperator, bpy.types.Operator):
     """Delete a take's Action (if it was playing, another take of its generation plays)"""
 
     bl_idname = "speech_gestures.delete_take"
@@ -343,18 +376,8 @@ class SPEECH_GESTURES_OT_delete_take(bpy.types.Operator):
                        default=0, min=0, max=64)
     action: StringProperty(name="Action", description="Name of the take's Action (overrides the number)", default="")
 
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _active_armature_with_takes(cls, context)
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            name = delete_take(context.active_object, self.index, self.action)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Deleted {name!r}")
-        return {"FINISHED"}
+    def act_on(self, obj: Any) -> str:
+        return f"Deleted {delete_take(obj, self.index, self.action)!r}"
 
 
 class SPEECH_GESTURES_OT_add_armature(bpy.types.Operator):

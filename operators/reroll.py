@@ -23,9 +23,8 @@ from ..core.errors import AudioError, InputError, ModelError, MotionError
 from ..core.rotations import quat_normalize, quat_slerp
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
-from .engine_client import EngineJob, EngineJobOperator, engine_params
-from .generate import find_armature, load_result_npz
-from .rig import smplx_to_bone_quats
+from .engine_client import EngineJob, EngineJobOperator
+from .generate import find_armature, request_params, result_bone_quats
 
 log = logging.getLogger(__name__)
 
@@ -67,10 +66,10 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
                          "Restore the original recording, or generate new takes for the new one.")
     fade = float(min(max(fade, 0.0), MAX_FADE_S))
     seed = reroll_seed(tags) if seed < 0 else int(seed)
-    params = dict(engine_params(context), audio=audio, start=tags["sound_start"], end=tags["sound_end"],
-                  words=tk.take_words(tags), tokens=tk.take_tokens(tags).tolist(), slots=[int(slot)], seed=seed,
-                  top_k=tags["top_k"], temperature=tags["temperature"], fps=tags["fps"],
-                  num_frames=tags["num_frames"], candidates=1)
+    params = request_params(context, audio=audio, start=tags["sound_start"], end=tags["sound_end"],
+                            words={"words": tk.take_words(tags)}, candidates=1, top_k=tags["top_k"],
+                            temperature=tags["temperature"], seed=seed, fps=tags["fps"], num_frames=tags["num_frames"],
+                            tokens=tk.take_tokens(tags).tolist(), slots=[int(slot)])
     state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
              "seed": seed, "fade": fade}
     return EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
@@ -111,14 +110,10 @@ def apply_reroll(state: dict, result: dict) -> str:
         raise ModelError(f"This take was made with model {tags['model']}, but the engine now loads "
                          f"{result['model_id']}; rerolling would mix two models.",
                          "Set the model folder in the preferences back to the take's model, or generate new takes.")
-    quats, tokens = load_result_npz(result)  # (1, N, 21, 4), (1, S, D)
-    n, s, d = tags["num_frames"], tags["num_slots"], tags["depth"]
-    if quats.shape != (1, n, len(state["bones"]), 4) or tokens.shape != (1, s, d):
-        raise MotionError(f"The engine returned motion {quats.shape} / tokens {tokens.shape}, expected "
-                          f"(1, {n}, {len(state['bones'])}, 4) / (1, {s}, {d}).",
-                          "The take's audio range or model changed; generate new takes.")
-    bone_q = smplx_to_bone_quats(arm, state["bones"], quats[0])
-    first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q, state["fade"])
+    bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, tags["num_frames"],
+                                       (tags["num_slots"], tags["depth"]),
+                                       "The take's audio range or model changed; generate new takes.")
+    first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q[0], state["fade"])
     group = action[tk.TAG]
     group["tokens"] = tk.tokens_to_flat(tokens[0])
     group["rerolls"] = tags["rerolls"] + 1
@@ -146,9 +141,6 @@ class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, bpy.types.Operator):
         obj = context.active_object
         if obj is None or obj.type != "ARMATURE" or tk.active_take(obj) is None:
             cls.poll_message_set("The active object plays no Speech Gestures take; generate or pick one first")
-            return False
-        if context.mode not in {"OBJECT", "POSE"}:
-            cls.poll_message_set("Switch to Object or Pose mode first")
             return False
         return cls.engine_poll(context)
 

@@ -1,7 +1,8 @@
 """The "Gestures" tab of the 3D Viewport sidebar: source, sampling, Generate, takes, token slots.
 
-Draw code only reads: the scene settings, the active armature's take tags and the engine job's
-progress fields. It never calls the engine, never writes ID data (Blender forbids it in draw) and
+Draw code only reads: the scene settings, the active armature's take tags and the running engine
+job's progress (``engine_client.current_job()``, a snapshot; the modal operator tags the sidebar
+for redraw on each timer tick so the bar moves). It never calls the engine, never writes ID data (Blender forbids it in draw) and
 keeps per-redraw work to a few look-ups (the take list reads each Action's tags once).
 
 Lists:
@@ -37,12 +38,6 @@ _SLOT_LIST_ROWS = 6
 def active_armature(context: bpy.types.Context) -> Any | None:
     obj = context.active_object
     return obj if obj is not None and obj.type == "ARMATURE" else None
-
-
-def current_job() -> Any | None:
-    """The engine job a modal operator is waiting for (fraction, message, job.title), or None."""
-    running = getattr(engine_client, "_running", ())
-    return next((r for r in running if not r.finished), None)
 
 
 def _key_curve(action: Any, obj: Any) -> Any | None:
@@ -211,6 +206,14 @@ class _GesturesPanel:
     bl_category = CATEGORY
 
 
+def _settings_layout(panel: Any, context: bpy.types.Context) -> tuple[Any, Any]:
+    """(the panel's layout set up for property rows, the scene's Speech Gestures settings)."""
+    layout = panel.layout
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout, context.scene.speech_gestures
+
+
 class VIEW3D_PT_speech_gestures(_GesturesPanel, bpy.types.Panel):
     """Speech-driven gestures for the active SMPL-X armature"""
 
@@ -241,10 +244,7 @@ class VIEW3D_PT_speech_gestures_source(_GesturesPanel, bpy.types.Panel):
     bl_parent_id = "VIEW3D_PT_speech_gestures"
 
     def draw(self, context: bpy.types.Context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = context.scene.speech_gestures
+        layout, settings = _settings_layout(self, context)
         coll = _sound_strip_collection(context.scene)
         if coll is not None:
             layout.prop_search(settings, "strip", coll[0], coll[1], icon="SOUND")
@@ -273,10 +273,7 @@ class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context: bpy.types.Context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = context.scene.speech_gestures
+        layout, settings = _settings_layout(self, context)
         col = layout.column(align=True)
         col.prop(settings, "candidates")
         col.prop(settings, "top_k")
@@ -292,10 +289,9 @@ class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        job = current_job()
+        job = engine_client.current_job()
         if job is not None:
-            frac = max(0.0, min(1.0, float(job.fraction)))
-            layout.progress(factor=frac, type="BAR", text=f"{job.job.title}: {job.message} ({frac:.0%})")
+            layout.progress(factor=job.fraction, type="BAR", text=f"{job.title}: {job.message} ({job.fraction:.0%})")
             layout.label(text="Esc cancels", icon="CANCEL")
             return
         n = context.scene.speech_gestures.candidates

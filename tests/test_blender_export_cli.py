@@ -7,8 +7,11 @@ the take's SMPL-X rotations on a rig that needs a rest correction), ``run_cli`` 
 trained model and exports, bad arguments fail with a message, and the sidebar's classes register,
 filter their lists and unregister.
 
-The PyPI bpy 4.2 wheel is built without Audaspace (no sound strips), so there the generating
-command is skipped; everything else must pass on both versions.
+The generating command runs on the sound strip of tests/fixtures/speech_strips_42.blend on both
+versions (``cli_generate[fixture]``) and on a strip made with ``new_sound`` (``cli_generate[created]``),
+which the PyPI bpy 4.2 wheel cannot do (no Audaspace): there, and only there, that one is skipped.
+The engine runs in the 5.0 venv's Python (torch), set as the Engine Python preference where
+Blender's own Python has no torch (the 4.2 venv).
 """
 
 from __future__ import annotations
@@ -24,27 +27,34 @@ log = logging.getLogger(__name__)
 
 pytestmark = pytest.mark.blender
 
-WAV = REPO / "examples" / "example_speech.wav"
 TEXTGRID = REPO / "examples" / "example_speech.TextGrid"
 ALWAYS = ("registration", "export_formats", "export_errors", "panel_lists", "panel_draw", "cli_bad_args", "cli_errors",
           "unregister")
-AUDIO = ("cli_generate",)
+SOURCES = ("fixture", "created")
+# First visible frame of each source's strip (start 37, trimmed by 12 / 10 frames) at 25 fps.
+FIRST_FRAME = {"fixture": 49, "created": 47}
 
 
 @pytest.mark.parametrize("python", blender_params())
 def test_export_and_cli_in_blender(python: Path, extension_build: dict, tiny_model: Path, tmp_path: Path) -> None:
-    result = run_blender_script("export_cli_check.py", extension_build["zip"], str(tiny_model), str(WAV),
-                                str(TEXTGRID), str(tmp_path / "work"), python=python, timeout=600)
+    env = {"OMP_NUM_THREADS": "1"}  # one torch thread in the engine child (shared two-core machine)
+    engine_python = REPO / ".venv" / "bin" / "python"
+    if engine_python.exists():
+        env["SG_ENGINE_PYTHON"] = str(engine_python)
+    result = run_blender_script("export_cli_check.py", extension_build["zip"], str(tiny_model), str(TEXTGRID),
+                                str(tmp_path / "work"), python=python, env=env, timeout=600)
     checks = result["checks"]
     version = result["facts"]["blender"]
     for name in ALWAYS:
         assert checks[name]["status"] == "ok", (name, checks[name])
-    for name in AUDIO:
-        status = checks[name]["status"]
-        # Only a build without audio may skip; 5.0.1 from PyPI has Audaspace.
-        assert status == "ok" or ("no audio" in status and not version.startswith("5.")), (name, status)
-        if status != "ok":
-            log.warning("Blender %s: %s %s", version, name, status)
+    assert set(checks) == set(ALWAYS) | {f"cli_generate[{src}]" for src in SOURCES}
+    assert checks["cli_generate[fixture]"]["status"] == "ok", checks["cli_generate[fixture]"]
+    status = checks["cli_generate[created]"]["status"]
+    # Only a build that cannot create sound strips may skip; 5.0.1 from PyPI has Audaspace.
+    assert status == "ok" or (not version.startswith("5.") and status.startswith("skipped:")
+                              and "cannot create sound strips" in status and "Audaspace" in status), status
+    if status != "ok":
+        log.warning("Blender %s: cli_generate[created] %s", version, status)
 
     fmt = checks["export_formats"]
     assert fmt["npz_max_err_vs_keys"] < 1e-4 and fmt["npz_max_err_vs_source"] < 1e-4
@@ -52,6 +62,10 @@ def test_export_and_cli_in_blender(python: Path, extension_build: dict, tiny_mod
     assert fmt["fbx_frame_range"] == [float(f) for f in fmt["take_frames"]]
     assert fmt["bvh_frames"] == fmt["take_frames"][1] - fmt["take_frames"][0] + 1
     assert checks["cli_bad_args"]["missing_blend"][0] != 0
-    if checks["cli_generate"]["status"] == "ok":
-        assert checks["cli_generate"]["files"] == ["SMPLX_take_1.npz", "SMPLX_take_2.npz"]
+    for src in SOURCES:
+        gen = checks[f"cli_generate[{src}]"]
+        if gen["status"] == "ok":
+            assert gen["files"] == ["SMPLX_take_1.npz", "SMPLX_take_2.npz"]
+            assert gen["frames"][0] == FIRST_FRAME[src] and gen["takes_in_file"] == 3
+    assert checks["cli_generate[fixture]"]["frames"] == [49, 489]  # the fixture's 25 fps strip
     log.info("Blender %s: %s", version, {k: (v["status"], v["seconds"]) for k, v in checks.items()})

@@ -69,8 +69,12 @@ def test_light_build_validates_and_ships_only_the_package(extension_build: dict)
         manifest = tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8"))
     assert _zip_problems(names, wheels_allowed=False) == []
     assert "wheels" not in manifest
-    # A light zip is source only: a few hundred kB at most, not a model zoo or a venv by mistake.
-    assert extension_build["size_bytes"] < 20_000_000
+    # A light zip is the source plus the bundled default model: not a model zoo or a venv by mistake.
+    model = REPO / "models" / "pretrained" / "default"
+    assert {f"models/pretrained/default/{n}" for n in ("rqvae.safetensors", "prior.safetensors", "vocab.json")} <= set(names)
+    assert not [n for n in names if n.endswith(".train.safetensors")], "optimizer state is not shipped"
+    model_bytes = sum(f.stat().st_size for f in model.iterdir())
+    assert extension_build["size_bytes"] < model_bytes + 2_000_000
     log.info("light build: %.3f MB, timings %s", extension_build["size_bytes"] / 1e6, extension_build["timings"])
 
 

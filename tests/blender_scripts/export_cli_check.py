@@ -1,14 +1,15 @@
 """Real-Blender checks of export (FBX/BVH/NPZ), the batch command and the sidebar's registration.
 
 Run by tests/test_blender_export_cli.py as
-``<bpy venv python> export_cli_check.py ZIP MODEL_DIR WAV TEXTGRID WORK_DIR`` with
+``<bpy venv python> export_cli_check.py ZIP MODEL_DIR TEXTGRID WORK_DIR`` with
 ``BLENDER_USER_RESOURCES`` set to an empty folder (tests/blender_harness.py does that). The zip is
 installed and enabled like a user would; then every check builds its scene from nothing. Prints one
 line ``SPEECH_GESTURES_RESULT {json}`` (per check: "ok" + measurements, "skipped: why", or the
 failure) and exits 1 if a check failed.
 
-Checks that need a sound strip (the batch command generating for real) are skipped on builds
-without Audaspace (the PyPI bpy 4.2 wheel); everything else runs on every version.
+The batch command generating for real needs a sound strip: ``cli_generate[fixture]`` takes it from
+tests/fixtures/speech_strips_42.blend (every version), ``cli_generate[created]`` makes it with
+``new_sound`` (skipped, saying so, on builds without Audaspace: the PyPI bpy 4.2 wheel).
 """
 
 from __future__ import annotations
@@ -18,22 +19,17 @@ import importlib
 import importlib.util
 import io
 import json
-import os
 import sys
 import time
-import traceback
 import types
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-RESULT_PREFIX = "SPEECH_GESTURES_RESULT "
+from check_common import (CREATED, FIXTURE, REPO, StripSource, choose_engine_python, emit_result, exit_after,
+                          report_failures, require_empty_user_folder, run_check, strip_collection)
+
 FPS = 25
 
 checks: dict[str, dict] = {}
-
-
-class Skip(Exception):
-    pass
 
 
 def _load_build_script():
@@ -41,18 +37,6 @@ def _load_build_script():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def run_check(name: str, fn, *args) -> None:
-    t = time.perf_counter()
-    try:
-        info = fn(*args) or {}
-        checks[name] = {"status": "ok", **info}
-    except Skip as why:
-        checks[name] = {"status": f"skipped: {why}"}
-    except Exception:
-        checks[name] = {"status": "failed", "error": traceback.format_exc()}
-    checks[name]["seconds"] = round(time.perf_counter() - t, 3)
 
 
 # ---------------------------------------------------------------------------------- scene helpers
@@ -71,15 +55,6 @@ def fresh_scene():
     scene.render.fps, scene.render.fps_base = FPS, 1.0
     scene.frame_start, scene.frame_end, scene.frame_current = 1, 250, 1
     return scene
-
-
-def add_sound(scene, name: str, path: str, start: int):
-    try:
-        return ext.operators.sequencer.top_level_strips(scene).new_sound(name, path, 1, start)
-    except RuntimeError as err:
-        if "Audaspace" in str(err):
-            raise Skip(f"this bpy build has no audio ({str(err).strip()})") from err
-        raise
 
 
 def rolled_armature():
@@ -365,6 +340,19 @@ def _draw_all(panels) -> list:
     return drawn
 
 
+class _SilentEngine:
+    """Stands in for the engine client: takes the request, never answers, accepts the cancel."""
+
+    def submit(self, cmd: str, **params) -> int:
+        return 1
+
+    def poll(self, rid: int) -> list:
+        return []
+
+    def cancel(self, rid: int) -> None:
+        pass
+
+
 def check_panel_draw() -> dict:
     """Every panel's draw code, in each state the sidebar can be in, against the real UILayout API."""
     sb = ext.panels.sidebar
@@ -401,15 +389,21 @@ def check_panel_draw() -> dict:
     jumps = [t for k, t in rows if k == "operator"]
     assert any("hello" in str(t) for t in jumps), jumps[:4]
     info["list_rows"] = len(rows)
-    # A Generate in progress: the progress bar instead of the button.
-    job = type("Runner", (), {"finished": False, "fraction": 0.4, "message": "sampling tokens",
-                              "job": types.SimpleNamespace(title="Generating 3 takes")})()
-    ext.operators.engine_client._running.add(job)
+    # A Generate in progress (a real job runner on an engine that never answers): the progress bar
+    # instead of the button, from the public snapshot current_job().
+    ec = ext.operators.engine_client
+    runner = ec.JobRunner(ec.EngineJob("generate", {}, "Generating 3 takes", lambda result: ""), _SilentEngine())
+    runner.start()
     try:
+        runner.fraction, runner.message = 0.4, "sampling tokens"
+        assert ec.current_job() == ec.JobStatus("generate", "Generating 3 takes", 0.4, "sampling tokens")
         drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_generate])
     finally:
-        ext.operators.engine_client._running.discard(job)
+        runner.cancel()
     assert drawn[0][0] == "progress" and "40%" in drawn[0][1], drawn
+    assert ec.current_job() is None
+    drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_generate])
+    assert drawn and drawn[-1][0] == "operator", drawn  # the Generate button is back
     # A transcript file path is shown as a path, not as a (red) Text search.
     scene.speech_gestures.transcript = "/some/file.TextGrid"
     drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_source])
@@ -439,10 +433,14 @@ def check_cli_bad_args(work: Path) -> dict:
     return info
 
 
-def _scene_blend(work: Path, name: str, wav: str | None, textgrid: str) -> Path:
-    scene = fresh_scene()
-    if wav is not None:
-        add_sound(scene, "Speech", wav, 1)
+def _scene_blend(work: Path, name: str, src: StripSource | None, textgrid: str) -> Path:
+    """A .blend in ``work`` with a transcript Text and an SMPL-X armature; with the sound strip of
+    ``src`` at FPS (audio copied into ``work``), or without a sound strip when ``src`` is None."""
+    work.mkdir(parents=True, exist_ok=True)
+    if src is None:
+        scene = fresh_scene()
+    else:
+        scene, _strip = src.open(FPS, work)
     text = bpy.data.texts.new("words.TextGrid")
     text.from_string(Path(textgrid).read_text(encoding="utf-8"))
     scene.speech_gestures.transcript = text.name
@@ -469,8 +467,10 @@ def check_cli_errors(work: Path, textgrid: str) -> dict:
     return info
 
 
-def check_cli_generate(work: Path, model: str, wav: str, textgrid: str) -> dict:
-    blend = _scene_blend(work, "talk.blend", wav, textgrid)
+def check_cli_generate(work: Path, model: str, src: StripSource, textgrid: str) -> dict:
+    work = work / f"cli_{src.label}"
+    blend = _scene_blend(work, "talk.blend", src, textgrid)
+    scene_name = bpy.context.scene.name  # the file's active scene: the command's default
     out = work / "cli_out"
     saved = work / "talk_takes.blend"
     t = time.perf_counter()
@@ -483,9 +483,11 @@ def check_cli_generate(work: Path, model: str, wav: str, textgrid: str) -> dict:
     files = sorted(p.name for p in out.iterdir())
     info["files"] = files
     assert files == ["SMPLX_take_1.npz", "SMPLX_take_2.npz"], files
-    strip = bpy.context.scene.sequence_editor
-    coll = getattr(strip, "strips", None) or strip.sequences
-    n = coll["Speech"].frame_final_duration
+    assert summary["scene"] == scene_name == bpy.context.scene.name, (summary["scene"], scene_name)
+    sounds = [st for st in strip_collection(bpy.context.scene) if st.type == "SOUND"]
+    assert len(sounds) == 1 and sounds[0].frame_final_start == src.first_frame, sounds
+    n = sounds[0].frame_final_duration
+    info["frames"] = [sounds[0].frame_final_start, sounds[0].frame_final_end - 1]
     for f in files:
         m = load_motion(out / f)
         assert m.poses.shape == (n, 55, 3) and m.fps == FPS, (f, m.poses.shape, m.fps)
@@ -525,48 +527,38 @@ def check_unregister() -> dict:
     return {}
 
 
-def main(zip_path: str, model: str, wav: str, textgrid: str, work: str) -> int:
+def main(zip_path: str, model: str, textgrid: str, work: str) -> int:
     work_dir = Path(work)
     work_dir.mkdir(parents=True, exist_ok=True)
     global MODULE, ext
     MODULE = _load_build_script().install_extension(zip_path)
     ext = importlib.import_module(MODULE)
     bind_core()
-    facts = {"blender": bpy.app.version_string}
-    run_check("registration", check_registration)
-    run_check("export_formats", check_export_formats, work_dir)
-    run_check("export_errors", check_export_errors, work_dir)
-    run_check("panel_lists", check_panel_lists)
-    run_check("panel_draw", check_panel_draw)
-    run_check("cli_bad_args", check_cli_bad_args, work_dir)
-    run_check("cli_errors", check_cli_errors, work_dir, textgrid)
-    run_check("cli_generate", check_cli_generate, work_dir, model, wav, textgrid)
+    facts = {"blender": bpy.app.version_string,
+             "engine_python": choose_engine_python(bpy.context.preferences.addons[MODULE].preferences)}
+    run_check(checks, "registration", check_registration)
+    run_check(checks, "export_formats", check_export_formats, work_dir)
+    run_check(checks, "export_errors", check_export_errors, work_dir)
+    run_check(checks, "panel_lists", check_panel_lists)
+    run_check(checks, "panel_draw", check_panel_draw)
+    run_check(checks, "cli_bad_args", check_cli_bad_args, work_dir)
+    run_check(checks, "cli_errors", check_cli_errors, work_dir, textgrid)
+    for src in (FIXTURE, CREATED):
+        run_check(checks, f"cli_generate[{src.label}]", check_cli_generate, work_dir, model, src, textgrid)
     ext.operators.engine_client.stop_client()
-    run_check("unregister", check_unregister)
-    sys.stdout.write(RESULT_PREFIX + json.dumps({"facts": facts, "checks": checks}) + "\n")
-    failed = {k: v for k, v in checks.items() if v["status"] == "failed"}
-    for k, v in failed.items():
-        sys.stderr.write(f"--- {k} failed:\n{v['error']}\n")
-    return 1 if failed else 0
+    run_check(checks, "unregister", check_unregister)
+    emit_result({"facts": facts, "checks": checks})
+    return report_failures(checks)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 6:
-        sys.stderr.write(f"usage: {sys.argv[0]} ZIP MODEL_DIR WAV TEXTGRID WORK_DIR\n")
+    if len(sys.argv) != 5:
+        sys.stderr.write(f"usage: {sys.argv[0]} ZIP MODEL_DIR TEXTGRID WORK_DIR\n")
         sys.exit(2)
-    if not os.environ.get("BLENDER_USER_RESOURCES"):
-        sys.stderr.write("export_cli_check: BLENDER_USER_RESOURCES must name an empty folder\n")
-        sys.exit(2)
-    import bpy  # after the user folder is set: Blender reads it at start-up
+    require_empty_user_folder("export_cli_check")
+    import bpy  # after the user folder is checked: Blender reads it at start-up
     import numpy as np
 
     MODULE = ""
     ext = None
-    code = 1
-    try:
-        code = main(*sys.argv[1:])
-    except Exception:
-        traceback.print_exc()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_after(lambda: main(*sys.argv[1:]))

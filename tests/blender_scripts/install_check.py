@@ -17,25 +17,18 @@ Checks:
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
-import traceback
 from pathlib import Path
 
-PKG_ID = "speech_gestures"
-REPO = "user_default"
-MODULE = f"bl_ext.{REPO}.{PKG_ID}"
-RESULT_PREFIX = "SPEECH_GESTURES_RESULT "
+from check_common import EXT_REPO, MODULE, emit_result, exit_after, raise_error, require_empty_user_folder
+
 # Loose bound for a shared CI machine; the real number is reported (target: well under 1 s).
 ENABLE_LIMIT_S = 5.0
 
 
 def main(zip_path: str) -> int:
-    user = os.environ.get("BLENDER_USER_RESOURCES", "")
-    if not user or not Path(user).is_dir() or any(Path(user).iterdir()):
-        sys.stderr.write("install_check: BLENDER_USER_RESOURCES must name an existing empty folder\n")
-        return 2
+    user = require_empty_user_folder("install_check")
 
     result: dict = {"zip": zip_path, "user_resources": user}
     failures: list[str] = []
@@ -59,7 +52,7 @@ def main(zip_path: str) -> int:
     # 1. Install + enable.
     t = time.perf_counter()
     ret = bpy.ops.extensions.package_install_files(
-        filepath=zip_path, repo=REPO, enable_on_install=True,
+        filepath=zip_path, repo=EXT_REPO, enable_on_install=True,
     )
     result["install_s"] = round(time.perf_counter() - t, 3)
     result["install_ret"] = sorted(ret)
@@ -110,10 +103,10 @@ def main(zip_path: str) -> int:
     # Disabling removed the extension's wheels; Blender re-extracts them before enabling (seconds
     # for torch). Time that apart, so `enable_s` is our import + register alone.
     t = time.perf_counter()
-    addon_utils.extensions_refresh(addon_modules_pending=[MODULE], handle_error=_raise)
+    addon_utils.extensions_refresh(addon_modules_pending=[MODULE], handle_error=raise_error)
     result["wheel_sync_s"] = round(time.perf_counter() - t, 3)
     t = time.perf_counter()
-    mod = addon_utils.enable(MODULE, default_set=True, refresh_handled=True, handle_error=_raise)
+    mod = addon_utils.enable(MODULE, default_set=True, refresh_handled=True, handle_error=raise_error)
     result["enable_s"] = round(time.perf_counter() - t, 3)
     check(mod is not None, "re-enable returned no module")
     check(result["enable_s"] < ENABLE_LIMIT_S, f"enabling took {result['enable_s']} s (limit {ENABLE_LIMIT_S} s)")
@@ -131,8 +124,7 @@ def main(zip_path: str) -> int:
           f"left after second disable: {result['leftovers_after_second_disable']}")
 
     result["failures"] = failures
-    sys.stdout.write(RESULT_PREFIX + json.dumps(result) + "\n")
-    sys.stdout.flush()
+    emit_result(result)
     if failures:
         sys.stderr.write("install_check failed:\n  " + "\n  ".join(failures) + "\n")
         return 1
@@ -208,20 +200,8 @@ def leftovers(bpy, types_before: set[str], classes: list[type]) -> list[str]:
     return found
 
 
-def _raise(ex: BaseException) -> None:
-    raise ex
-
-
 if __name__ == "__main__":
     if len(sys.argv) != 2:
         sys.stderr.write(f"usage: {sys.argv[0]} ZIP\n")
         sys.exit(2)
-    try:
-        code = main(str(Path(sys.argv[1]).resolve()))
-    except Exception:
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    # bpy's atexit teardown can be slow or noisy; the result is already printed.
-    os._exit(code)
+    exit_after(lambda: main(str(Path(sys.argv[1]).resolve())))

@@ -4,8 +4,12 @@ Run by tests/test_blender_operators.py as
 ``<bpy venv python> operators_check.py ZIP WORKDIR [MODEL_DIR]`` with ``BLENDER_USER_RESOURCES`` set
 to an empty folder (the zip is installed and enabled there, as a user would). ``MODEL_DIR`` is the
 model folder put into the preferences ("" or absent: the bundled default). ``WORKDIR`` is an empty
-scratch folder (audio copies, the saved .blend). Checks that need a sound strip are skipped with the
-reason on builds without audio (the PyPI 4.2 wheel has no Audaspace).
+scratch folder (audio copies, the saved .blend).
+
+Checks that need a sound strip run once per strip source (check_common.py), named ``name[source]``:
+``[fixture]`` on the strips of tests/fixtures/speech_strips_42.blend (every version: 4.2 reads
+them although its PyPI wheel has no Audaspace), ``[created]`` on a strip made with ``new_sound``
+(skipped, saying so, on builds without Audaspace).
 
 Prints one line ``SPEECH_GESTURES_RESULT {json}``: per check "ok" / "skipped: why" / the failure,
 plus measurements; exits 1 if a check failed.
@@ -13,31 +17,21 @@ plus measurements; exits 1 if a check failed.
 
 from __future__ import annotations
 
-import contextlib
 import importlib
-import json
 import math
 import os
 import shutil
 import sys
 import tempfile
 import time
-import traceback
 from pathlib import Path
 
-PKG = "bl_ext.user_default.speech_gestures"
-RESULT_PREFIX = "SPEECH_GESTURES_RESULT "
-HERE = Path(__file__).resolve()
-EXAMPLES = HERE.parents[2] / "examples"
-WAV = EXAMPLES / "example_speech.wav"
-TEXTGRID = EXAMPLES / "example_speech.TextGrid"
+from check_common import (MODULE as PKG, SOURCES, TEXTGRID, StripSource, choose_engine_python, emit_result,
+                          exit_after, report_failures, require_empty_user_folder, run_check, run_op)
+
 FK_TOL = 1e-3  # metres
 
 result: dict = {"checks": {}, "timings": {}, "facts": {}}
-
-
-class Skip(Exception):
-    pass
 
 
 # ---------------------------------------------------------------- set-up
@@ -45,14 +39,13 @@ class Skip(Exception):
 def install(zip_path: str, model_dir: str):
     import bpy
 
-    user = os.environ.get("BLENDER_USER_RESOURCES", "")
-    if not user or not Path(user).is_dir() or any(Path(user).iterdir()):
-        raise SystemExit("operators_check: BLENDER_USER_RESOURCES must name an existing empty folder")
+    require_empty_user_folder("operators_check")
     ret = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
     assert ret == {"FINISHED"}, ret
     prefs = bpy.context.preferences.addons[PKG].preferences
     prefs.model_dir = model_dir
     prefs.device = "CPU"
+    result["facts"]["engine_python"] = choose_engine_python(prefs)
     result["facts"]["blender"] = bpy.app.version_string
     result["facts"]["torch_imported_in_blender"] = "torch" in sys.modules
 
@@ -74,60 +67,12 @@ def fresh(fps: int = 24):
     return scene
 
 
-@contextlib.contextmanager
-def captured_output(out: list):
-    """Capture what Blender prints to fd 1 and 2 (operator reports in background mode)."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as f:
-        os.dup2(f.fileno(), 1)
-        os.dup2(f.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
-            f.seek(0)
-            out.append(f.read().decode("utf-8", "replace"))
-
-
-def run_op(op, **kw) -> tuple[set, str]:
-    """(returned set, printed output). Called from Python, an operator that reports an ERROR raises
-    RuntimeError with the report's text: that comes back as ({"CANCELLED"}, text) (the operator's
-    only way to report an error is report({'ERROR'}) + CANCELLED)."""
-    out: list = []
-    err = ""
-    with captured_output(out):
-        try:
-            ret = op(**kw)
-        except RuntimeError as e:
-            ret, err = {"CANCELLED"}, str(e)
-    return ret, out[0] + err
-
-
 def add_armature(name="SMPLX"):
     import bpy
 
     ret = bpy.ops.speech_gestures.add_armature(name=name)
     assert ret == {"FINISHED"}, ret
     return bpy.context.active_object
-
-
-def add_sound(scene, m, path, start=37, trims=(10, 20), name="speech"):
-    strips = m["operators.sequencer"].top_level_strips(scene)
-    try:
-        strip = strips.new_sound(name, str(path), 1, start)
-    except RuntimeError as err:
-        if "Audaspace" in str(err) or "audio" in str(err).lower():
-            raise Skip(f"this bpy build has no audio support ({str(err).strip()})") from err
-        raise
-    strip.frame_offset_start, strip.frame_offset_end = trims
-    return strip
 
 
 def fcurve_co(action, obj, bone_names, m) -> dict:
@@ -284,6 +229,20 @@ def check_takes_helpers(m) -> dict:
         raise AssertionError("slot 12 must raise")
     except Exception as err:
         assert "0..11" in str(err), err
+    # The engine result shared by generate and reroll: shapes checked before anything is written.
+    gen = m["operators.generate"]
+    bones = list(m["core.skeleton"].BODY_JOINT_NAMES)
+    npz = Path(tempfile.mkdtemp()) / "result.npz"
+    quats = np.tile(np.array([1.0, 0, 0, 0], np.float32), (2, 5, 21, 1))
+    np.savez(npz, quats=quats, tokens=np.zeros((2, 3, 4), np.int64))
+    bone_q, toks = gen.result_bone_quats({"npz": str(npz)}, arm, bones, 2, 5, (3, 4), "hint")
+    assert bone_q.shape == (2, 5, 21, 4) and np.allclose(bone_q, quats) and toks.shape == (2, 3, 4)
+    for args in ((1, 5, None), (2, 6, None), (2, 5, (3, 5))):
+        try:
+            gen.result_bone_quats({"npz": str(npz)}, arm, bones, *args, "Regenerate.")
+            raise AssertionError(f"{args} must raise")
+        except Exception as err:  # MotionError
+            assert type(err).__name__ == "MotionError" and "expected" in str(err) and "Regenerate." in str(err), err
     return {"grids": grids}
 
 
@@ -314,18 +273,21 @@ def check_errors_without_sound(m) -> dict:
 
 # ---------------------------------------------------------------- checks with sound (engine)
 
-def request_again(m, tags: dict, candidates: int, workdir: Path):
-    """The engine's own npz for a take's request, rebuilt from its tags alone."""
+def request_again(m, tags: dict, workdir: Path, cmd: str = "generate", candidates: int = 2, **extra):
+    """The engine's own (quats, tokens) for a take's request, rebuilt from its tags alone.
+
+    ``cmd`` "reroll" with ``tokens``, ``slots`` and ``seed`` in ``extra`` repeats a reroll.
+    """
     import numpy as np
 
     ec = m["operators.engine_client"]
-    client = ec.get_client()
-    out = workdir / f"again_{time.monotonic_ns()}.npz"
+    out = workdir / f"{cmd}_{time.monotonic_ns()}.npz"
     params = dict(ec.engine_params(), audio=tags["audio"], start=tags["sound_start"], end=tags["sound_end"],
                   words=m["operators.takes"].take_words(tags), candidates=candidates, top_k=tags["top_k"],
                   temperature=tags["temperature"], seed=tags["seed"], fps=tags["fps"],
                   num_frames=tags["num_frames"], out=str(out))
-    res = client.request("generate", **params)
+    params.update(extra)
+    res = ec.get_client().request(cmd, **params)
     with np.load(res["npz"]) as data:
         return data["quats"].astype(np.float64), data["tokens"]
 
@@ -354,34 +316,31 @@ def wrist_check(m, arm, action, quats_smplx, tags, frames_rel) -> float:
     return err
 
 
-def _generate_scene(m, fps: int, workdir: Path, use_text: bool):
+def _generate_scene(src: StripSource, fps: int, folder: Path, use_text: bool):
+    """The strip of ``src`` at ``fps`` (audio in ``folder``), its transcript, the artist's cube, an armature."""
     import bpy
 
-    scene = fresh(fps)
-    folder = workdir / f"audio_{fps}"
-    folder.mkdir(exist_ok=True)
-    wav = folder / "speech.wav"
-    shutil.copy(WAV, wav)
+    scene, strip = src.open(fps, folder)
+    audio = Path(bpy.path.abspath(strip.sound.filepath))
     if use_text:
-        txt = bpy.data.texts.new("speech")  # a Text named like the strip
+        txt = bpy.data.texts.new(strip.name)  # a Text named like the strip
         txt.from_string(TEXTGRID.read_text())
     else:
-        shutil.copy(TEXTGRID, folder / "speech.TextGrid")  # found beside the audio
+        shutil.copy(TEXTGRID, audio.with_suffix(".TextGrid"))  # found beside the audio
     cube, cube_action = artist_object()
-    strip = add_sound(scene, m, wav)
     arm = add_armature()
     return scene, strip, arm, cube, cube_action
 
 
-def check_generate(m, fps: int, workdir: Path, use_text: bool) -> dict:
+def check_generate(m, src: StripSource, fps: int, workdir: Path, use_text: bool) -> dict:
     import bpy
     import numpy as np
 
     tk = m["operators.takes"]
-    scene, strip, arm, cube, cube_action = _generate_scene(m, fps, workdir, use_text)
+    scene, strip, arm, cube, cube_action = _generate_scene(src, fps, workdir, use_text)
     cube_before = artist_keys(cube)
     first, end = strip.frame_final_start, strip.frame_final_end
-    assert first == 47 and end == 37 + strip.frame_duration - 20, (first, end)
+    assert first == src.start + src.trims[0] and end == src.start + strip.frame_duration - src.trims[1], (first, end)
     before = set(bpy.data.actions)
     t = time.perf_counter()
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=3)
@@ -401,9 +360,11 @@ def check_generate(m, fps: int, workdir: Path, use_text: bool) -> dict:
         gens.add(tags["generation"])
         assert tags["candidate"] == k and tags["seed"] == 3 and tags["rerolls"] == 0 and act.use_fake_user
         assert tags["armature"] == arm.name and tags["strip"] == strip.name
-        assert tags["audio"] == str(strip.sound.filepath) and len(tags["audio_hash"]) == 40
+        assert tags["audio"] == os.path.normpath(bpy.path.abspath(strip.sound.filepath)), tags["audio"]
+        assert os.path.isabs(tags["audio"]) and len(tags["audio_hash"]) == 40
         assert (tags["frame_start"], tags["num_frames"], tags["fps"]) == (first, end - first, float(fps)), tags
-        assert abs(tags["sound_start"] - 10 / fps) < 1e-9 and abs(tags["sound_end"] - (end - 37) / fps) < 1e-9
+        assert abs(tags["sound_start"] - src.trims[0] / fps) < 1e-9, tags["sound_start"]
+        assert abs(tags["sound_end"] - (end - src.start) / fps) < 1e-9, tags["sound_end"]
         assert tags["num_slots"] == math.ceil((end - first) / fps / 0.2 - 1e-6) and tags["depth"] >= 1
         assert len(tags["tokens"]) == tags["num_slots"] * tags["depth"]
         words = tk.take_words(tags)  # file time, only those spoken in the visible range
@@ -418,7 +379,7 @@ def check_generate(m, fps: int, workdir: Path, use_text: bool) -> dict:
     # The keys are the engine's motion: same request rebuilt from the tags -> the same quaternions,
     # and the baked wrists land where core FK puts them.
     tags = tk.read_tags(takes[0])
-    quats, tokens = request_again(m, tags, 2, workdir)
+    quats, tokens = request_again(m, tags, workdir, candidates=2)
     assert quats.shape == (2, end - first, 21, 4)
     assert np.array_equal(tokens[0].reshape(-1), np.asarray(tags["tokens"])), "engine not reproducible from tags"
     _, keyq = m["operators.actions"].read_bone_quaternions(takes[1], arm, body)
@@ -432,15 +393,15 @@ def check_generate(m, fps: int, workdir: Path, use_text: bool) -> dict:
     return {"frames": [first, end - 1], "num_frames": n, "num_slots": tags["num_slots"], "depth": tags["depth"],
             "words": len(tk.take_words(tags)), "generate_s": round(seconds, 3), "key_err": key_err,
             "fk_err": fk_err, "report": out.strip().splitlines()[-1] if out.strip() else "",
-            "transcript": "Text" if use_text else "file beside audio"}
+            "transcript": "Text" if use_text else "file beside audio", "fps": fps}
 
 
-def check_reroll_and_reload(m, workdir: Path) -> dict:
+def check_reroll_and_reload(m, src: StripSource, workdir: Path) -> dict:
     import bpy
     import numpy as np
 
     tk, rr = m["operators.takes"], m["operators.reroll"]
-    scene, strip, arm, cube, _ = _generate_scene(m, 25, workdir, use_text=False)
+    scene, strip, arm, cube, _ = _generate_scene(src, 25, workdir, use_text=False)
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=11)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
@@ -476,7 +437,8 @@ def check_reroll_and_reload(m, workdir: Path) -> dict:
     assert changed_inside > 0, "the reroll changed nothing"
     # Inside the slot the keys are the engine's new motion; in the fades, slerp(old, new, w).
     rel = np.arange(tags0["num_frames"])
-    res = bpy_request_reroll(m, tags0, slot, rr.reroll_seed(tags0), workdir)
+    res = request_again(m, tags0, workdir, "reroll", candidates=1, tokens=tk.take_tokens(tags0).tolist(),
+                        slots=[slot], seed=rr.reroll_seed(tags0))
     assert np.array_equal(res[1][0].reshape(-1), np.asarray(tags1["tokens"])), "reroll not reproducible"
     _, q_new_keys = m["operators.actions"].read_bone_quaternions(take, arm, body)
     w = tk.crossfade_weights(tags0, slot, 0.3)
@@ -484,7 +446,9 @@ def check_reroll_and_reload(m, workdir: Path) -> dict:
     inside = w > 0
     splice_err = float(np.abs(q_new_keys[inside] - want[inside]).max())
     assert splice_err < 1e-5, splice_err
-    in_slot = (rel >= a - 47) & (rel < b - 47)
+    first = tags0["frame_start"]
+    assert first == src.first_frame, first
+    in_slot = (rel >= a - first) & (rel < b - first)
     assert np.abs(q_new_keys[in_slot] - res[0][0][in_slot]).max() < 1e-6  # SMPL-X rig: bone quats = SMPL-X quats
     assert bpy.ops.speech_gestures.reroll_slot.poll()  # a take plays
     # Jump to slot: the playhead lands on the slot's first frame.
@@ -532,25 +496,11 @@ def check_reroll_and_reload(m, workdir: Path) -> dict:
             "report": out.strip().splitlines()[-1] if out.strip() else ""}
 
 
-def bpy_request_reroll(m, tags, slot, seed, workdir: Path):
-    import numpy as np
-
-    ec, tk = m["operators.engine_client"], m["operators.takes"]
-    out = workdir / f"reroll_{time.monotonic_ns()}.npz"
-    res = ec.get_client().request(
-        "reroll", **ec.engine_params(), audio=tags["audio"], start=tags["sound_start"], end=tags["sound_end"],
-        words=tk.take_words(tags), tokens=tk.take_tokens(tags).tolist(), slots=[slot], seed=seed,
-        top_k=tags["top_k"], temperature=tags["temperature"], fps=tags["fps"], num_frames=tags["num_frames"],
-        out=str(out))
-    with np.load(res["npz"]) as data:
-        return data["quats"].astype(np.float64), data["tokens"]
-
-
-def check_errors_with_sound(m, workdir: Path) -> dict:
+def check_errors_with_sound(m, src: StripSource, workdir: Path) -> dict:
     """Missing transcript file, missing audio file, artist's action kept: CANCELLED, scene unchanged."""
     import bpy
 
-    scene, strip, arm, cube, _ = _generate_scene(m, 24, workdir, use_text=False)
+    scene, strip, arm, cube, _ = _generate_scene(src, 24, workdir, use_text=False)
     n = len(bpy.data.actions)
     ret, out = run_op(bpy.ops.speech_gestures.generate, transcript="/nonexistent/words.TextGrid")
     assert ret == {"CANCELLED"} and "neither a Text data-block nor a file" in out, out
@@ -593,12 +543,12 @@ def check_errors_with_sound(m, workdir: Path) -> dict:
     return {"reports": [o.strip().splitlines()[-1] for o in (out, out2, out3)]}
 
 
-def check_engine_crash(m, workdir: Path) -> dict:
+def check_engine_crash(m, src: StripSource, workdir: Path) -> dict:
     """A killed engine: the request fails with a clear EngineError; the next one restarts it."""
     import bpy
 
     ec = m["operators.engine_client"]
-    scene, strip, arm, cube, _ = _generate_scene(m, 24, workdir, use_text=False)
+    scene, strip, arm, cube, _ = _generate_scene(src, 24, workdir, use_text=False)
     ec.stop_client()  # a cold engine needs seconds to import torch: the kill lands mid-request
     client = ec.get_client()
     job = m["operators.generate"].prepare_generate(bpy.context, candidates=1)
@@ -651,12 +601,12 @@ def modal_op(m, job):
     return op
 
 
-def check_modal_cancel(m, workdir: Path) -> dict:
+def check_modal_cancel(m, src: StripSource, workdir: Path) -> dict:
     """Esc while the engine works: CANCELLED, nothing in the scene changes, the engine stays usable."""
     import bpy
 
     ec, gen = m["operators.engine_client"], m["operators.generate"]
-    scene, strip, arm, cube, _ = _generate_scene(m, 24, workdir, use_text=False)
+    scene, strip, arm, cube, _ = _generate_scene(src, 24, workdir, use_text=False)
     n = len(bpy.data.actions)
     op = modal_op(m, gen.prepare_generate(bpy.context, candidates=2))
     assert op.modal(bpy.context, FakeEvent("TIMER")) == {"PASS_THROUGH"}
@@ -677,6 +627,7 @@ def check_engine_python_preference(m, workdir: Path) -> dict:
     ec = m["operators.engine_client"]
     prefs = bpy.context.preferences.addons[PKG].preferences
     other = os.environ.get("SG_ENGINE_PYTHON", "")
+    configured = prefs.engine_python  # what install() chose; put back for the checks after this one
     out = {"wheels_site_packages": ec.wheels_site_packages()}
     try:
         prefs.engine_python = "/nonexistent/bin/python3"
@@ -695,6 +646,7 @@ def check_engine_python_preference(m, workdir: Path) -> dict:
         ec.stop_client()
     python, extra = ec.engine_python()
     assert python == sys.executable and extra == ((out["wheels_site_packages"],) if out["wheels_site_packages"] else ())
+    prefs.engine_python = configured
     return out
 
 
@@ -717,19 +669,53 @@ def check_stop_on_disable(m, workdir: Path) -> dict:
     return {"engine_pid": pid, "exit_code": proc.returncode}
 
 
-def check_timings(m, workdir: Path) -> dict:
-    """Generate 2 takes on the 19 s example through execute and through the modal's submit/poll loop."""
+def _timed_generate() -> float:
+    import bpy
+
+    t = time.perf_counter()
+    assert bpy.ops.speech_gestures.generate(candidates=2) == {"FINISHED"}
+    return round(time.perf_counter() - t, 3)
+
+
+def _modal_generate(m, tagged: list):
+    """Generate 2 takes through the operator's modal(): (polls, fractions seen, op, last snapshot).
+
+    Timers never fire in background mode, so the operator's own modal() is fed timer events by
+    hand at the timer's interval (invoke() falls back to execute here). ``op.seconds`` is the time.
+    """
     import bpy
 
     ec, gen = m["operators.engine_client"], m["operators.generate"]
-    scene = fresh(24)
-    folder = workdir / "timing"
-    folder.mkdir(exist_ok=True)
-    wav = folder / "example_speech.wav"
-    shutil.copy(WAV, wav)
-    shutil.copy(TEXTGRID, folder / "example_speech.TextGrid")
-    strip = add_sound(scene, m, wav, start=1, trims=(0, 0), name="example_speech")
-    arm = add_armature()
+    t = time.perf_counter()
+    op = modal_op(m, gen.prepare_generate(bpy.context, candidates=2))
+    assert ec.busy() and not bpy.ops.speech_gestures.generate.poll()  # one job at a time
+    polls, fractions, snapshot = 0, [], None
+    while True:
+        assert op.modal(bpy.context, FakeEvent("MOUSEMOVE")) == {"PASS_THROUGH"}
+        n_tags = len(tagged)
+        ret = op.modal(bpy.context, FakeEvent("TIMER"))
+        assert len(tagged) == n_tags + 1, "a timer tick did not tag the sidebar for redraw"
+        if ret != {"PASS_THROUGH"}:
+            break
+        polls += 1
+        snapshot = ec.current_job()  # what the sidebar draws
+        assert snapshot is not None and snapshot.fraction == max(0.0, min(1.0, op._runner.fraction))
+        assert snapshot.message == op._runner.message
+        fractions.append(round(snapshot.fraction, 2))
+        time.sleep(ec.TIMER_INTERVAL_S)
+    assert ret == {"FINISHED"}, (ret, op.reports)
+    op.seconds = round(time.perf_counter() - t, 3)
+    assert not ec.busy() and ec.current_job() is None and bpy.ops.speech_gestures.generate.poll()
+    return polls, fractions, op, snapshot
+
+
+def check_timings(m, src: StripSource, workdir: Path) -> dict:
+    """Generate 2 takes on the example (~17.5 s visible) through execute and through the modal's
+    submit/poll loop; the loop must tag the sidebar for redraw on each tick."""
+    import bpy
+
+    ec = m["operators.engine_client"]
+    scene, strip, arm, _cube, _ = _generate_scene(src, 24, workdir, use_text=False)
     ec.stop_client()  # a cold engine for the first number
     out = {"scene": {"fps": 24, "frames": strip.frame_final_end - strip.frame_final_start, "bones": 21,
                      "candidates": 2}}
@@ -740,27 +726,25 @@ def check_timings(m, workdir: Path) -> dict:
     # Warm engine: execute and the modal loop interleaved, three times each (this machine is noisy,
     # so compare the medians of one run, not numbers across runs).
     execute_s, modal_s = [], []
-    for _ in range(3):
-        t = time.perf_counter()
-        assert bpy.ops.speech_gestures.generate(candidates=2) == {"FINISHED"}
-        execute_s.append(round(time.perf_counter() - t, 3))
-        # The modal path: timers never fire in background mode, so the operator's own modal() is
-        # fed timer events by hand at the timer's interval (invoke() falls back to execute here).
-        t = time.perf_counter()
-        op = modal_op(m, gen.prepare_generate(bpy.context, candidates=2))
-        assert ec.busy() and not bpy.ops.speech_gestures.generate.poll()  # one job at a time
-        polls, fractions = 0, []
-        while True:
-            assert op.modal(bpy.context, FakeEvent("MOUSEMOVE")) == {"PASS_THROUGH"}
-            ret = op.modal(bpy.context, FakeEvent("TIMER"))
-            if ret != {"PASS_THROUGH"}:
-                break
-            polls += 1
-            fractions.append(round(op._runner.fraction, 2))
-            time.sleep(ec.TIMER_INTERVAL_S)
-        assert ret == {"FINISHED"}, (ret, op.reports)
-        modal_s.append(round(time.perf_counter() - t, 3))
-        assert not ec.busy() and bpy.ops.speech_gestures.generate.poll()
+    # Count the sidebar redraw requests the modal loop makes (the real function still runs).
+    real_tag, tagged = ec.tag_sidebar_redraw, []
+    ec.tag_sidebar_redraw = lambda wm: tagged.append(real_tag(wm)) or tagged[-1]
+    try:
+        for _ in range(3):
+            execute_s.append(_timed_generate())
+            polls, fractions, op, snapshot = _modal_generate(m, tagged)
+            modal_s.append(op.seconds)
+    finally:
+        ec.tag_sidebar_redraw = real_tag
+    # The screen of this file has one 3D Viewport: each tick and the end tagged its sidebar.
+    assert polls > 0 and tagged[-(polls + 1):] == [1] * (polls + 1), (polls, tagged[-(polls + 1):])
+    assert snapshot.kind == "generate" and snapshot.title == "Generating 2 takes" and 0 <= snapshot.fraction <= 1
+    try:
+        snapshot.fraction = 2.0
+        raise AssertionError("current_job() must return a read-only snapshot")
+    except AttributeError:  # dataclasses.FrozenInstanceError
+        pass
+    out["redraw_tags_last"] = polls + 1
     out["execute_warm_s"] = execute_s
     out["modal_loop_s"] = modal_s
     out["modal_over_execute_median"] = round(sorted(modal_s)[1] / sorted(execute_s)[1], 3)
@@ -782,13 +766,19 @@ def check_timings(m, workdir: Path) -> dict:
 # ---------------------------------------------------------------- main
 
 def run(name: str, fn, *args) -> None:
-    try:
-        info = fn(*args) or {}
-        result["checks"][name] = {"status": "ok", **info}
-    except Skip as s:
-        result["checks"][name] = {"status": f"skipped: {s}"}
-    except Exception:  # noqa: BLE001
-        result["checks"][name] = {"status": "failed", "error": traceback.format_exc()[-4000:]}
+    run_check(result["checks"], name, fn, *args)
+
+
+# Checks that need a sound strip; each runs once per strip source as "name[source]".
+SOUND_CHECKS = (
+    ("generate_24fps_file", lambda m, src, work: check_generate(m, src, 24, work, False)),
+    ("generate_25fps_text", lambda m, src, work: check_generate(m, src, 25, work, True)),
+    ("reroll_and_reload", check_reroll_and_reload),
+    ("errors_with_sound", check_errors_with_sound),
+    ("engine_crash", check_engine_crash),
+    ("modal_cancel", check_modal_cancel),
+    ("timings", check_timings),
+)
 
 
 def main(zip_path: str, workdir: str, model_dir: str) -> int:
@@ -800,34 +790,19 @@ def main(zip_path: str, workdir: str, model_dir: str) -> int:
     run("add_armature", check_add_armature, m)
     run("takes_helpers", check_takes_helpers, m)
     run("errors_without_sound", check_errors_without_sound, m)
-    run("generate_24fps_file", check_generate, m, 24, work, False)
-    run("generate_25fps_text", check_generate, m, 25, work, True)
-    run("reroll_and_reload", check_reroll_and_reload, m, work)
-    run("errors_with_sound", check_errors_with_sound, m, work)
-    run("engine_crash", check_engine_crash, m, work)
-    run("modal_cancel", check_modal_cancel, m, work)
+    for src in SOURCES:
+        for name, fn in SOUND_CHECKS:
+            run(f"{name}[{src.label}]", fn, m, src, work / f"{name}_{src.label}")
     run("engine_python_preference", check_engine_python_preference, m, work)
-    run("timings", check_timings, m, work)
     run("stop_on_disable", check_stop_on_disable, m, work)  # last: it disables the extension
     result["facts"]["torch_imported_in_blender_at_end"] = "torch" in sys.modules
-    sys.stdout.write(RESULT_PREFIX + json.dumps(result) + "\n")
-    sys.stdout.flush()
-    failed = {k: v for k, v in result["checks"].items() if v["status"] == "failed"}
-    if failed:
-        sys.stderr.write("\n\n".join(f"{k}:\n{v['error']}" for k, v in failed.items()) + "\n")
-        return 1
-    return 0
+    emit_result(result)
+    return report_failures(result["checks"])
 
 
 if __name__ == "__main__":
     if len(sys.argv) not in (3, 4):
         sys.stderr.write(f"usage: {sys.argv[0]} ZIP WORKDIR [MODEL_DIR]\n")
         sys.exit(2)
-    try:
-        code = main(str(Path(sys.argv[1]).resolve()), sys.argv[2], sys.argv[3] if len(sys.argv) == 4 else "")
-    except Exception:
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_after(lambda: main(str(Path(sys.argv[1]).resolve()), sys.argv[2],
+                            sys.argv[3] if len(sys.argv) == 4 else ""))
