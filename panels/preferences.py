@@ -42,7 +42,7 @@ class SpeechGesturesPreferences(bpy.types.AddonPreferences):
         items=(
             ("AUTO", "Auto", "CUDA when the engine's torch has a GPU, otherwise the CPU"),
             ("CPU", "CPU", "Always the CPU"),
-            ("CUDA", "CUDA", "An NVIDIA GPU; the engine reports an error if its torch has none"),
+            ("CUDA", "CUDA", "An NVIDIA GPU; falls back to the CPU (with a warning in the engine log) if its torch has none"),
         ),
         default="AUTO",
     )
