@@ -46,7 +46,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
     words = load_transcript(a.transcript, wav=wav) if a.transcript else []
     if not a.transcript:
         log.warning("no transcript given: generating from the audio alone")
-    gen = Generator(a.model, a.device)
+    gen = Generator(a.model, a.device, threads=a.threads)
     t_load = time.monotonic()
     takes = gen.generate(wav, words, candidates=a.candidates, top_k=a.top_k, temperature=a.temperature,
                          seed=a.seed, fps=a.fps)
@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
     g.add_argument("--device", default="cpu", choices=["cpu", "gpu", "auto"], help="where to run the model")
+    g.add_argument("--threads", type=int, default=1,
+                   help="CPU threads (default 1: as fast on a busy machine, never thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder")
     g.set_defaults(func=cmd_generate)
 

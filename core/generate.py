@@ -71,9 +71,10 @@ class Generator:
     def __init__(self, model_dir: str | Path | None = None, device: str = "cpu", use_cache: bool = True,
                  threads: int | None = 1) -> None:
         self.use_cache = use_cache  # KV cache in sampling; False only to benchmark against
-        # Sampling runs many small sequential steps: one CPU thread is as fast as several, and it
-        # never thrashes when Blender or a second process shares the cores (measured here: 60 s of
-        # speech x 5 takes took 1.8 s with 1 thread and 80 s with 2 threads on a busy 2-core machine).
+        # Sampling runs many small sequential steps. One CPU thread never thrashes when Blender or
+        # another process shares the cores; several do (measured on this 2-core machine, 60 s of
+        # speech x 5 takes: idle, 0.83 s with 1 thread and 0.58 s with 2; busy, 1.8 s with 1 thread
+        # and 80 s with 2). So 1 by default; ``threads=None`` leaves torch's setting alone.
         if threads:
             torch.set_num_threads(threads)
         self.model_dir = Path(model_dir) if model_dir else DEFAULT_MODEL
