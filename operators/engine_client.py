@@ -115,7 +115,13 @@ def stop_client() -> None:
     """Stop the engine process (if any); the next request starts a new one."""
     global _client, _client_key
     for runner in list(_running):
-        runner.finished = True
+        # Disabling the extension unregisters the modal operator: Blender then frees it without
+        # calling its cancel(), so its timer, progress cursor and status text are undone here.
+        try:
+            runner.release_ui()
+            runner.cancel()
+        except Exception:  # noqa: BLE001 - at exit the window manager may already be gone
+            log.exception("releasing a running job failed")
     _running.clear()
     if _client is not None:
         try:
@@ -195,6 +201,14 @@ class EngineJob:
     apply: Callable[[dict], str]    # result -> report message
     info: dict[str, Any] = field(default_factory=dict)  # anything the caller wants back (timings, counts)
 
+    def report_level(self) -> set[str]:
+        """{'WARNING'} when ``info["warning"]`` says something the artist should know, else {'INFO'}."""
+        return {"WARNING"} if self.info.get("warning") else {"INFO"}
+
+    def report_text(self, message: str) -> str:
+        warning = self.info.get("warning")
+        return f"{message}. {warning}" if warning else message
+
 
 class JobRunner:
     """Runs an :class:`EngineJob` on the session's engine; the result's npz lives in a temp folder."""
@@ -207,6 +221,7 @@ class JobRunner:
         self.message = "starting the engine"
         self.report = ""
         self.finished = False
+        self.ui: tuple[Any, Any, Any] | None = None  # (window manager, timer, workspace) of the modal operator
         self._tmp = tempfile.mkdtemp(prefix="speech_gestures_")
         self.job.params["out"] = os.path.join(self._tmp, "result.npz")
         self.t0 = time.perf_counter()
@@ -261,6 +276,12 @@ class JobRunner:
                 pass
         self._done()
 
+    def release_ui(self) -> None:
+        """Remove the modal operator's timer, progress cursor and status text (once; later calls do nothing)."""
+        ui, self.ui = self.ui, None
+        if ui is not None:
+            _release_ui(*ui)
+
     # -- internals ------------------------------------------------------------------------------
     def _apply(self, result: dict) -> str:
         self.job.info["engine_s"] = round(time.perf_counter() - self.t0, 3)
@@ -273,6 +294,15 @@ class JobRunner:
         self.finished = True
         _running.discard(self)
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def _release_ui(wm: Any, timer: Any, workspace: Any) -> None:
+    if timer is not None:
+        wm.event_timer_remove(timer)
+    wm.progress_end()
+    if workspace is not None:
+        workspace.status_text_set(None)
+    tag_sidebar_redraw(wm)  # the Generate button comes back in place of the progress bar
 
 
 def error_report(err: BaseException) -> str:
@@ -322,7 +352,7 @@ class EngineJobOperator:
                 log.exception("%s failed", self.bl_idname)
             self.report({"ERROR"}, error_report(err))
             return {"CANCELLED"}
-        self.report({"INFO"}, message)
+        self.report(job.report_level(), job.report_text(message))
         return {"FINISHED"}
 
     def invoke(self, context: bpy.types.Context, event: Any) -> set[str]:
@@ -341,6 +371,7 @@ class EngineJobOperator:
         wm = context.window_manager
         self._timer = wm.event_timer_add(TIMER_INTERVAL_S, window=context.window)
         wm.progress_begin(0, 100)
+        runner.ui = (wm, self._timer, context.workspace)  # stop_client() undoes it if Blender drops us
         wm.modal_handler_add(self)
         self._show_status(context)
         return {"RUNNING_MODAL"}
@@ -370,7 +401,7 @@ class EngineJobOperator:
             self._show_status(context)
             return {"PASS_THROUGH"}
         self._end(context)
-        self.report({"INFO"}, runner.report)
+        self.report(runner.job.report_level(), runner.job.report_text(runner.report))
         return {"FINISHED"}
 
     def cancel(self, context: bpy.types.Context) -> None:
@@ -388,11 +419,11 @@ class EngineJobOperator:
         tag_sidebar_redraw(context.window_manager)
 
     def _end(self, context: bpy.types.Context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        tag_sidebar_redraw(wm)  # the Generate button comes back in place of the progress bar
+        runner = self._runner
+        ui = runner.ui if runner is not None else None
+        if ui is None:
+            ui = (context.window_manager, self._timer, context.workspace)
+        if runner is not None:
+            runner.ui = None
+        _release_ui(*ui)
+        self._timer = None

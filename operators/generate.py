@@ -305,7 +305,8 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     Returns the removed action's name."""
     act = _pick_take(obj, index, action_name)
     playing = tk.active_take(obj) == act
-    siblings = tk.generation_takes(obj, tk.read_tags(act)["generation"])
+    # .get: a take whose tags lost keys can still be deleted (it is what one does with it).
+    siblings = tk.generation_takes(obj, tk.read_tags(act).get("generation", ""))
     rest = [a for a in siblings if a != act]
     name = act.name
     if playing:
@@ -436,9 +437,9 @@ class SPEECH_GESTURES_OT_jump_to_slot(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        tags = tk.read_tags(tk.active_take(context.active_object))
+        take = tk.active_take(context.active_object)
         try:
-            first, _end = tk.slot_frame_range(tags, self.slot)
+            first, _end = tk.slot_frame_range(tk.check_tags(tk.read_tags(take), repr(take.name)), self.slot)
         except SpeechGesturesError as err:
             self.report({"ERROR"}, error_report(err))
             return {"CANCELLED"}

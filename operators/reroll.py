@@ -19,12 +19,13 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty
 
 from ..core.audio import file_hash
-from ..core.errors import AudioError, InputError, ModelError, MotionError
+from ..core.errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
 from ..core.rotations import quat_normalize, quat_slerp
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_client import EngineJob, EngineJobOperator
 from .generate import find_armature, request_params, result_bone_quats
+from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +39,29 @@ def reroll_seed(tags: dict) -> int:
     rerolls are reproducible and differ between takes and between successive rerolls."""
     seed, candidate, rerolls = int(tags["seed"]), int(tags.get("candidate", 1)), int(tags["rerolls"])
     return (seed * 1_000_003 + candidate * 7_919 + rerolls + 1) % _SEED_MOD
+
+
+def strip_drift(scene: Any, tags: dict) -> str:
+    """Why the take no longer lines up with its sound strip ('' when it still does).
+
+    A reroll always follows the take (its tags), never the strip: the strip may have been moved,
+    trimmed or retimed, or the scene rate changed, since the take was generated. The operator
+    warns with this so the artist is not surprised by motion that is off the sound.
+    """
+    strip = next((s for s in sound_strips(scene) if s.name == tags["strip"]), None)
+    if strip is None:
+        return ""  # another scene, or the strip was removed: nothing on the timeline to be off from
+    first, last = tags["frame_start"], tags["frame_start"] + tags["num_frames"] - 1
+    try:
+        rng = strip_range(scene, strip)
+    except SpeechGesturesError as err:
+        return f"The strip {strip.name!r} changed since this take was generated ({err.message})"
+    if (rng.frame_start, rng.num_frames) == (first, tags["num_frames"]) and abs(rng.fps - tags["fps"]) < 1e-6 \
+            and abs(rng.sound_start - tags["sound_start"]) < 1e-6:
+        return ""
+    return (f"The strip {strip.name!r} moved since this take was generated (take: frames {first}-{last} at "
+            f"{tags['fps']:g} fps; strip now: {rng.frame_start}-{rng.frame_end - 1} at {rng.fps:g} fps): the reroll "
+            "follows the take, not the strip. Generate again to follow the strip")
 
 
 def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1,
@@ -72,7 +96,9 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
                             tokens=tk.take_tokens(tags).tolist(), slots=[int(slot)])
     state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
              "seed": seed, "fade": fade}
-    return EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
+    job = EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
+    job.info["warning"] = strip_drift(context.scene, tags)
+    return job
 
 
 def splice_reroll(action: Any, arm: Any, bones: list[str], tags: dict, slot: int, new_bone_quats: np.ndarray,

@@ -192,8 +192,8 @@ def generation_takes(obj: Any, generation: str | None = None, actions: Iterable[
         return []
     if generation is None:
         act = active_take(obj)
-        generation = read_tags(act)["generation"] if act is not None else read_tags(takes[-1])["generation"]
-    return [a for a in takes if read_tags(a).get("generation") == generation]
+        generation = read_tags(act if act is not None else takes[-1]).get("generation", "")
+    return [a for a in takes if read_tags(a).get("generation", "") == generation]
 
 
 # ==== the slot grid ===============================================================================

@@ -27,6 +27,7 @@ from bpy.props import IntProperty, PointerProperty
 
 from ..operators import actions, engine_client
 from ..operators import takes as tk
+from ..core.errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
 
 CATEGORY = "Gestures"
@@ -57,6 +58,18 @@ def _key_curve(action: Any, obj: Any) -> Any | None:
     return None
 
 
+def playing_take(obj: Any | None) -> tuple[Any | None, dict | None]:
+    """(the take ``obj`` plays, its tags) ; tags None when they lack keys (damaged or another
+    version's take: drawing must not raise), take None when nothing of ours plays."""
+    take = tk.active_take(obj) if obj is not None else None
+    if take is None:
+        return None, None
+    try:
+        return take, tk.check_tags(tk.read_tags(take))
+    except SpeechGesturesError:
+        return take, None
+
+
 def _sound_strip_collection(scene: Any) -> tuple[Any, str] | None:
     ed = scene.sequence_editor
     if ed is None:
@@ -76,10 +89,9 @@ def _get_slot_index(self: Any) -> int:
     """Index (in the key curve) of the first key of the slot under the playhead, -1 outside."""
     ctx = bpy.context
     obj = active_armature(ctx)
-    take = tk.active_take(obj) if obj is not None else None
-    if take is None:
+    take, tags = playing_take(obj)
+    if tags is None:
         return -1
-    tags = tk.read_tags(take)
     slot = tk.slot_at_frame(tags, ctx.scene.frame_current)
     if slot is None:
         return -1
@@ -165,11 +177,9 @@ class SPEECH_GESTURES_UL_slots(bpy.types.UIList):
 
     def filter_items(self, context: bpy.types.Context, data: Any, propname: str) -> tuple[list[int], list[int]]:
         points = getattr(data, propname)
-        obj = active_armature(context)
-        take = tk.active_take(obj) if obj is not None else None
+        _take, tags = playing_take(active_armature(context))
         flags = np.zeros(len(points), np.int64)
-        if take is not None and len(points):
-            tags = tk.read_tags(take)
+        if tags is not None and len(points):
             co = np.empty(2 * len(points), np.float32)
             points.foreach_get("co", co)
             frames = co[0::2]
@@ -183,11 +193,9 @@ class SPEECH_GESTURES_UL_slots(bpy.types.UIList):
 
     def draw_item(self, context: bpy.types.Context, layout: bpy.types.UILayout, data: Any, item: Any,
                   icon: int, active_data: Any, active_propname: str, index: int = 0) -> None:
-        obj = active_armature(context)
-        take = tk.active_take(obj) if obj is not None else None
-        if take is None:
+        _take, tags = playing_take(active_armature(context))
+        if tags is None:
             return
-        tags = tk.read_tags(take)
         slot = tk.slot_at_frame(tags, item.co[0])
         if slot is None:
             return
@@ -333,8 +341,11 @@ class VIEW3D_PT_speech_gestures_slots(_GesturesPanel, bpy.types.Panel):
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
         obj = active_armature(context)
-        take = tk.active_take(obj)
-        tags = tk.read_tags(take)
+        take, tags = playing_take(obj)
+        if tags is None:
+            layout.label(text=f"{take.name!r} lacks Speech Gestures tags", icon="ERROR")
+            layout.label(text="Generate new takes to reroll its slots", icon="BLANK1")
+            return
         slot = tk.slot_at_frame(tags, context.scene.frame_current)
         box = layout.box()
         if slot is None:
@@ -365,7 +376,8 @@ class SPEECH_GESTURES_OT_pick_transcript_file(bpy.types.Operator):
 
     filepath: bpy.props.StringProperty(name="File Path", description="Transcript file", subtype="FILE_PATH",
                                        default="", options={"SKIP_SAVE"})
-    filter_glob: bpy.props.StringProperty(default="*.TextGrid;*.textgrid;*.txt;*.srt;*.vtt;*.json;*.lab",
+    filter_glob: bpy.props.StringProperty(name="Filter", description="Transcript file types shown in the file browser",
+                                          default="*.TextGrid;*.textgrid;*.txt;*.srt;*.vtt;*.json;*.lab",
                                           options={"HIDDEN"})
 
     def invoke(self, context: bpy.types.Context, event: Any) -> set[str]:

@@ -408,6 +408,28 @@ def check_panel_draw() -> dict:
     scene.speech_gestures.transcript = "/some/file.TextGrid"
     drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_source])
     assert ("prop", "transcript") in drawn and ("prop_search", "transcript") not in drawn, drawn
+    # A playing take whose tags lost keys (edited by hand, or another version's): every panel and
+    # list still draws and says so, the highlight is off, Jump refuses with a report, Delete works.
+    tk = ext.operators.takes
+    damaged, _q = synthetic_take(arm, 1, 30)
+    for key in ("num_slots", "generation"):
+        del damaged[tk.TAG][key]
+    drawn = _draw_all(panels)
+    assert any("lacks Speech Gestures tags" in str(t) for k, t in drawn if k == "label"), drawn
+    assert bpy.context.window_manager.speech_gestures_ui.slot_index == -1
+    fake = types.SimpleNamespace(bitflag_filter_item=1 << 30, filter_name="")
+    fc = sb._key_curve(damaged, arm)
+    flags, _ = lists[1].filter_items(fake, bpy.context, fc, "keyframe_points")
+    assert not any(flags), "slot rows for a take without a slot grid"
+    lists[1].draw_item(fake, bpy.context, CheckedLayout([]), fc, fc.keyframe_points[0], 0, None, "", 0)
+    try:
+        bpy.ops.speech_gestures.jump_to_slot(slot=1)
+        raise AssertionError("jump_to_slot on a take without num_slots must refuse")
+    except RuntimeError as err:  # the operator's ERROR report
+        assert "lack num_slots" in str(err), err
+    name = damaged.name
+    assert bpy.ops.speech_gestures.delete_take() == {"FINISHED"}
+    assert name not in bpy.data.actions and tk.active_take(arm) is None
     return info
 
 

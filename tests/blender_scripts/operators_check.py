@@ -480,6 +480,16 @@ def check_reroll_and_reload(m, src: StripSource, workdir: Path) -> dict:
                                    c[(c[:, 0] < lo - 7.5) | (c[:, 0] > hi - 1 + 7.5)]) for k, c in before.items())
     assert untouched
     assert any(not np.array_equal(after[k], c) for k, c in before.items())
+    # The strip moved after generation: the reroll still follows the take, and warns that it does.
+    assert "moved since" not in out2, out2
+    moved = next(s for s in m["operators.sequencer"].sound_strips(context.scene) if s.name == tags2["strip"])
+    moved.frame_start += 10
+    try:
+        ret, out4 = run_op(bpy.ops.speech_gestures.reroll_slot, slot=6, seed=99)
+    finally:
+        moved.frame_start -= 10
+    assert ret == {"FINISHED"} and "moved since this take was generated" in out4 and "Generate again" in out4, out4
+    assert tk.read_tags(take)["rerolls"] == 3 and tk.read_tags(take)["frame_start"] == tags2["frame_start"]
 
     # use_candidate and delete_take.
     ret, _ = run_op(bpy.ops.speech_gestures.use_candidate, index=2)
@@ -663,9 +673,43 @@ def check_stop_on_disable(m, workdir: Path) -> dict:
     pid = client.request("ping", timeout=120)["pid"]
     proc = client._proc
     assert proc is not None and proc.pid == pid and proc.poll() is None
+    # A modal Generate waiting for the engine when the extension is disabled: Blender frees the
+    # unregistered operator without calling its cancel(), so the extension must remove the timer,
+    # progress cursor and status text the operator set up (stand-ins record the calls).
+    calls: list = []
+
+    class _Silent:
+        def submit(self, cmd, **params):
+            return 1
+
+        def poll(self, rid):
+            return []
+
+        def cancel(self, rid):
+            calls.append("engine cancel")
+
+    class _WM:
+        windows: list = []
+
+        def event_timer_remove(self, timer):
+            calls.append(("timer removed", timer))
+
+        def progress_end(self):
+            calls.append("progress_end")
+
+    class _Workspace:
+        def status_text_set(self, text):
+            calls.append(("status", text))
+
+    runner = ec.JobRunner(ec.EngineJob("generate", {}, "Generating 2 takes", lambda result: ""), _Silent())
+    runner.start()
+    runner.ui = (_WM(), "timer-1", _Workspace())
+    assert ec.busy()
     addon_utils.disable(PKG, default_set=True)
     assert proc.poll() is not None, "the engine still runs after disabling the extension"
     assert ec._client is None
+    assert ("timer removed", "timer-1") in calls and "progress_end" in calls and ("status", None) in calls, calls
+    assert runner.finished and not os.path.exists(runner._tmp) and not ec.busy(), calls
     return {"engine_pid": pid, "exit_code": proc.returncode}
 
 
