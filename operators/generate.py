@@ -423,7 +423,8 @@ class SPEECH_GESTURES_OT_jump_to_slot(bpy.types.Operator):
 
     bl_idname = "speech_gestures.jump_to_slot"
     bl_label = "Jump to Slot"
-    bl_options = {"REGISTER", "UNDO"}
+    # Moving the playhead is navigation, not an edit: like Blender's own frame operators, no undo step.
+    bl_options = {"REGISTER"}
 
     slot: IntProperty(name="Slot", description="Slot number (0.2 s each, from the strip's first frame)",
                       default=0, min=0)

@@ -132,7 +132,9 @@ def check_registration(m) -> dict:
     classes = [getattr(mod, n) for mod in (m["operators.generate"], m["operators.reroll"]) for n in dir(mod)
                if n.startswith("SPEECH_GESTURES_OT_")]
     assert sorted(c.bl_idname.split(".")[1] for c in set(classes)) == want, classes
-    assert all(c.bl_options == {"REGISTER", "UNDO"} and c.is_registered for c in classes)
+    # Every edit is one undo step; moving the playhead is navigation and pushes none.
+    assert all(c.bl_options == ({"REGISTER"} if c.bl_idname == "speech_gestures.jump_to_slot"
+                                else {"REGISTER", "UNDO"}) and c.is_registered for c in classes)
     return {"operators": ops}
 
 
