@@ -59,6 +59,10 @@ def load_audio(path: str | Path, sr: int = SAMPLE_RATE) -> np.ndarray:
         import soxr  # light C extension; imported here so a missing wheel only fails when resampling
 
         mono = soxr.resample(mono, in_sr, sr, quality="HQ")
+        if mono.shape[0] == 0:
+            # A clip of a few samples at a high rate can resample to nothing (1 sample at 44.1 kHz).
+            raise AudioError(f"Audio file {path} is too short to use ({data.shape[0]} samples at {in_sr} Hz).",
+                             "Use a speech recording of at least 0.2 s.")
     return np.ascontiguousarray(mono, dtype=np.float32)
 
 

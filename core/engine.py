@@ -287,7 +287,7 @@ class _Server:
     def generate(self, req: dict, reroll: bool) -> dict:
         import numpy as np
 
-        from .audio import SAMPLE_RATE, load_audio
+        from .audio import SAMPLE_RATE, load_audio, slice_audio
         from .errors import InputError
         from .transcript import Word, load_transcript, parse_transcript_text
 
@@ -309,12 +309,8 @@ class _Server:
         if not start < end:
             raise InputError(f"The audio range {start:.2f}-{end:.2f} s is empty.", "Check the strip's trims.")
         # The range may start before the file (a delayed sound: Blender's sound offset) or end after
-        # it (a strip longer than its sound): those parts are silence.
-        wav = np.zeros(int(round((end - start) * SAMPLE_RATE)), np.float32)
-        a, b = int(round(start * SAMPLE_RATE)), int(round(end * SAMPLE_RATE))
-        part = wav_full[max(a, 0):max(b, 0)]
-        lead = max(-a, 0)
-        wav[lead:lead + len(part)] = part[: len(wav) - lead]
+        # it (a strip longer than its sound): slice_audio pads those parts with silence.
+        wav = slice_audio(wav_full, start, end)
         if req.get("words") is not None:
             words = [Word(str(t), float(a), float(b)) for t, a, b in req["words"]]
         elif req.get("transcript"):

@@ -22,6 +22,7 @@ from ..models.checkpoint import load_module, save_module
 from ..models.config import FGDConfig
 from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
 from .dataset import load_split
+from .errors import DataError
 from .generate import Generator
 from .metrics import beat_consistency, codebook_usage, diversity, wrist_speed_ratio
 from .motion import features_to_poses
@@ -62,6 +63,9 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
              top_k: int = 10, seed: int = 0, train_fraction: float = 0.85) -> dict:
     gen = Generator(model_dir)
     _, val = load_split(data, train_fraction, mirror=False)
+    if not any(c.num_frames >= 64 for c in val):  # checked before an FGD model is trained for nothing
+        raise DataError(f"No validation part in {data} is 3.2 s (64 frames) long, so there is nothing to evaluate.",
+                        "Lower --train-fraction (the last part of each take validates) or use longer takes.")
     fgd_dir = Path(fgd_dir) if fgd_dir else Path(model_dir) / "fgd"
     if not (fgd_dir / "fgd.json").is_file():
         log.info("no FGD autoencoder in %s: training one on %s", fgd_dir, data)

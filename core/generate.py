@@ -26,7 +26,7 @@ from ..models.checkpoint import load_json, load_module, model_id
 from ..models.rq_transformer import RQTransformer
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
-from .errors import CancelledError, InputError, ModelError
+from .errors import InputError, ModelError
 from .motion import Motion, resample_quats
 from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
 from .train import load_vae
@@ -160,9 +160,7 @@ class Generator:
         _check_sampling(candidates, top_k, temperature, fps)
         t0 = time.monotonic()
         duration = len(wav) / SAMPLE_RATE
-        if duration <= 0:
-            raise InputError("The audio is empty.", "Use a speech recording of at least 0.2 s.")
-        num_frames = num_frames or max(1, int(np.ceil(duration * fps - 1e-6)))
+        num_frames = _output_frames(num_frames, duration, fps)
         plan = plan_windows(num_slots_for(duration), self.window_slots)
         _report(progress, 0.02, "encoding speech")
         cond = self.condition(wav, words, plan)
@@ -179,6 +177,7 @@ class Generator:
         """Resample the D tokens of ``slots`` of one take (tokens (num_slots, D)), all others kept."""
         _check_sampling(1, top_k, temperature, fps)
         duration = len(wav) / SAMPLE_RATE
+        num_frames = _output_frames(num_frames, duration, fps)
         plan = plan_windows(num_slots_for(duration), self.window_slots)
         tokens = np.asarray(tokens, dtype=np.int64)
         if tokens.shape != (plan.num_slots, self.depth):
@@ -191,7 +190,6 @@ class Generator:
                              "Pick a slot inside the strip's range.")
         locked = tokens.copy()
         locked[list(slots)] = -1
-        num_frames = num_frames or max(1, int(np.ceil(duration * fps - 1e-6)))
         cond = self.condition(wav, words, plan)
         new = self.sample(cond, plan, 1, top_k, temperature, seed, locked=locked[None], progress=progress)
         quats = self._output(self.decode(new, plan), fps, num_frames)
@@ -213,6 +211,15 @@ def _check_sampling(candidates: int, top_k: int, temperature: float, fps: float)
         raise InputError(f"temperature must be > 0, not {temperature}.", "Try 1.0.")
     if not 1 <= fps <= 240:
         raise InputError(f"fps must be between 1 and 240, not {fps}.", "")
+
+
+def _output_frames(num_frames: int | None, duration: float, fps: float) -> int:
+    """Output frame count: ``num_frames``, or (None / 0) enough frames at ``fps`` to cover ``duration``."""
+    if duration <= 0:
+        raise InputError("The audio is empty.", "Use a speech recording of at least 0.2 s.")
+    if num_frames and int(num_frames) < 0:
+        raise InputError(f"num_frames must be >= 1 (or 0 / None for the audio's length), not {num_frames}.", "")
+    return int(num_frames) if num_frames else max(1, int(np.ceil(duration * fps - 1e-6)))
 
 
 def _pick_device(device: str) -> str:

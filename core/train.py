@@ -17,16 +17,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models.checkpoint import (load_json, load_module, load_state, load_train_state, save_json,
-                                 save_module, save_train_state)
+from ..models.checkpoint import (load_json, load_module, load_part_meta, load_state, load_train_state,
+                                 save_json, save_module, save_train_state)
 from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
-from .dataset import Normalizer, WindowSet, load_split, make_windows
+from .dataset import Clip, Normalizer, WindowSet, load_split, make_windows
 from .errors import InputError
 from .plot import plot_curves
 from .progress import ProgressBar
 from .vocab import Vocabulary, build_vocabulary, word_vectors
+from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +92,13 @@ class _Run:
             with self.csv.open() as f:
                 self.rows = [dict(r) for r in csv.DictReader(f)][:first_epoch]
         self.bar = ProgressBar(opts.epochs - first_epoch, f"train-{part}") if opts.progress else None
+        if first_epoch >= opts.epochs:
+            log.warning("%s in %s is already trained for %d epochs; pass a larger --epochs to continue",
+                        part, folder, first_epoch)
+
+    def last_row(self) -> dict:
+        """The last logged epoch (floats), what a resumed run with nothing left to do returns."""
+        return {k: float(v) for k, v in self.rows[-1].items() if v not in ("", None)} if self.rows else {}
 
     def end_epoch(self, row: dict, model: torch.nn.Module, optim: torch.optim.Optimizer, cfg,
                   extra: dict, summary: str) -> None:
@@ -112,17 +120,36 @@ class _Run:
                 self.bar.close()
 
 
+def _validation_windows(clips: list[Clip], norm: Normalizer, frames: int, step: int) -> WindowSet | None:
+    """Windows of the validation clips long enough for one window; None (and a warning) if none is."""
+    usable = [c for c in clips if c.num_frames >= frames]
+    if not usable:
+        if clips:
+            log.warning("no validation part is %.1f s long (one window): training without validation; "
+                        "lower --train-fraction to get one", frames / MODEL_FPS)
+        return None
+    return make_windows(usable, norm, frames, step)
+
+
 def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
     return torch.optim.AdamW(model.parameters(), lr=opts.lr, betas=(0.9, 0.95), weight_decay=opts.weight_decay)
 
 
-def _start_epoch(folder: Path, part: str, model: torch.nn.Module, optim, opts: TrainOptions) -> int:
+def _start_epoch(folder: Path, part: str, model: torch.nn.Module, optim, opts: TrainOptions, cfg) -> int:
     if not opts.resume:
         return 0
-    info = load_train_state(folder, part, optim)
-    if info is None:
+    if not (folder / f"{part}.train.json").is_file():
         log.info("no %s training state in %s: starting from scratch", part, folder)
         return 0
+    # Weights and optimizer moments only fit the config they were trained with; say which fields
+    # differ rather than let torch fail on a tensor size.
+    saved = load_part_meta(folder, part)["config"]
+    if saved != cfg:
+        diff = ", ".join(f"{f.name}={getattr(saved, f.name)!r} (now {getattr(cfg, f.name)!r})"
+                         for f in dataclasses.fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name))
+        raise InputError(f"Cannot resume {part}: the checkpoint in {folder} was trained with {diff}.",
+                         "Resume with the same --set options as the first run, or train without --resume.")
+    info = load_train_state(folder, part, optim)
     model.load_state_dict(load_state(folder, part))
     log.info("resuming %s from epoch %d", part, info["epoch"])
     return int(info["epoch"])
@@ -143,16 +170,16 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
     norm = Normalizer.fit(train_clips)
     save_json(out, "normalization.json", norm.to_json())
     train = make_windows(train_clips, norm, cfg.window_frames, opts.window_step)
-    val = make_windows(val_clips, norm, cfg.window_frames, opts.window_step) if val_clips else None
+    val = _validation_windows(val_clips, norm, cfg.window_frames, opts.window_step)
     log.info("RQ-VAE: %d training windows, %d validation windows", len(train), len(val) if val else 0)
 
     model = RQVAE(cfg)
     optim = _optimizer(model, opts)
-    first = _start_epoch(out, "rqvae", model, optim, opts)
+    first = _start_epoch(out, "rqvae", model, optim, opts, cfg)
     x_train = torch.from_numpy(train.features)           # (M, F, 126)
     x_val = torch.from_numpy(val.features) if val else None
     run = _Run(out, "rqvae", opts, first)
-    row: dict = {}
+    row: dict = run.last_row()
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()
@@ -205,12 +232,14 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     vcfg = vae.cfg
     train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
     train = make_windows(train_clips, norm, vcfg.window_frames, opts.window_step)
-    val = make_windows(val_clips, norm, vcfg.window_frames, opts.window_step) if val_clips else None
+    val = _validation_windows(val_clips, norm, vcfg.window_frames, opts.window_step)
 
     # The vocabulary and its FastText vectors come from the training transcripts (or the user's
     # FastText file); both are stored in the checkpoint so inference never needs gensim.
     sentences = [[w.text for w in c.words] for c in train_clips]
-    if opts.resume and (model_dir / "vocab.json").is_file():
+    # Reuse the saved vocabulary only when there is a prior state to resume: a run stopped in its
+    # first epoch left vocab.json but no weights, and a fresh model needs the word vectors.
+    if opts.resume and (model_dir / "vocab.json").is_file() and (model_dir / "prior.train.json").is_file():
         vocab = Vocabulary.from_json(load_json(model_dir, "vocab.json"))
         vectors = None
     else:
@@ -224,7 +253,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     if vectors is not None:
         model.set_word_vectors(torch.from_numpy(vectors))
     optim = _optimizer(model, opts)
-    first = _start_epoch(model_dir, "prior", model, optim, opts)
+    first = _start_epoch(model_dir, "prior", model, optim, opts, cfg)
 
     def tensors(ws: WindowSet):
         codes = encode_windows(vae, ws)                                       # (M, T, D)
@@ -235,7 +264,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     val_t = tensors(val) if val else None
     log.info("RQ-Transformer: %d training windows, vocabulary %d words", len(wav), len(vocab))
     run = _Run(model_dir, "prior", opts, first)
-    row: dict = {}
+    row: dict = run.last_row()
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()

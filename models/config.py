@@ -7,7 +7,7 @@ beside the safetensors weights, so a checkpoint says exactly how to rebuild its 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)

@@ -100,3 +100,11 @@ def test_no_heavy_imports_at_module_level() -> None:
             "print(','.join(m for m in ('librosa', 'torch', 'gensim', 'bpy') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_a_clip_that_resamples_to_nothing_is_an_audio_error(tmp_path: Path) -> None:
+    # One sample at 44.1 kHz becomes zero samples at 16 kHz: the promise "never empty" must hold.
+    tiny = tmp_path / "tiny.wav"
+    sf.write(tiny, np.full((1,), 0.5, np.float32), 44100)
+    with pytest.raises(AudioError, match="too short"):
+        load_audio(tiny)

@@ -27,3 +27,12 @@ def test_evaluate_prints_the_table_and_writes_json(tiny_model, shared_data, fgd_
     inf = r["inference"]
     assert inf["fgd"] >= 0 and inf["diversity"] > 0 and inf["diversity_between_takes"] > 0
     assert 0 <= inf["beat_consistency"] <= 1 and inf["wrist_speed_ratio"] > 0
+
+
+def test_no_validation_window_is_a_clear_error(tiny_model, shared_data, fgd_dir, tmp_path, capsys):
+    # 3 % of the 63.5 s clip is 1.9 s: shorter than one 64-frame window.
+    code = main(["evaluate", "--model", str(tiny_model), "--data", str(shared_data / "beat2"), "--fgd", str(fgd_dir),
+                 "--candidates", "1", "--train-fraction", "0.97", "--json", str(tmp_path / "e.json")])
+    assert code == 2
+    assert "No validation part" in capsys.readouterr().err
+    assert not (tmp_path / "e.json").exists()

@@ -123,3 +123,14 @@ def test_cli_reports_user_errors_without_traceback(tmp_path, capsys):
     code = main(["generate", "--audio", str(tmp_path / "missing.wav"), "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("error: ") and "Traceback" not in err
+
+
+def test_empty_audio_and_negative_frame_counts_are_input_errors(gen, speech):
+    wav, words = speech
+    with pytest.raises(InputError, match="num_frames"):
+        gen.generate(wav[:16000], words, candidates=1, num_frames=-3)
+    take = gen.generate(wav[:3200], [], candidates=1, seed=0)
+    with pytest.raises(InputError, match="empty"):
+        gen.reroll(wav[:0], [], take.tokens[0][:1], [0], seed=1)
+    # A float frame count (as JSON may carry it) is taken as the whole number it is.
+    assert gen.generate(wav[:16000], words, candidates=1, fps=20.0, num_frames=7.0).num_frames == 7

@@ -87,3 +87,34 @@ def test_config_overrides_are_typed_and_checked():
 def test_missing_model_folder_is_a_clear_error(tmp_path):
     with pytest.raises(ModelError, match="rqvae.json"):
         load_module(tmp_path, "rqvae", RQVAE)
+
+
+def test_resume_with_another_config_says_which_fields_differ(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    other = RQVAEConfig(hidden=(32, 32, 32), attn_blocks=1, res_blocks=1)
+    with pytest.raises(InputError, match=r"hidden=\(32, 64, 64\)") as info:
+        train_vae(shared_data / "beat2", tmp_path, other, TrainOptions(epochs=2, progress=False, resume=True))
+    assert "--set" in info.value.hint
+
+
+def test_resume_with_nothing_left_returns_the_last_epoch(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False, resume=True))
+    assert row["epoch"] == 1.0 and row["train_loss"] > 0
+    assert [r["epoch"] for r in _log(tmp_path, "rqvae")] == [1]
+
+
+def test_a_validation_part_shorter_than_a_window_is_skipped(tmp_path, shared_data):
+    # 3 % of the 63.5 s clip is 1.9 s, less than one 3.2 s window: train anyway, without validation.
+    row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
+                    TrainOptions(epochs=1, progress=False, train_fraction=0.97))
+    assert row["epoch"] == 1 and "val_recon_loss" not in row
+
+
+def test_prior_resume_without_prior_state_rebuilds_vocabulary_and_vectors(tmp_path, shared_data):
+    # A prior run stopped in its first epoch leaves vocab.json but no prior state: resuming must
+    # start afresh with the data's vocabulary (and its word vectors), not the stale file.
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    (tmp_path / "vocab.json").write_text(json.dumps({"words": ["<pad>", "<unk>", "zzz"]}))
+    train_prior(shared_data / "beat2", tmp_path, TINY_PRIOR, TrainOptions(epochs=1, progress=False, resume=True))
+    assert len(json.loads((tmp_path / "vocab.json").read_text())["words"]) > 50
