@@ -27,7 +27,7 @@ from ..models.rq_transformer import RQTransformer
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
 from .errors import InputError, ModelError
-from .motion import Motion, resample_quats
+from .motion import Motion, continuous_quats, resample_quats
 from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
 from .train import load_vae
 from .transcript import Word, words_to_frames
@@ -151,7 +151,9 @@ class Generator:
         return matrix_to_quat(mats).astype(np.float32)
 
     def _output(self, q20: np.ndarray, fps: float, num_frames: int) -> np.ndarray:
-        return np.stack([resample_quats(q, MODEL_FPS, fps, num_frames) for q in q20]).astype(np.float32)
+        """(K, N20, 21, 4) at the model rate -> (K, num_frames, 21, 4) at ``fps``, sign-continuous."""
+        return np.stack([resample_quats(continuous_quats(q), MODEL_FPS, fps, num_frames)
+                         for q in q20]).astype(np.float32)
 
     def generate(self, wav: np.ndarray, words: list[Word], candidates: int = 4, top_k: int = 10,
                  temperature: float = 1.0, seed: int = 0, fps: float = 30.0, num_frames: int | None = None,

@@ -211,6 +211,22 @@ def resample_quats(q: np.ndarray, src_fps: float, dst_fps: float,
     return out
 
 
+def continuous_quats(q: np.ndarray) -> np.ndarray:
+    """Flip signs along time so consecutive quaternions of each joint lie in one hemisphere.
+
+    q and -q are the same rotation, but keys are interpolated component-wise between frames (and by
+    exporters): a sign flip between two keys would swing the joint through a spurious turn.
+    (N, J, 4) -> (N, J, 4), the same rotations.
+    """
+    q = np.asarray(q)
+    if q.shape[0] < 2:
+        return q.copy()
+    dots = np.sum(q[1:] * q[:-1], axis=-1)                    # (N-1, J)
+    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)  # sign of frame t relative to frame 0
+    signs = np.concatenate([np.ones_like(flips[:1]), flips], axis=0)
+    return (q * signs[..., None]).astype(q.dtype)
+
+
 def resample_motion(motion: Motion, fps: float) -> Motion:
     """``motion`` at ``fps``: rotations by slerp, translation linearly (frame count as
     ``resample_quats``)."""

@@ -229,3 +229,26 @@ def test_mirror_keeps_joint_speeds(beat2):
     pos_m = sk.joint_positions(mirror_poses(poses), mirror_trans(trans))
     assert speed(pos_m, "left_wrist").mean() == pytest.approx(speed(pos, "right_wrist").mean(),
                                                               rel=0.05)
+
+
+def test_continuous_quats_removes_sign_flips_and_keeps_rotations():
+    from speech_gestures.core.motion import continuous_quats
+    rng = np.random.default_rng(0)
+    aa = np.cumsum(rng.normal(0, 0.05, (50, 3, 3)), axis=0)   # a smooth random track
+    q = aa_to_quat(aa)
+    flipped = q * np.where(rng.random((50, 3, 1)) < 0.5, -1.0, 1.0)
+    out = continuous_quats(flipped)
+    assert np.all(np.sum(out[1:] * out[:-1], axis=-1) > 0)
+    # Same rotations: each frame equals the input up to a global sign.
+    assert np.allclose(np.abs(np.sum(out * flipped, axis=-1)), 1.0)
+
+
+def test_generator_output_is_sign_continuous(tiny_model):
+    # Decoded rotations come from matrices (w >= 0 per frame); the output must not flip sign between keys.
+    from speech_gestures.core.generate import Generator
+    rng = np.random.default_rng(1)
+    q20 = aa_to_quat(np.cumsum(rng.normal(0, 0.05, (1, 40, 21, 3)), axis=1))
+    q20 = q20 * np.where(rng.random((1, 40, 21, 1)) < 0.5, -1.0, 1.0)
+    out = Generator(tiny_model)._output(q20, 30.0, 59)
+    assert out.shape == (1, 59, 21, 4)
+    assert np.all(np.sum(out[:, 1:] * out[:, :-1], axis=-1) > 0)
