@@ -60,7 +60,22 @@ class SpeechGesturesPreferences(bpy.types.AddonPreferences):
         col.prop(self, "model_dir")
         if not self.model_dir:
             col.label(text="Using the bundled default model", icon="INFO")
+        user = user_models_dir()
+        if user:
+            col.label(text=f"Keep your own models in: {user}", icon="FILE_FOLDER")
         col.prop(self, "device")
+
+
+def user_models_dir() -> str:
+    """Where a user's trained models belong: the extension's user folder (kept across updates).
+
+    Empty when this runs as a legacy add-on, which has no extension user folder. Drawing must not
+    create folders, so this only names it.
+    """
+    try:
+        return bpy.utils.extension_path_user(ADDON_PACKAGE, path="models", create=False)
+    except (ValueError, AttributeError):
+        return ""
 
 
 def default_engine_python() -> str:

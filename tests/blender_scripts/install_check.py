@@ -69,6 +69,13 @@ def main(zip_path: str) -> int:
     )
     check(not result["heavy_modules_imported"], f"enabling imported {result['heavy_modules_imported']}")
 
+    # User models belong in the extension's own user folder, inside this throw-away user folder.
+    import importlib
+    models_dir = importlib.import_module(MODULE + ".panels.preferences").user_models_dir()
+    result["user_models_dir"] = models_dir
+    check(models_dir.startswith(str(Path(user).resolve())) and Path(models_dir).name == "models"
+          and "speech_gestures" in models_dir, f"unexpected user models folder {models_dir!r}")
+
     # Wheels: Blender extracts them into one site-packages that it puts on sys.path.
     site = Path(user) / "extensions" / ".local" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     result["wheel_site_packages"] = sorted(p.name for p in site.iterdir()) if site.is_dir() else []
