@@ -24,7 +24,7 @@ from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
 from .dataset import load_split
 from .errors import DataError
 from .generate import Generator
-from .metrics import beat_consistency, codebook_usage, diversity, wrist_speed_ratio
+from .metrics import beat_consistency, codebook_usage, diversity, reconstruction_l1, wrist_speed_ratio
 from .motion import features_to_poses
 from .rotations import matrix_to_6d, quat_to_matrix
 from .skeleton import joint_positions
@@ -83,7 +83,7 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
         xn = torch.from_numpy(gen.norm.normalize(real_w[-1]))
         with torch.no_grad():
             out = gen.vae(xn)
-        l1s.append(float((out.recon - xn).abs().mean()))
+        l1s.append(reconstruction_l1(out.recon.numpy(), xn.numpy()))
         codes_all.append(out.codes.reshape(-1, out.codes.shape[-1]).numpy())
         recon_w.append(gen.norm.denormalize(out.recon.numpy()))
         # -- Transformer inference on the validation speech

@@ -32,7 +32,8 @@ from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
 from .train import load_vae
 from .transcript import Word, words_to_frames
 from .vocab import Vocabulary
-from .windows import MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, num_slots_for, plan_windows
+from .windows import (MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, blend_windows, num_slots_for,
+                      plan_windows)
 
 log = logging.getLogger(__name__)
 
@@ -136,8 +137,6 @@ class Generator:
     @torch.no_grad()
     def decode(self, tokens: np.ndarray, plan: WindowPlan) -> np.ndarray:
         """(K, num_slots, D) tokens -> (K, num_slots * 4, 21, 4) quaternions at the model rate."""
-        from .windows import blend_windows
-
         k, t = tokens.shape[0], self.window_slots
         full = np.zeros((k, plan.padded_slots, self.depth), np.int64)
         full[:, : plan.num_slots] = tokens
@@ -155,32 +154,42 @@ class Generator:
         return np.stack([resample_quats(continuous_quats(q), MODEL_FPS, fps, num_frames)
                          for q in q20]).astype(np.float32)
 
+    def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None) -> tuple[float, int, WindowPlan]:
+        """(duration in s, output frame count, window plan) of a clip."""
+        duration = len(wav) / SAMPLE_RATE
+        return duration, _output_frames(num_frames, duration, fps), plan_windows(num_slots_for(duration),
+                                                                                self.window_slots)
+
+    def _takes(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, duration: float, candidates: int,
+               top_k: int, temperature: float, seed: int, fps: float, num_frames: int,
+               locked: np.ndarray | None, progress: Progress | None) -> Takes:
+        """Steps 1-4 of the module docstring for ``candidates`` takes; ``locked`` (K, num_slots, D)."""
+        _report(progress, 0.02, "encoding speech")
+        cond = self.condition(wav, words, plan)
+        tokens = self.sample(cond, plan, candidates, top_k, temperature, seed, locked=locked, progress=progress)
+        _report(progress, 0.85, "decoding motion")
+        quats = self._output(self.decode(tokens, plan), fps, num_frames)
+        _report(progress, 1.0, "done")
+        return Takes(quats, tokens, fps, seed, self.id, duration, list(words))
+
     def generate(self, wav: np.ndarray, words: list[Word], candidates: int = 4, top_k: int = 10,
                  temperature: float = 1.0, seed: int = 0, fps: float = 30.0, num_frames: int | None = None,
                  progress: Progress | None = None) -> Takes:
         """K candidate takes for the whole of ``wav`` (16 kHz mono); frame i of the output is at i / fps."""
         _check_sampling(candidates, top_k, temperature, fps)
         t0 = time.monotonic()
-        duration = len(wav) / SAMPLE_RATE
-        num_frames = _output_frames(num_frames, duration, fps)
-        plan = plan_windows(num_slots_for(duration), self.window_slots)
-        _report(progress, 0.02, "encoding speech")
-        cond = self.condition(wav, words, plan)
-        tokens = self.sample(cond, plan, candidates, top_k, temperature, seed, progress=progress)
-        _report(progress, 0.85, "decoding motion")
-        quats = self._output(self.decode(tokens, plan), fps, num_frames)
+        duration, num_frames, plan = self._plan(wav, fps, num_frames)
+        takes = self._takes(wav, words, plan, duration, candidates, top_k, temperature, seed, fps, num_frames,
+                            None, progress)
         log.info("generated %d takes of %.1f s in %.2f s", candidates, duration, time.monotonic() - t0)
-        _report(progress, 1.0, "done")
-        return Takes(quats, tokens, fps, seed, self.id, duration, list(words))
+        return takes
 
     def reroll(self, wav: np.ndarray, words: list[Word], tokens: np.ndarray, slots: list[int], seed: int,
                top_k: int = 10, temperature: float = 1.0, fps: float = 30.0, num_frames: int | None = None,
                progress: Progress | None = None) -> Takes:
         """Resample the D tokens of ``slots`` of one take (tokens (num_slots, D)), all others kept."""
         _check_sampling(1, top_k, temperature, fps)
-        duration = len(wav) / SAMPLE_RATE
-        num_frames = _output_frames(num_frames, duration, fps)
-        plan = plan_windows(num_slots_for(duration), self.window_slots)
+        duration, num_frames, plan = self._plan(wav, fps, num_frames)
         tokens = np.asarray(tokens, dtype=np.int64)
         if tokens.shape != (plan.num_slots, self.depth):
             raise InputError(f"The stored tokens have shape {tokens.shape}, but this audio needs "
@@ -192,11 +201,8 @@ class Generator:
                              "Pick a slot inside the strip's range.")
         locked = tokens.copy()
         locked[list(slots)] = -1
-        cond = self.condition(wav, words, plan)
-        new = self.sample(cond, plan, 1, top_k, temperature, seed, locked=locked[None], progress=progress)
-        quats = self._output(self.decode(new, plan), fps, num_frames)
-        _report(progress, 1.0, "done")
-        return Takes(quats, new, fps, seed, self.id, duration, list(words))
+        return self._takes(wav, words, plan, duration, 1, top_k, temperature, seed, fps, num_frames,
+                           locked[None], progress)
 
 
 def _report(progress: Progress | None, frac: float, msg: str) -> None:

@@ -3,6 +3,8 @@
 Each word is synthesised on its own and the clips are joined with short gaps (longer after commas
 and sentence ends), so the word timings written to the TextGrid are exact by construction.
 
+Needs espeak-ng (Debian: apt-get install espeak-ng); nothing else in the project does.
+
 Usage:  python scripts/make_example.py [--out examples] [--espeak /usr/bin/espeak-ng]
 Writes: example_speech.wav (16 kHz mono PCM16), example_speech.txt (plain transcript),
         example_speech.TextGrid (long format, tier "words", silences as empty intervals).

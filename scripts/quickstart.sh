@@ -6,6 +6,4 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/speech-gestures generate --audio examples/example_speech.wav \
   --transcript examples/example_speech.TextGrid --candidates 3 --seed 0 --out out/example
-if [ -f scripts/demo.py ]; then
-  .venv/bin/python scripts/demo.py --out out/demo
-fi
+.venv/bin/python scripts/demo.py --out out/demo

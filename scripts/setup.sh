@@ -14,11 +14,6 @@ if [ -f .venv/.setup-stamp ] && [ "$(cat .venv/.setup-stamp)" = "$want" ] && [ -
   exit 0
 fi
 
-# espeak-ng and sox make test speech; skip quietly where apt is not available.
-if ! command -v espeak-ng >/dev/null && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-  (apt-get update -qq && apt-get install -y -qq espeak-ng sox >/dev/null) || echo "warning: could not install espeak-ng/sox" >&2
-fi
-
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/pip install -q -r requirements-dev.txt
 .venv/bin/pip install -q --no-deps -e .

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.core.motion import body_features, load_motion, resample_motion
 from speech_gestures.models.blocks import ConvAttnBlock, ResnetBlock, num_groups
 from speech_gestures.models.config import RQVAEConfig
 from speech_gestures.models.rqvae import RQVAE, ResidualQuantizer
@@ -252,26 +253,12 @@ def test_eval_mode_never_mutates_buffers() -> None:
 
 
 # ------------------------------------------------------------------------------------- real data
-def _aa_to_6d(aa: np.ndarray) -> np.ndarray:
-    """Axis-angle (..., 3) -> 6D (..., 6) = first two matrix columns, by Rodrigues' formula."""
-    theta = np.linalg.norm(aa, axis=-1, keepdims=True)  # (..., 1)
-    x, y, z = np.moveaxis(aa / np.maximum(theta, 1e-8), -1, 0)
-    zero = np.zeros_like(x)
-    k = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(aa.shape[:-1] + (3, 3))
-    s, c = np.sin(theta)[..., None], np.cos(theta)[..., None]
-    r = np.eye(3) + s * k + (1.0 - c) * (k @ k)  # (..., 3, 3)
-    return np.concatenate([r[..., :, 0], r[..., :, 1]], axis=-1)
-
-
 def test_training_on_real_beat2_motion_reduces_loss(shared_data) -> None:
-    data = np.load(shared_data / "beat2" / "2_scott_0_1_1.npz", allow_pickle=False)
-    poses = data["poses"][:, 3:66].reshape(-1, 21, 3).astype(np.float64)  # body joints 1..21
-    fps = float(data["mocap_frame_rate"])
-    # nearest-frame resampling to the model's 20 fps is enough for a training smoke test
-    idx = np.floor(np.arange(int(len(poses) * 20 / fps)) * fps / 20).astype(int)
-    feat = _aa_to_6d(poses[idx]).reshape(len(idx), 126)  # (N, 126)
-    sixd_norms = np.linalg.norm(_aa_to_6d(poses[:5]).reshape(5, 21, 2, 3), axis=-1)
-    assert np.allclose(sixd_norms, 1.0, atol=1e-6)  # columns of a rotation matrix are unit vectors
+    # The project's own loading path: BEAT2 npz -> slerp to 20 fps -> 126 6D body features.
+    motion = resample_motion(load_motion(shared_data / "beat2" / "2_scott_0_1_1.npz"), 20.0)
+    feat = body_features(motion.poses).astype(np.float64)  # (N, 126)
+    sixd_norms = np.linalg.norm(feat[:5].reshape(5, 21, 2, 3), axis=-1)
+    assert np.allclose(sixd_norms, 1.0, atol=1e-5)  # columns of a rotation matrix are unit vectors
     feat = (feat - feat.mean(0)) / (feat.std(0) + 1e-3)  # variance-normalised, as the dataset does
     frames = 32
     x = torch.from_numpy(np.stack([feat[i:i + frames] for i in range(0, 40 * 16, 40)])).float()  # (16, 32, 126)
