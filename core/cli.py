@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import InputError, SpeechGesturesError
+from ..errors import InputError, SpeechGesturesError
 
 log = logging.getLogger("speech_gestures")
 

@@ -38,7 +38,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable
 
-from .errors import CancelledError, EngineError, SpeechGesturesError, error_from_dict
+from ..errors import CancelledError, EngineError, SpeechGesturesError, error_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -288,7 +288,7 @@ class _Server:
         import numpy as np
 
         from .audio import SAMPLE_RATE, load_audio, slice_audio
-        from .errors import InputError
+        from ..errors import InputError
         from .transcript import Word, load_transcript, parse_transcript_text
 
         rid = req.get("id", 0)

@@ -22,7 +22,7 @@ from ..models.checkpoint import load_module, save_module
 from ..models.config import FGDConfig
 from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
 from .dataset import load_split
-from .errors import DataError
+from ..errors import DataError
 from .generate import Generator
 from .metrics import beat_consistency, codebook_usage, diversity, reconstruction_l1, wrist_speed_ratio
 from .motion import features_to_poses

@@ -26,7 +26,7 @@ from ..models.checkpoint import load_json, load_module, model_id
 from ..models.rq_transformer import RQTransformer
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
-from .errors import InputError, ModelError
+from ..errors import InputError, ModelError
 from .motion import Motion, continuous_quats, resample_quats
 from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
 from .train import load_vae

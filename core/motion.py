@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MotionError
+from ..errors import MotionError
 from .rotations import aa_to_6d, aa_to_quat, quat_slerp, quat_to_aa, sixd_to_aa
 from .skeleton import MIRROR_JOINTS
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ModelError
+from ..errors import ModelError
 from .rotations import _is_torch, _prepare, aa_to_matrix
 
 log = logging.getLogger(__name__)

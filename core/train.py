@@ -23,7 +23,7 @@ from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
 from .dataset import Clip, Normalizer, WindowSet, load_split, make_windows
-from .errors import InputError
+from ..errors import InputError
 from .plot import plot_curves
 from .progress import ProgressBar
 from .vocab import Vocabulary, build_vocabulary, word_vectors

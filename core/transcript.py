@@ -20,7 +20,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .errors import TranscriptError
+from ..errors import TranscriptError
 
 log = logging.getLogger(__name__)
 

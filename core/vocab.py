@@ -14,7 +14,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .transcript import normalize_word
 
 log = logging.getLogger(__name__)

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..core.errors import ModelError
+from ..errors import ModelError
 
 # Keys and values of one block's attention, each (B, H, P, C / H) for P positions seen so far.
 KV = tuple[Tensor, Tensor]

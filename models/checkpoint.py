@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from ..core.errors import ModelError
+from ..errors import ModelError
 from .config import config_from_dict, config_to_dict
 
 

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..core.errors import InputError, ModelError
+from ..errors import InputError, ModelError
 from .config import PriorConfig
 
 

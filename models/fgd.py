@@ -25,7 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..core.errors import InputError, ModelError
+from ..errors import InputError, ModelError
 from ..core.metrics import frechet_distance
 from .config import FGDConfig
 

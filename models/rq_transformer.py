@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..core.errors import InputError
+from ..errors import InputError
 from .attention import KV, SelfAttentionBlock, run_blocks
 from .config import PriorConfig
 from .encoders import AudioEncoder, TextEncoder

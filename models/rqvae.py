@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..core.errors import InputError, ModelError
+from ..errors import InputError, ModelError
 from .blocks import ConvAttnBlock, Downsample, ResnetBlock, Upsample, group_norm
 from .config import RQVAEConfig
 

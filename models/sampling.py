@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..core.errors import InputError
+from ..errors import InputError
 from .attention import KV
 from .rq_transformer import RQTransformer
 

@@ -19,7 +19,7 @@ from typing import Any, Sequence
 import bpy
 import numpy as np
 
-from ..core.errors import InputError, MotionError
+from ..errors import InputError, MotionError
 
 SLOTTED = hasattr(bpy.types, "ActionSlot")  # 4.4+
 _LINEAR = 1  # Keyframe.interpolation enum: CONSTANT=0, LINEAR=1, BEZIER=2

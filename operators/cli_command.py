@@ -21,7 +21,7 @@ from typing import Any
 
 import bpy
 
-from ..core.errors import InputError, SpeechGesturesError
+from ..errors import InputError, SpeechGesturesError
 from . import export, rig, takes
 
 log = logging.getLogger(__name__)

@@ -31,7 +31,7 @@ from typing import Any, Callable
 import bpy
 
 from ..core.engine import EngineClient
-from ..core.errors import CancelledError, EngineError, ModelError, SpeechGesturesError
+from ..errors import CancelledError, EngineError, ModelError, SpeechGesturesError
 from ..panels.preferences import get_preferences
 
 log = logging.getLogger(__name__)
@@ -260,7 +260,7 @@ class JobRunner:
                     self._done()
                     return True
                 elif kind == "error":
-                    from ..core.errors import error_from_dict
+                    from ..errors import error_from_dict
                     raise error_from_dict(ev.get("error", {}))
         except BaseException:
             self._done()

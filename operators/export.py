@@ -26,7 +26,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
-from ..core.errors import InputError, MotionError, SpeechGesturesError
+from ..errors import InputError, MotionError, SpeechGesturesError
 from ..core.motion import Motion, save_motion
 from ..core.rotations import quat_conjugate, quat_mul, quat_normalize, quat_slerp, quat_to_aa
 from ..core.skeleton import BODY_JOINT_NAMES

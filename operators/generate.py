@@ -24,7 +24,7 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty, StringProperty
 
 from ..core.audio import file_hash
-from ..core.errors import EngineError, InputError, MotionError, SpeechGesturesError, TranscriptError
+from ..errors import EngineError, InputError, MotionError, SpeechGesturesError, TranscriptError
 from ..core.skeleton import BODY_JOINT_NAMES
 from . import takes as tk
 from .actions import assign_action, new_action, write_bone_quaternions

@@ -19,7 +19,7 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty
 
 from ..core.audio import file_hash
-from ..core.errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
+from ..errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
 from ..core.rotations import quat_normalize, quat_slerp
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions

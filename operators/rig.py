@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import bpy
 import numpy as np
 
-from ..core.errors import InputError
+from ..errors import InputError
 from ..core.rotations import matrix_to_quat, quat_conjugate, quat_mul
 from ..core.skeleton import BODY_JOINT_NAMES, REST_JOINTS, SMPLX_JOINT_NAMES, SMPLX_PARENTS
 

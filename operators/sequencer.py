@@ -26,7 +26,7 @@ from typing import Any
 
 import bpy
 
-from ..core.errors import AudioError, InputError
+from ..errors import AudioError, InputError
 
 log = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from ..core.errors import InputError, MotionError
+from ..errors import InputError, MotionError
 from ..core.windows import SLOT_SECONDS
 
 TAG = "speech_gestures"

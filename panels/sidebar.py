@@ -27,7 +27,7 @@ from bpy.props import IntProperty, PointerProperty
 
 from ..operators import actions, engine_client
 from ..operators import takes as tk
-from ..core.errors import SpeechGesturesError
+from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
 
 CATEGORY = "Gestures"

@@ -11,7 +11,7 @@ import pytest
 import soundfile as sf
 
 from speech_gestures.core.audio import SAMPLE_RATE, file_hash, load_audio, slice_audio
-from speech_gestures.core.errors import AudioError
+from speech_gestures.errors import AudioError
 from speech_gestures.core.transcript import _read_textgrid_tiers
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.dataset import Normalizer, find_triplets, load_split, make_windows
-from speech_gestures.core.errors import DataError
+from speech_gestures.errors import DataError
 
 
 @pytest.fixture()

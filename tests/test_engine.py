@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.engine import EngineClient
-from speech_gestures.core.errors import AudioError, CancelledError, EngineError, InputError
+from speech_gestures.errors import AudioError, CancelledError, EngineError, InputError
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 
 from speech_gestures.core.audio import load_audio
 from speech_gestures.core.cli import main
-from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.errors import InputError, ModelError
 from speech_gestures.core.generate import Generator
 from speech_gestures.core.metrics import mean_wrist_speed
 from speech_gestures.core.motion import load_motion

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core import metrics as M
-from speech_gestures.core.errors import InputError
+from speech_gestures.errors import InputError
 from speech_gestures.core.skeleton import REST_JOINTS
 
 log = logging.getLogger(__name__)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from speech_gestures.core import skeleton as sk
-from speech_gestures.core.errors import ModelError, MotionError
+from speech_gestures.errors import ModelError, MotionError
 from speech_gestures.core.motion import (
     Motion, body_features, features_to_poses, load_motion, mirror_poses, mirror_trans,
     resample_motion, resample_quats, save_motion,

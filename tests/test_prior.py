@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.errors import InputError, ModelError
 from speech_gestures.models.attention import SelfAttentionBlock
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.encoders import AudioEncoder, TextEncoder

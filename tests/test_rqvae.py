@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.errors import InputError, ModelError
 from speech_gestures.core.motion import body_features, load_motion, resample_motion
 from speech_gestures.models.blocks import ConvAttnBlock, ResnetBlock, num_groups
 from speech_gestures.models.config import RQVAEConfig

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from speech_gestures.core.train import TrainOptions, apply_overrides, train_prior, train_vae
-from speech_gestures.core.errors import InputError, ModelError
+from speech_gestures.errors import InputError, ModelError
 from speech_gestures.models.checkpoint import load_module
 from speech_gestures.models.config import PriorConfig, RQVAEConfig
 from speech_gestures.models.rqvae import RQVAE

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.audio import load_audio
-from speech_gestures.core.errors import TranscriptError
+from speech_gestures.errors import TranscriptError
 from speech_gestures.core.transcript import (Word, _read_textgrid_tiers, estimate_word_times,
                                              format_textgrid, guess_kind, load_transcript,
                                              normalize_word, parse_transcript_text, split_words,

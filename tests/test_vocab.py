@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from speech_gestures.core.errors import InputError
+from speech_gestures.errors import InputError
 from speech_gestures.core.transcript import load_transcript, words_to_frames
 from speech_gestures.core.vocab import PAD, UNK, Vocabulary, build_vocabulary, word_vectors
 

@@ -18,7 +18,7 @@ import struct
 import bpy
 import numpy as np
 
-from speech_gestures.core.errors import AudioError, InputError
+from speech_gestures.errors import AudioError, InputError
 from speech_gestures.core.rotations import aa_to_matrix, aa_to_quat, matrix_to_quat, quat_normalize
 from speech_gestures.core.skeleton import BODY_JOINT_NAMES, REST_JOINTS, SMPLX_JOINT_NAMES, SMPLX_PARENTS, \
     forward_kinematics

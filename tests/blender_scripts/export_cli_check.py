@@ -101,7 +101,7 @@ def bind_core() -> None:
     rot = importlib.import_module(MODULE + ".core.rotations")
     aa_to_quat, quat_to_matrix = rot.aa_to_quat, rot.quat_to_matrix
     BODY_JOINT_NAMES = importlib.import_module(MODULE + ".core.skeleton").BODY_JOINT_NAMES
-    InputError = importlib.import_module(MODULE + ".core.errors").InputError
+    InputError = importlib.import_module(MODULE + ".errors").InputError
 
 
 # ---------------------------------------------------------------------------------- checks
