@@ -89,7 +89,7 @@ def cmd_train_prior(a: argparse.Namespace) -> int:
 
 
 def cmd_train_fgd(a: argparse.Namespace) -> int:
-    from .evaluate import train_fgd
+    from .train_fgd import train_fgd
     path = train_fgd(a.data, a.out, epochs=a.epochs, seed=a.seed, train_fraction=a.train_fraction)
     print(f"FGD feature autoencoder -> {path}")
     return 0
@@ -107,7 +107,7 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def cmd_engine(a: argparse.Namespace) -> int:
-    from .engine import serve
+    from .engine_server import serve
     return serve()
 
 

@@ -18,7 +18,8 @@ import numpy as np
 from .audio import SAMPLE_RATE, load_audio, slice_audio
 from ..errors import DataError
 from .motion import body_features, load_motion, mirror_poses, resample_motion
-from .transcript import Word, load_transcript, words_to_frames
+from .transcript import load_transcript
+from .words import Word, words_to_frames
 from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)

@@ -18,16 +18,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models.checkpoint import load_module, save_module
-from ..models.config import FGDConfig
-from ..models.fgd import FGDAutoencoder, fgd, train_fgd_autoencoder
+from ..models.checkpoint import load_module
+from ..models.fgd import FGDAutoencoder, encode_windows
 from .dataset import load_split
 from ..errors import DataError
 from .generate import Generator
-from .metrics import beat_consistency, codebook_usage, diversity, reconstruction_l1, wrist_speed_ratio
+from .metrics import frechet_distance, beat_consistency, codebook_usage, diversity, reconstruction_l1, wrist_speed_ratio
 from .motion import features_to_poses
 from .rotations import matrix_to_6d, quat_to_matrix
 from .skeleton import joint_positions
+from .train_fgd import train_fgd, windows_of
 from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)
@@ -35,23 +35,6 @@ log = logging.getLogger(__name__)
 FGD_NOTE = ("FGD uses a feature autoencoder trained on this data folder; it is not comparable with "
             "published FGD values.")
 DIVERSITY_SEGMENT = 32  # frames (1.6 s at 20 fps): validation parts are short, 64-frame segments give too few pairs
-
-
-def _windows(features: np.ndarray, frames: int = 64, step: int = 10) -> np.ndarray:
-    """(N, C) -> (M, frames, C) windows every ``step`` frames."""
-    starts = range(0, features.shape[0] - frames + 1, step)
-    return np.stack([features[a:a + frames] for a in starts]) if len(starts) else np.zeros((0, frames, features.shape[1]))
-
-
-def train_fgd(data: str | Path, out: str | Path, epochs: int = 300, seed: int = 0,
-              train_fraction: float = 0.85) -> Path:
-    """Train the FGD feature autoencoder on the training part of ``data`` (mirrored too)."""
-    train, _ = load_split(data, train_fraction, mirror=True)
-    cfg = FGDConfig()
-    windows = np.concatenate([_windows(c.features, cfg.window_frames) for c in train]).astype(np.float32)
-    model = train_fgd_autoencoder(windows, cfg, epochs=epochs, seed=seed)
-    save_module(out, "fgd", model, cfg, {"windows": int(len(windows)), "epochs": epochs, "seed": seed})
-    return Path(out)
 
 
 def _joints(features: np.ndarray) -> np.ndarray:
@@ -78,7 +61,7 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
     for clip in val:
         if clip.num_frames < 64:
             continue
-        real_w.append(_windows(clip.features))
+        real_w.append(windows_of(clip.features))
         # -- VAE reconstruction of the real windows (normalised features, as the training loss)
         xn = torch.from_numpy(gen.norm.normalize(real_w[-1]))
         with torch.no_grad():
@@ -95,7 +78,7 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
         for k in range(candidates):
             f = matrix_to_6d(quat_to_matrix(takes.quats[k].astype(np.float64))).reshape(-1, 126).astype(np.float32)
             feats.append(f)
-            gen_w.append(_windows(f))
+            gen_w.append(windows_of(f))
             joints = _joints(f)
             bc_gen.append(beat_consistency(joints, clip.wav, MODEL_FPS))
             div_gen.append(diversity(joints.reshape(len(joints), -1), DIVERSITY_SEGMENT))
@@ -132,3 +115,8 @@ def format_table(r: dict) -> str:
         r["note"],
     ]
     return "\n".join(lines)
+
+
+def fgd(model: FGDAutoencoder, real_windows: np.ndarray, gen_windows: np.ndarray) -> float:
+    """Frechet Gesture Distance between real (M, F, P) and generated (K, F, P) windows."""
+    return frechet_distance(encode_windows(model, real_windows), encode_windows(model, gen_windows))

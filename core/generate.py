@@ -29,8 +29,8 @@ from .audio import SAMPLE_RATE, slice_audio
 from ..errors import InputError, ModelError
 from .motion import Motion, continuous_quats, resample_quats
 from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
-from .train import load_vae
-from .transcript import Word, words_to_frames
+from .model_folder import load_vae
+from .words import Word, words_to_frames
 from .vocab import Vocabulary
 from .windows import (MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, blend_windows, num_slots_for,
                       plan_windows)

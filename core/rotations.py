@@ -60,13 +60,13 @@ def _torch_ops() -> SimpleNamespace:
     return _TORCH_OPS
 
 
-def _is_torch(x: Any) -> bool:
+def is_torch(x: Any) -> bool:
     return type(x).__module__.startswith("torch")
 
 
-def _prepare(x: Any) -> tuple[Array, SimpleNamespace]:
+def float_array_and_ops(x: Any) -> tuple[Array, SimpleNamespace]:
     """Return ``x`` as a floating array of its own library and that library's ops."""
-    if _is_torch(x):
+    if is_torch(x):
         ops = _torch_ops()
         if not x.is_floating_point():
             import torch
@@ -90,21 +90,21 @@ def _safe_sqrt(ops: SimpleNamespace, sq: Array, small: Array) -> Array:
 
 def quat_normalize(q: Array, eps: float = 1e-12) -> Array:
     """Unit quaternions. ``q`` (..., 4) -> (..., 4)."""
-    q, ops = _prepare(q)
+    q, ops = float_array_and_ops(q)
     norm = ops.sqrt(ops.clip(ops.sum(q * q, -1, keepdims=True), eps * eps))
     return q / norm
 
 
 def quat_conjugate(q: Array) -> Array:
     """Conjugate (the inverse for unit quaternions). (..., 4) -> (..., 4)."""
-    q, ops = _prepare(q)
+    q, ops = float_array_and_ops(q)
     return ops.cat([q[..., :1], -q[..., 1:]], -1)
 
 
 def quat_mul(a: Array, b: Array) -> Array:
     """Hamilton product ``a * b`` (rotate by ``b``, then ``a``). (..., 4), (..., 4) -> (..., 4)."""
-    a, ops = _prepare(a)
-    b, _ = _prepare(b)
+    a, ops = float_array_and_ops(a)
+    b, _ = float_array_and_ops(b)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return ops.stack([
@@ -121,8 +121,8 @@ def quat_slerp(q0: Array, q1: Array, t: Array | float) -> Array:
     ``q0``, ``q1`` (..., 4) unit quaternions; ``t`` a scalar or an array broadcastable to
     ``q0.shape[:-1]`` (0 gives ``q0``, 1 gives ``q1`` or ``-q1``). Returns (..., 4), unit length.
     """
-    q0, ops = _prepare(q0)
-    q1, _ = _prepare(q1)
+    q0, ops = float_array_and_ops(q0)
+    q1, _ = float_array_and_ops(q1)
     t = ops.like(t, q0)[..., None]  # (..., 1)
     dot = ops.sum(q0 * q1, -1, keepdims=True)
     # q and -q are the same rotation: flip q1 into q0's hemisphere to take the short way round.
@@ -142,7 +142,7 @@ def quat_slerp(q0: Array, q1: Array, t: Array | float) -> Array:
 
 def aa_to_quat(aa: Array) -> Array:
     """Axis-angle (..., 3) -> unit quaternion (..., 4) with w >= 0 for angles <= pi."""
-    aa, ops = _prepare(aa)
+    aa, ops = float_array_and_ops(aa)
     sq = ops.sum(aa * aa, -1, keepdims=True)  # angle^2, (..., 1)
     small = sq < _SMALL_SQ
     angle = _safe_sqrt(ops, sq, small)
@@ -155,7 +155,7 @@ def aa_to_quat(aa: Array) -> Array:
 
 def quat_to_aa(q: Array) -> Array:
     """Quaternion (..., 4) -> axis-angle (..., 3) with angle in [0, pi]."""
-    q, ops = _prepare(q)
+    q, ops = float_array_and_ops(q)
     q = ops.where(q[..., :1] < 0, -q, q)  # same rotation; w >= 0 keeps the angle <= pi
     w, xyz = q[..., :1], q[..., 1:]
     sq = ops.sum(xyz * xyz, -1, keepdims=True)  # sin(angle/2)^2 for unit q
@@ -172,7 +172,7 @@ def quat_to_aa(q: Array) -> Array:
 
 def quat_to_matrix(q: Array) -> Array:
     """Quaternion (..., 4), any non-zero norm -> rotation matrix (..., 3, 3)."""
-    q, ops = _prepare(q)
+    q, ops = float_array_and_ops(q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     s = 2.0 / ops.sum(q * q, -1)  # divides out the norm, so q need not be unit
     rows = [
@@ -189,7 +189,7 @@ def matrix_to_quat(m: Array) -> Array:
     Each of the four components can be recovered from the diagonal; dividing by the largest one
     (always >= 1/2) keeps every case well conditioned, including 180-degree rotations.
     """
-    m, ops = _prepare(m)
+    m, ops = float_array_and_ops(m)
     m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
@@ -227,13 +227,13 @@ def matrix_to_aa(m: Array) -> Array:
 
 def matrix_to_6d(m: Array) -> Array:
     """Rotation matrix (..., 3, 3) -> 6D (..., 6): first column, then second column."""
-    m, ops = _prepare(m)
+    m, ops = float_array_and_ops(m)
     return ops.cat([m[..., :, 0], m[..., :, 1]], -1)
 
 
 def sixd_to_matrix(d6: Array, eps: float = 1e-8) -> Array:
     """6D (..., 6) -> rotation matrix (..., 3, 3) by Gram-Schmidt (any input gives det = +1)."""
-    d6, ops = _prepare(d6)
+    d6, ops = float_array_and_ops(d6)
 
     def unit(v: Array) -> Array:
         return v / ops.sqrt(ops.clip(ops.sum(v * v, -1, keepdims=True), eps * eps))

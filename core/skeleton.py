@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelError
-from .rotations import _is_torch, _prepare, aa_to_matrix
+from .rotations import is_torch, float_array_and_ops, aa_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -128,10 +128,10 @@ def forward_kinematics(rot_mats: Any, rest_joints: Any = REST_JOINTS, trans: Any
     2. Its position: ``p_j = p_parent + G_parent @ (rest_j - rest_parent)``.
     3. The root sits at ``rest_0 + trans``.
     """
-    rot_mats, ops = _prepare(rot_mats)
+    rot_mats, ops = float_array_and_ops(rot_mats)
 
     def same_kind(x: Any) -> Any:  # np.array copies: torch warns on read-only arrays
-        return ops.like(x if _is_torch(x) else np.array(x), rot_mats)
+        return ops.like(x if is_torch(x) else np.array(x), rot_mats)
 
     rest = same_kind(rest_joints)  # (55, 3)
     root = rest[0] if trans is None else rest[0] + same_kind(trans)  # (3,) or (..., 3)

@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models.checkpoint import (load_json, load_module, load_part_meta, load_state, load_train_state,
+from ..models.checkpoint import (load_json, load_part_meta, load_state, load_train_state,
                                  save_json, save_module, save_train_state)
 from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
 from .dataset import Clip, Normalizer, WindowSet, load_split, make_windows
+from .model_folder import load_vae
 from ..errors import InputError
 from .plot import plot_curves
 from .progress import ProgressBar
@@ -209,12 +210,6 @@ def _vae_validation(model: RQVAE, x: torch.Tensor) -> dict:
 
 
 # ---- stage 2 -------------------------------------------------------------------------------------
-
-def load_vae(folder: str | Path) -> tuple[RQVAE, Normalizer]:
-    model, _ = load_module(folder, "rqvae", RQVAE)
-    model.eval()
-    return model, Normalizer.from_json(load_json(folder, "normalization.json"))
-
 
 @torch.no_grad()
 def encode_windows(vae: RQVAE, windows: WindowSet, batch: int = 64) -> torch.Tensor:

@@ -1,8 +1,8 @@
 """Transcripts: words with start/end times, from TextGrid, SRT, WebVTT, JSON or plain text.
 
 Every format ends as a list of :class:`Word` in seconds, sorted by start. Plain text has no times,
-so they are estimated from the audio's energy (:func:`estimate_word_times`). The model consumes
-words per 20 fps frame (:func:`words_to_frames`).
+so they are estimated from the audio (core/word_timing.py). Words per model frame are in core/words.py.
+
 
 Blender-side code imports this module (Text datablocks go through :func:`parse_transcript_text`),
 so it depends on numpy only.
@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import logging
 import re
-import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -21,29 +20,26 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import TranscriptError
+from .word_timing import estimate_word_times
+from .words import Word, normalize_word, split_words, spread_words
 
 log = logging.getLogger(__name__)
 
 KINDS = ("textgrid", "srt", "vtt", "json", "text")
 """Transcript kinds understood by :func:`parse_transcript_text`."""
 
-_EXT_KIND = {".textgrid": "textgrid", ".srt": "srt", ".vtt": "vtt", ".json": "json",
-             ".txt": "text", ".lab": "text"}
+# Transcript file suffixes and their kinds: the one list (the Blender side looks for a transcript
+# beside the audio in this order, the file browser filters by it, the batch command uses it to tell a
+# path from spoken text). Suffixes compare case-insensitively.
+TRANSCRIPT_SUFFIXES = (".TextGrid", ".json", ".srt", ".vtt", ".txt", ".lab")
+_EXT_KIND = {".textgrid": "textgrid", ".json": "json", ".srt": "srt", ".vtt": "vtt", ".txt": "text", ".lab": "text"}
+assert set(_EXT_KIND) == {x.lower() for x in TRANSCRIPT_SUFFIXES}
 
 # Marks some aligners write for silence instead of an empty string.
 _SILENCE_MARKS = frozenset({"sil", "sp", "<sil>", "<sp>", "<eps>", "#", "<s>", "</s>"})
 
 _FORMAT_HINT = ("Use a Praat TextGrid, an .srt or .vtt subtitle file, Whisper-style .json word "
                 "timestamps, or plain text (.txt) together with the audio.")
-
-
-@dataclass(frozen=True)
-class Word:
-    """One spoken word. ``text`` is as written in the transcript; times are seconds."""
-
-    text: str
-    start: float
-    end: float
 
 
 # --------------------------------------------------------------------------------------------
@@ -140,52 +136,6 @@ def guess_kind(text: str) -> str:
     return "text"
 
 
-def normalize_word(w: str) -> str:
-    """Canonical form used for the vocabulary: lower case, punctuation stripped.
-
-    Apostrophes inside a word are kept ("don't", "i'm"); curly apostrophes become straight ones.
-    Returns '' when nothing is left (e.g. "--").
-    """
-    w = unicodedata.normalize("NFC", w).lower().replace("\u2019", "'").replace("\u2018", "'")
-    kept = "".join(c for c in w if c.isalnum() or c == "'")
-    return kept.strip("'")
-
-
-def split_words(text: str) -> list[str]:
-    """Split running text into word tokens (whitespace, dashes and slashes separate words).
-
-    Tokens that are only punctuation are dropped; the others keep their original spelling.
-    """
-    tokens = re.split(r"[\s\u2013\u2014/]+|-{2,}|(?<=\w)-(?=\w)", text)
-    return [t for t in tokens if normalize_word(t)]
-
-
-def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
-                    start: float = 0.0) -> list[str | None]:
-    """The normalized word being spoken at each frame time ``start + i / fps``.
-
-    A frame inside ``[word.start, word.end)`` gets that word; where words overlap the one that
-    started last wins; frames in silence get None.
-
-    Returns:
-        list of length ``num_frames``.
-    """
-    words = [w for w in words if normalize_word(w.text)]
-    out: list[str | None] = [None] * max(int(num_frames), 0)
-    if not words or not out:
-        return out
-    words.sort(key=lambda w: w.start)
-    starts = np.array([w.start for w in words], dtype=np.float64)
-    ends = np.array([w.end for w in words], dtype=np.float64)
-    # Small epsilon so a frame exactly on a word boundary is not lost to float rounding.
-    t = start + np.arange(len(out), dtype=np.float64) / fps + 1e-9
-    idx = np.searchsorted(starts, t, side="right") - 1  # last word that started at or before t
-    for i, k in enumerate(idx):
-        if k >= 0 and t[i] < ends[k]:
-            out[i] = normalize_word(words[k].text)
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # Praat TextGrid (long and short text formats)
 
@@ -242,7 +192,7 @@ def parse_textgrid(text: str) -> list[Word]:
             words.append(Word(tokens[0], a, b))
         elif tokens:
             spread = True
-            words.extend(_spread(tokens, a, b))
+            words.extend(spread_words(tokens, a, b))
     if spread:
         log.info("TextGrid tier '%s' holds several words per interval; word times were spread over "
                  "each interval by word length (estimated, not aligned).", tier.name)
@@ -391,7 +341,7 @@ def parse_srt(text: str) -> list[Word]:
     """Words from SubRip subtitles: each cue's words are spread over the cue by word length."""
     words: list[Word] = []
     for a, b, body in _cues(text):
-        words.extend(_spread(split_words(_TAG.sub("", body)), a, b))
+        words.extend(spread_words(split_words(_TAG.sub("", body)), a, b))
     return words
 
 
@@ -403,7 +353,7 @@ def parse_vtt(text: str) -> list[Word]:
         parts = _VTT_INLINE_TS.split(body)  # [text, ts, text, ts, text...]
         bounds = [a] + [min(max(_parse_ts(ts), a), b) for ts in parts[1::2]] + [b]
         for seg, s0, s1 in zip(parts[0::2], bounds[:-1], bounds[1:]):
-            words.extend(_spread(split_words(_TAG.sub("", seg)), s0, s1))
+            words.extend(spread_words(split_words(_TAG.sub("", seg)), s0, s1))
     return words
 
 
@@ -461,7 +411,7 @@ def parse_json(text: str) -> list[Word]:
         if b is None:
             b = next((r[1] for r in rows[i + 1:] if r[1] is not None), a)
             b = max(b, a)
-        words.extend(_spread(tokens, a, b))
+        words.extend(spread_words(tokens, a, b))
     return words
 
 
@@ -474,159 +424,6 @@ def _num(x) -> float | None:
 
 # --------------------------------------------------------------------------------------------
 # Plain text: timings estimated from the audio
-
-
-def _spread(tokens: list[str], start: float, end: float) -> list[Word]:
-    """Share ``[start, end]`` among ``tokens`` in proportion to (characters + 1)."""
-    if not tokens:
-        return []
-    weights = np.array([len(normalize_word(t)) + 1 for t in tokens], dtype=np.float64)
-    edges = start + (end - start) * np.concatenate([[0.0], np.cumsum(weights)]) / weights.sum()
-    edges[0], edges[-1] = start, end  # exact ends, no float drift at the cue's boundaries
-    return [Word(t, float(edges[i]), float(edges[i + 1])) for i, t in enumerate(tokens)]
-
-
-def voiced_regions(wav: np.ndarray, sr: int, frame_s: float = 0.02, rel_db: float = -35.0,
-                   min_gap_s: float = 0.25, min_len_s: float = 0.15) -> list[tuple[float, float]]:
-    """Time ranges (seconds) where the clip is loud enough to be speech.
-
-    Short-time RMS over non-overlapping ``frame_s`` frames; a frame is voiced when its level is
-    above ``rel_db`` relative to the clip's loud level (95th percentile of frame dB), and also
-    clearly above its noise floor (10th percentile + 6 dB) so that a noisy recording is not voiced
-    everywhere. Gaps shorter than ``min_gap_s`` are bridged (stop closures, breaths inside a
-    phrase); isolated blips shorter than ``min_len_s`` are dropped (clicks, lip smacks).
-    """
-    wav = np.asarray(wav, dtype=np.float64).reshape(-1)
-    hop = max(int(round(frame_s * sr)), 1)
-    n = len(wav) // hop
-    if n == 0:
-        return []
-    frames = wav[: n * hop].reshape(n, hop)  # (n, hop)
-    db = 10.0 * np.log10(np.mean(frames ** 2, axis=1) + 1e-12)  # (n,)
-    loud = np.percentile(db, 95)
-    floor = np.percentile(db, 10)
-    if loud - floor < 6.0 or loud < -80.0:  # flat level: silence or constant noise, nothing to find
-        return []
-    thresh = max(loud + rel_db, floor + 6.0)
-    voiced = db > thresh
-    # Runs of voiced frames -> [a, b) frame ranges.
-    padded = np.concatenate([[False], voiced, [False]])
-    change = np.flatnonzero(padded[1:] != padded[:-1])
-    runs = [[int(a), int(b)] for a, b in zip(change[0::2], change[1::2])]
-    merged: list[list[int]] = []
-    for a, b in runs:
-        if merged and (a - merged[-1][1]) * frame_s < min_gap_s:
-            merged[-1][1] = b
-        else:
-            merged.append([a, b])
-    return [(a * frame_s, b * frame_s) for a, b in merged if (b - a) * frame_s >= min_len_s]
-
-
-def syllable_nuclei(wav: np.ndarray, sr: int, regions: list[tuple[float, float]]) -> np.ndarray:
-    """Times (seconds) of likely syllable nuclei: peaks of the smoothed short-time level.
-
-    A peak counts when it is the maximum within +-50 ms, at least 4 dB above the lowest level
-    within +-100 ms (a dip between syllables), and inside a voiced region. This follows the idea of
-    de Jong & Wempe's syllable-nuclei speech-rate measure, in a few lines of numpy.
-
-    Returns:
-        (K,) float64 sorted times.
-    """
-    wav = np.asarray(wav, dtype=np.float64).reshape(-1)
-    hop, win = max(int(sr * 0.01), 1), max(int(sr * 0.025), 2)
-    n = (len(wav) - win) // hop + 1
-    if n < 3 or not regions:
-        return np.zeros(0)
-    frames = np.lib.stride_tricks.sliding_window_view(wav, win)[::hop][:n] * np.hanning(win)  # (n, win)
-    db = 10.0 * np.log10(np.mean(frames ** 2, axis=1) + 1e-12)  # (n,)
-    kernel = np.hanning(9)[1:-1]
-    db = np.convolve(db, kernel / kernel.sum(), mode="same")
-    pad = np.pad(db, 10, mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(pad, 21)  # (n, 21): +-100 ms around each frame
-    is_max = db >= windows[:, 5:16].max(axis=1)  # maximum within +-50 ms
-    prominent = db - windows.min(axis=1) >= 4.0
-    times = np.flatnonzero(is_max & prominent) * hop / sr + win / (2.0 * sr)
-    keep = np.zeros(len(times), dtype=bool)
-    for a, b in regions:
-        keep |= (times >= a) & (times < b)
-    times = times[keep]
-    # Plateaus give several equal maxima a frame apart; keep one per 50 ms.
-    if len(times):
-        times = times[np.concatenate([[True], np.diff(times) > 0.05])]
-    return times
-
-
-def syllable_count(word: str) -> int:
-    """Rough syllable count from spelling (vowel groups; digits count one each); at least 1."""
-    w = normalize_word(word)
-    digits = sum(c.isdigit() for c in w)
-    letters = re.sub(r"[^a-z]", "", w)
-    groups = len(re.findall(r"[aeiouy]+", letters))
-    if letters.endswith("e") and not letters.endswith(("le", "ee", "ye")) and groups > 1:
-        groups -= 1  # silent final e: "some", "there's" -> one syllable
-    if not letters and not digits:
-        groups = max(1, (len(w) + 1) // 3)  # non-Latin script: about one syllable per 3 characters
-    return max(1, groups + digits)
-
-
-def estimate_word_times(words: list[str], wav: np.ndarray | None, sr: int = 16000) -> list[Word]:
-    """Give untimed words plausible times from the audio.
-
-    1. Voiced regions from short-time RMS energy (:func:`voiced_regions`): pauses get no words.
-    2. A "speech progress" clock over the voiced time: the count of syllable nuclei found so far
-       (:func:`syllable_nuclei`), so fast and slow passages get their fair share of words. With
-       too few nuclei the clock is plain voiced time instead.
-    3. Words are laid along that clock by their estimated syllables; each word then belongs to the
-       voiced region its midpoint falls in, and each region's words are spread over the region in
-       proportion to (characters + 1), so no word straddles a pause.
-
-    This is a coarse estimate (mean midpoint error 0.55 s on the MFA test clip, 0.7-1.1 s on
-    minute-long BEAT2 clips); a forced aligner's
-    TextGrid is better.
-
-    Args:
-        words: word tokens in spoken order.
-        wav: (S,) waveform.
-        sr: sample rate of ``wav``.
-    """
-    tokens = [w for w in words if normalize_word(w)]
-    if not tokens:
-        raise TranscriptError("The transcript has no words.",
-                              "Type or load the words that are spoken in the audio.")
-    if wav is None:
-        raise TranscriptError("Plain text needs the audio to estimate word timings.",
-                              "Pass the speech audio, or use a timed transcript (TextGrid, SRT, VTT, JSON).")
-    wav = np.asarray(wav).reshape(-1)
-    duration = len(wav) / float(sr)
-    if duration <= 0:
-        raise TranscriptError("The audio is empty, so word timings cannot be estimated.",
-                              "Check the audio file, or use a timed transcript.")
-    regions = voiced_regions(wav, sr)
-    if not regions:
-        log.warning("No speech found in the audio; spreading %d words evenly over %.2f s.",
-                    len(tokens), duration)
-        regions = [(0.0, duration)]
-    nuclei = syllable_nuclei(wav, sr, regions)
-    syllables = np.array([syllable_count(t) for t in tokens], dtype=np.float64)
-    log.info("Plain text transcript: word timings for %d words were ESTIMATED from the audio "
-             "(%d voiced regions, %d syllable nuclei); use a TextGrid/SRT/VTT/JSON for exact timings.",
-             len(tokens), len(regions), len(nuclei))
-
-    # Progress value at the start of each region, on the chosen clock.
-    if len(nuclei) >= max(3, len(regions)):
-        # 4 dB prominence was the best of 2-5 dB on the MFA corpus clip and four BEAT2 clips.
-        per_region = np.array([max(np.sum((nuclei >= a) & (nuclei < b)), 1) for a, b in regions],
-                              dtype=np.float64)
-    else:
-        per_region = np.array([b - a for a, b in regions])
-    region_edges = np.concatenate([[0.0], np.cumsum(per_region)])
-    cum = np.concatenate([[0.0], np.cumsum(syllables)]) / syllables.sum() * region_edges[-1]
-    mids = 0.5 * (cum[:-1] + cum[1:])
-    owner = np.clip(np.searchsorted(region_edges, mids, side="right") - 1, 0, len(regions) - 1)
-    out: list[Word] = []
-    for r, (a, b) in enumerate(regions):
-        out.extend(_spread([t for t, o in zip(tokens, owner) if o == r], a, b))
-    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import InputError
-from .transcript import normalize_word
+from .words import normalize_word
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +66,7 @@ class Vocabulary:
         return self._index.get(norm, UNK_INDEX)
 
     def encode(self, frames: Iterable[str | None]) -> np.ndarray:
-        """Ids of per-frame words (as :func:`~.transcript.words_to_frames` gives them).
+        """Ids of per-frame words (as :func:`~.words.words_to_frames` gives them).
 
         Returns:
             (F,) int64.

@@ -18,20 +18,17 @@ An FGD number is only comparable between runs that use the same trained feature 
 from __future__ import annotations
 
 import logging
-from typing import Callable
-
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import InputError, ModelError
-from ..core.metrics import frechet_distance
 from .config import FGDConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FGDAutoencoder", "train_fgd_autoencoder", "encode_windows", "fgd", "frechet_distance"]
+__all__ = ["FGDAutoencoder", "as_windows", "encode_windows"]
 
 _DOWNSAMPLINGS = 3  # stride-2 levels: 64 frames -> 8 time steps at the bottleneck
 
@@ -93,7 +90,7 @@ class FGDAutoencoder(nn.Module):
         return F.l1_loss((recon - self.mean) / self.std, (x - self.mean) / self.std)
 
 
-def _as_windows(windows: np.ndarray, cfg: FGDConfig, name: str = "windows") -> np.ndarray:
+def as_windows(windows: np.ndarray, cfg: FGDConfig, name: str = "windows") -> np.ndarray:
     w = np.asarray(windows, dtype=np.float32)
     if w.ndim != 3 or w.shape[1:] != (cfg.window_frames, cfg.pose_dim):
         raise InputError(f"{name} must have shape (M, {cfg.window_frames}, {cfg.pose_dim}), got {w.shape}.",
@@ -103,90 +100,13 @@ def _as_windows(windows: np.ndarray, cfg: FGDConfig, name: str = "windows") -> n
     return w
 
 
-def train_fgd_autoencoder(windows: np.ndarray, cfg: FGDConfig = FGDConfig(), epochs: int = 50,
-                          lr: float = 1e-3, seed: int = 0, batch_size: int = 32,
-                          progress: Callable[[int, int, float], None] | None = None,
-                          num_threads: int | None = 1) -> FGDAutoencoder:
-    """Train the FGD feature extractor as an autoencoder on real motion windows (CPU).
-
-    Deterministic for a given seed: initialisation and shuffling draw from seeded generators inside
-    ``torch.random.fork_rng`` (the caller's global RNG state is left as it was).
-
-    Args:
-        windows: (M, F, P) float32 real feature windows (F = cfg.window_frames, P = cfg.pose_dim).
-        cfg: model configuration.
-        epochs: passes over the windows.
-        lr: Adam learning rate.
-        seed: seed of initialisation and batch order.
-        batch_size: windows per step.
-        progress: optional ``progress(epoch, epochs, mean_loss)`` called after each epoch (1-based).
-        num_threads: torch intra-op threads while training (restored afterwards); None keeps the
-            current setting. Default 1: the model is so small that thread start-up and, on a busy
-            machine, oversubscription cost far more than they give (measured: 8 ms per step with
-            one thread, 1 s with two on a loaded 2-core machine).
-    Returns:
-        the trained model in eval mode.
-    """
-    w = _as_windows(windows, cfg)
-    if w.shape[0] < 2:
-        raise InputError(f"Got {w.shape[0]} window(s); the FGD autoencoder needs at least 2.",
-                         "Use more or longer motion clips.")
-    x = torch.from_numpy(w)
-    prev_threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
-        model = _train(x, cfg, epochs, lr, seed, batch_size, progress)
-    finally:
-        torch.set_num_threads(prev_threads)
-    return model
-
-
-def _train(x: torch.Tensor, cfg: FGDConfig, epochs: int, lr: float, seed: int, batch_size: int,
-           progress: Callable[[int, int, float], None] | None) -> FGDAutoencoder:
-    """The training loop of ``train_fgd_autoencoder``; x (M, F, P)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        model = FGDAutoencoder(cfg)
-        # Standardise per feature; a floor on std keeps near-constant features (e.g. a joint that
-        # barely rotates) from being blown up to noise.
-        flat = x.reshape(-1, cfg.pose_dim)
-        model.mean.copy_(flat.mean(0))
-        model.std.copy_(flat.std(0).clamp_min(1e-2))
-        opt = torch.optim.Adam(model.parameters(), lr=lr)
-        gen = torch.Generator().manual_seed(seed)
-        model.train()
-        for epoch in range(1, epochs + 1):
-            order = torch.randperm(x.shape[0], generator=gen)
-            total, count = 0.0, 0
-            for i in range(0, x.shape[0], batch_size):
-                batch = x[order[i:i + batch_size]]
-                loss = model.loss(batch)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += loss.item() * batch.shape[0]
-                count += batch.shape[0]
-            mean_loss = total / count
-            log.debug("FGD autoencoder epoch %d/%d loss %.4f", epoch, epochs, mean_loss)
-            if progress is not None:
-                progress(epoch, epochs, mean_loss)
-    model.eval()
-    return model
-
-
 @torch.no_grad()
 def encode_windows(model: FGDAutoencoder, windows: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """(M, F, P) feature windows -> (M, feature_dim) float64 FGD features."""
-    w = _as_windows(windows, model.cfg)
+    w = as_windows(windows, model.cfg)
     was_training = model.training
     model.eval()
     out = [model.encode(torch.from_numpy(w[i:i + batch_size])).double().numpy()
            for i in range(0, w.shape[0], batch_size)]
     model.train(was_training)
     return np.concatenate(out, axis=0)
-
-
-def fgd(model: FGDAutoencoder, real_windows: np.ndarray, gen_windows: np.ndarray) -> float:
-    """Frechet Gesture Distance between real (M, F, P) and generated (K, F, P) windows."""
-    return frechet_distance(encode_windows(model, real_windows), encode_windows(model, gen_windows))

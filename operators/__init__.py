@@ -1,4 +1,4 @@
-"""Blender operators and the adapter to Blender's data (strips, actions, rigs, engine client).
+"""Blender operators and the adapter to Blender's data (strips, actions, rigs, the engine session).
 
 This module only registers: one ``classes`` tuple in dependency order (a PropertyGroup before the
 property that points at it), ``bpy.utils.register_classes_factory`` for the classes, and an
@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import bpy
 
-from ..panels.preferences import SpeechGesturesPreferences
-from . import cli_command, engine_client
+from . import cli_command, engine_jobs
+from .add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
-from .generate import (
-    SPEECH_GESTURES_OT_add_armature,
-    SPEECH_GESTURES_OT_delete_take,
-    SPEECH_GESTURES_OT_generate,
-    SPEECH_GESTURES_OT_jump_to_slot,
-    SPEECH_GESTURES_OT_use_candidate,
-)
+from .generate import SPEECH_GESTURES_OT_generate
+from .preferences import SpeechGesturesPreferences
 from .properties import SpeechGesturesSceneSettings
 from .reroll import SPEECH_GESTURES_OT_reroll_slot
+from .take_ops import SPEECH_GESTURES_OT_delete_take, SPEECH_GESTURES_OT_jump_to_slot, SPEECH_GESTURES_OT_use_candidate
+from .transcript_source import SPEECH_GESTURES_OT_pick_transcript_file
 
 classes = (
     SpeechGesturesPreferences,
@@ -32,6 +29,7 @@ classes = (
     SPEECH_GESTURES_OT_add_armature,
     SPEECH_GESTURES_OT_jump_to_slot,
     SPEECH_GESTURES_OT_export,
+    SPEECH_GESTURES_OT_pick_transcript_file,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
@@ -44,12 +42,12 @@ def register() -> None:
         name="Speech Gestures",
         description="Speech Gestures settings of this scene",
     )
-    engine_client.register()
+    engine_jobs.register()
     cli_command.register()
 
 
 def unregister() -> None:
     cli_command.unregister()
-    engine_client.unregister()
+    engine_jobs.unregister()
     del bpy.types.Scene.speech_gestures
     _unregister_classes()

@@ -21,6 +21,7 @@ from typing import Any
 
 import bpy
 
+from ..core.transcript import TRANSCRIPT_SUFFIXES
 from ..errors import InputError, SpeechGesturesError
 from . import export, rig, takes
 
@@ -28,7 +29,6 @@ log = logging.getLogger(__name__)
 
 COMMAND_ID = "speech_gestures"
 _TRANSCRIPT_TEXT = "Speech Gestures transcript"  # Text datablock made for a literal --transcript
-_TRANSCRIPT_SUFFIXES = {".txt", ".textgrid", ".srt", ".vtt", ".json"}
 
 _handle: Any = None  # what register_cli_command returned; needed to unregister
 
@@ -151,7 +151,7 @@ def _transcript_setting(value: str) -> str:
         return str(path.resolve())
     if value in bpy.data.texts:
         return value
-    looks_like_path = os.sep in value or path.suffix.lower() in _TRANSCRIPT_SUFFIXES
+    looks_like_path = os.sep in value or path.suffix.lower() in {x.lower() for x in TRANSCRIPT_SUFFIXES}
     if looks_like_path and "\n" not in value and len(value.split()) == 1:
         raise InputError(f"Transcript file not found: {value!r}.",
                          "Check the --transcript path, or pass the spoken text itself in quotes.")
@@ -182,7 +182,7 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
 
 def _generate(context: Any, obj: Any, model: str | None) -> list:
     """Run the Generate operator on ``obj``; return the takes it made."""
-    from ..panels.preferences import get_preferences
+    from .preferences import get_preferences
 
     prefs = get_preferences(context)
     old_model = prefs.model_dir if prefs is not None else None

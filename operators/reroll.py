@@ -23,8 +23,11 @@ from ..errors import AudioError, InputError, ModelError, MotionError, SpeechGest
 from ..core.rotations import quat_normalize, quat_slerp
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
-from .engine_client import EngineJob, EngineJobOperator
-from .generate import find_armature, request_params, result_bone_quats
+from .engine_jobs import EngineJob
+from .engine_result import result_bone_quats
+from .generate import request_params
+from .job_operator import EngineJobOperator
+from .rig import find_armature
 from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)

@@ -264,3 +264,14 @@ def smplx_to_bone_quats(armature_obj: Any, bone_names: Sequence[str], quats: np.
         return quats.copy()
     corr = np.broadcast_to(corr, quats.shape)
     return quat_mul(quat_mul(quat_conjugate(corr), quats), corr)
+
+
+def find_armature(context: bpy.types.Context) -> tuple[Any, list[str]]:
+    """(active armature object, its pose bone names for the 21 SMPL-X body joints)."""
+    obj = context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        what = "Nothing is active" if obj is None else f"The active object {obj.name!r} is a {obj.type.lower()}"
+        raise InputError(f"{what}; Speech Gestures animates an SMPL-X armature.",
+                         "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
+    bones = find_smplx_bones(obj)  # InputError naming missing joints, suggesting the same operator
+    return obj, [bones[j].name for j in BODY_JOINT_NAMES]

@@ -35,27 +35,26 @@ def _editor(scene: Any) -> Any | None:
     return getattr(scene, "sequence_editor", None)
 
 
+def strip_collection_name(editor: Any, recursive: bool = True) -> str:
+    """Name of the editor's strip collection: 5.0+ ``strips`` / ``strips_all``, 4.2 .. 4.5
+    ``sequences`` / ``sequences_all`` (``recursive``: inside meta strips too). The one place that
+    knows the rename; the sidebar's strip search uses it for ``prop_search``."""
+    new = "strips_all" if recursive else "strips"
+    return new if hasattr(editor, new) else ("sequences_all" if recursive else "sequences")
+
+
 def scene_strips(scene: Any, recursive: bool = True) -> list:
     """All strips of ``scene`` (inside meta strips too when ``recursive``); [] without an editor."""
     ed = _editor(scene)
     if ed is None:
         return []
-    if recursive:
-        coll = getattr(ed, "strips_all", None)  # 5.0+
-        if coll is None:
-            coll = ed.sequences_all  # 4.2 .. 4.5
-    else:
-        coll = getattr(ed, "strips", None)
-        if coll is None:
-            coll = ed.sequences
-    return list(coll)
+    return list(getattr(ed, strip_collection_name(ed, recursive)))
 
 
 def top_level_strips(scene: Any) -> Any:
     """The editable top-level strip collection (has ``new_sound``), creating the editor if needed."""
     ed = scene.sequence_editor_create() if _editor(scene) is None else scene.sequence_editor
-    coll = getattr(ed, "strips", None)
-    return coll if coll is not None else ed.sequences
+    return getattr(ed, strip_collection_name(ed, recursive=False))
 
 
 def sound_strips(scene: Any) -> list:

@@ -1,8 +1,8 @@
-"""User interface: sidebar panels, UI lists and the preferences UI (``preferences.py``).
+"""User interface: sidebar panels and UI lists.
 
-The preferences class is registered by ``operators`` together with the other classes, so there is
-one place that orders registration; sidebar panels go into ``classes`` here, which registers after
-``operators`` (see the package ``__init__``) because panels draw operators and scene settings.
+The preferences (data the operators read) live in ``operators/preferences.py`` and register with
+the operators; sidebar panels go into ``classes`` here, which registers after ``operators`` (see the
+package ``__init__``) because panels draw operators and scene settings.
 """
 
 from __future__ import annotations

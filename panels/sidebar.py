@@ -1,7 +1,7 @@
 """The "Gestures" tab of the 3D Viewport sidebar: source, sampling, Generate, takes, token slots.
 
 Draw code only reads: the scene settings, the active armature's take tags and the running engine
-job's progress (``engine_client.current_job()``, a snapshot; the modal operator tags the sidebar
+job's progress (``engine_jobs.current_job()``, a snapshot; the modal operator tags the sidebar
 for redraw on each timer tick so the bar moves). It never calls the engine, never writes ID data (Blender forbids it in draw) and
 keeps per-redraw work to a few look-ups (the take list reads each Action's tags once).
 
@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, engine_client
+from ..operators import actions, engine_jobs, sequencer
 from ..operators import takes as tk
 from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -72,9 +72,7 @@ def playing_take(obj: Any | None) -> tuple[Any | None, dict | None]:
 
 def _sound_strip_collection(scene: Any) -> tuple[Any, str] | None:
     ed = scene.sequence_editor
-    if ed is None:
-        return None
-    return (ed, "strips_all") if hasattr(ed, "strips_all") else (ed, "sequences_all")
+    return None if ed is None else (ed, sequencer.strip_collection_name(ed))
 
 
 # ==== UI state ====================================================================================
@@ -297,7 +295,7 @@ class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        job = engine_client.current_job()
+        job = engine_jobs.current_job()
         if job is not None:
             layout.progress(factor=job.fraction, type="BAR", text=f"{job.title}: {job.message} ({job.fraction:.0%})")
             layout.label(text="Esc cancels", icon="CANCEL")
@@ -367,36 +365,10 @@ class VIEW3D_PT_speech_gestures_slots(_GesturesPanel, bpy.types.Panel):
                                  rows=_SLOT_LIST_ROWS)
 
 
-class SPEECH_GESTURES_OT_pick_transcript_file(bpy.types.Operator):
-    """Choose a transcript file (TextGrid, plain text, SRT, WebVTT or Whisper-style JSON)"""
-
-    bl_idname = "speech_gestures.pick_transcript_file"
-    bl_label = "Choose Transcript File"
-    bl_options = {"REGISTER", "UNDO", "INTERNAL"}
-
-    filepath: bpy.props.StringProperty(name="File Path", description="Transcript file", subtype="FILE_PATH",
-                                       default="", options={"SKIP_SAVE"})
-    filter_glob: bpy.props.StringProperty(name="Filter", description="Transcript file types shown in the file browser",
-                                          default="*.TextGrid;*.textgrid;*.txt;*.srt;*.vtt;*.json;*.lab",
-                                          options={"HIDDEN"})
-
-    def invoke(self, context: bpy.types.Context, event: Any) -> set[str]:
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        if not self.filepath:
-            self.report({"ERROR"}, "No file chosen")
-            return {"CANCELLED"}
-        context.scene.speech_gestures.transcript = self.filepath
-        return {"FINISHED"}
-
-
 classes = (
     SpeechGesturesUIState,
     SPEECH_GESTURES_UL_takes,
     SPEECH_GESTURES_UL_slots,
-    SPEECH_GESTURES_OT_pick_transcript_file,
     VIEW3D_PT_speech_gestures,
     VIEW3D_PT_speech_gestures_source,
     VIEW3D_PT_speech_gestures_sampling,

@@ -24,7 +24,8 @@ import numpy as np
 import soundfile as sf
 
 from speech_gestures.core.audio import SAMPLE_RATE, load_audio
-from speech_gestures.core.transcript import Word, format_textgrid
+from speech_gestures.core.transcript import format_textgrid
+from speech_gestures.core.words import Word
 
 log = logging.getLogger("make_example")
 

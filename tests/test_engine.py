@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from speech_gestures.core.engine import EngineClient
+from speech_gestures.core.engine_client import EngineClient
 from speech_gestures.errors import AudioError, CancelledError, EngineError, InputError
 
 

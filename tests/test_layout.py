@@ -37,7 +37,7 @@ def test_package_imports_without_bpy_and_light_modules_without_torch():
     code = (
         "import sys; sys.modules['bpy'] = None\n"
         "import speech_gestures, speech_gestures.core, speech_gestures.models\n"
-        "import speech_gestures.core.engine, speech_gestures.core.transcript, speech_gestures.core.motion\n"
+        "import speech_gestures.core.engine_client, speech_gestures.core.transcript, speech_gestures.core.motion\n"
         "import speech_gestures.core.rotations, speech_gestures.core.audio, speech_gestures.core.windows\n"
         "assert 'torch' not in sys.modules, 'a light module imported torch'\n"
         "import speech_gestures.models.rqvae, speech_gestures.core.generate, speech_gestures.core.cli\n"

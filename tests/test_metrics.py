@@ -288,7 +288,9 @@ def test_metrics_module_does_not_import_torch():
 def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_windows):
     torch = pytest.importorskip("torch")
     from speech_gestures.models.config import FGDConfig
-    from speech_gestures.models.fgd import FGDAutoencoder, encode_windows, fgd, train_fgd_autoencoder
+    from speech_gestures.core.evaluate import fgd
+    from speech_gestures.core.train_fgd import train_fgd_autoencoder
+    from speech_gestures.models.fgd import FGDAutoencoder, encode_windows
 
     w = beat2_windows
     assert 30 <= w.shape[0] <= 60 and w.shape[1:] == (64, 126)

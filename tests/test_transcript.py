@@ -12,10 +12,10 @@ import pytest
 
 from speech_gestures.core.audio import load_audio
 from speech_gestures.errors import TranscriptError
-from speech_gestures.core.transcript import (Word, _read_textgrid_tiers, estimate_word_times,
-                                             format_textgrid, guess_kind, load_transcript,
-                                             normalize_word, parse_transcript_text, split_words,
-                                             words_to_frames)
+from speech_gestures.core.transcript import (_read_textgrid_tiers, format_textgrid, guess_kind, load_transcript,
+                                             parse_transcript_text)
+from speech_gestures.core.word_timing import estimate_word_times
+from speech_gestures.core.words import Word, normalize_word, split_words, words_to_frames
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "example_speech"

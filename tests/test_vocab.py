@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from speech_gestures.errors import InputError
-from speech_gestures.core.transcript import load_transcript, words_to_frames
+from speech_gestures.core.transcript import load_transcript
+from speech_gestures.core.words import words_to_frames
 from speech_gestures.core.vocab import PAD, UNK, Vocabulary, build_vocabulary, word_vectors
 
 

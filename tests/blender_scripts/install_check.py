@@ -71,7 +71,7 @@ def main(zip_path: str) -> int:
 
     # User models belong in the extension's own user folder, inside this throw-away user folder.
     import importlib
-    models_dir = importlib.import_module(MODULE + ".panels.preferences").user_models_dir()
+    models_dir = importlib.import_module(MODULE + ".operators.preferences").user_models_dir()
     result["user_models_dir"] = models_dir
     check(models_dir.startswith(str(Path(user).resolve())) and Path(models_dir).name == "models"
           and "speech_gestures" in models_dir, f"unexpected user models folder {models_dir!r}")

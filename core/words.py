@@ -1,0 +1,80 @@
+"""Words with times, and the word spoken at each model frame (numpy only; Blender-side code uses it).
+
+Every transcript format (core/transcript.py) and the audio-based timing (core/word_timing.py) ends
+as a list of :class:`Word` in seconds; the model consumes one normalised word per 20 fps frame
+(:func:`words_to_frames`).
+"""
+
+from __future__ import annotations
+
+import re
+import unicodedata
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Word:
+    """One spoken word. ``text`` is as written in the transcript; times are seconds."""
+
+    text: str
+    start: float
+    end: float
+
+
+def normalize_word(w: str) -> str:
+    """Canonical form used for the vocabulary: lower case, punctuation stripped.
+
+    Apostrophes inside a word are kept ("don't", "i'm"); curly apostrophes become straight ones.
+    Returns '' when nothing is left (e.g. "--").
+    """
+    w = unicodedata.normalize("NFC", w).lower().replace("\u2019", "'").replace("\u2018", "'")
+    kept = "".join(c for c in w if c.isalnum() or c == "'")
+    return kept.strip("'")
+
+
+def split_words(text: str) -> list[str]:
+    """Split running text into word tokens (whitespace, dashes and slashes separate words).
+
+    Tokens that are only punctuation are dropped; the others keep their original spelling.
+    """
+    tokens = re.split(r"[\s\u2013\u2014/]+|-{2,}|(?<=\w)-(?=\w)", text)
+    return [t for t in tokens if normalize_word(t)]
+
+
+def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
+                    start: float = 0.0) -> list[str | None]:
+    """The normalized word being spoken at each frame time ``start + i / fps``.
+
+    A frame inside ``[word.start, word.end)`` gets that word; where words overlap the one that
+    started last wins; frames in silence get None.
+
+    Returns:
+        list of length ``num_frames``.
+    """
+    words = [w for w in words if normalize_word(w.text)]
+    out: list[str | None] = [None] * max(int(num_frames), 0)
+    if not words or not out:
+        return out
+    words.sort(key=lambda w: w.start)
+    starts = np.array([w.start for w in words], dtype=np.float64)
+    ends = np.array([w.end for w in words], dtype=np.float64)
+    # Small epsilon so a frame exactly on a word boundary is not lost to float rounding.
+    t = start + np.arange(len(out), dtype=np.float64) / fps + 1e-9
+    idx = np.searchsorted(starts, t, side="right") - 1  # last word that started at or before t
+    for i, k in enumerate(idx):
+        if k >= 0 and t[i] < ends[k]:
+            out[i] = normalize_word(words[k].text)
+    return out
+
+
+def spread_words(tokens: list[str], start: float, end: float) -> list[Word]:
+    """Share ``[start, end]`` among ``tokens`` in proportion to (characters + 1)."""
+    if not tokens:
+        return []
+    weights = np.array([len(normalize_word(t)) + 1 for t in tokens], dtype=np.float64)
+    edges = start + (end - start) * np.concatenate([[0.0], np.cumsum(weights)]) / weights.sum()
+    edges[0], edges[-1] = start, end  # exact ends, no float drift at the cue's boundaries
+    return [Word(t, float(edges[i]), float(edges[i + 1])) for i, t in enumerate(tokens)]
