@@ -58,3 +58,56 @@ def test_console_script_and_module_entry_point():
                 [str(Path(sys.executable).parent / "speech-gestures"), "--help"]):
         r = subprocess.run(cmd, capture_output=True, text=True, cwd="/")
         assert r.returncode == 0 and "generate" in r.stdout and "train-vae" in r.stdout, r.stderr
+
+
+# Which top-level parts of the package each layer may import (DESIGN.md section 1: operators/ and
+# panels/ -> core/ -> models/; the package-root leaf modules such as errors.py are for everyone).
+_FORBIDDEN_LAYERS = {
+    "models": {"core", "operators", "panels"},
+    "core": {"operators", "panels"},
+    "operators": {"panels"},
+}
+
+
+def _package_imports(path: Path, where: Path | None = None) -> set[str]:
+    """The in-package modules ``path`` imports, as dotted names relative to the package root.
+
+    ``where``: the file's place in the package (default: its path under the repository root)."""
+    parts = list((where or path.relative_to(ROOT)).with_suffix("").parts)
+    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0:
+                if node.module and node.module.split(".")[0] == "speech_gestures":
+                    found.add(node.module.partition(".")[2])
+                continue
+            base = package[: len(package) - (node.level - 1)] if node.level > 1 else package
+            if node.level - 1 > len(package):
+                raise AssertionError(f"{path}: relative import above the package root")
+            target = ".".join(base + ([node.module] if node.module else []))
+            found.add(target)
+            if not node.module:  # from . import a, b
+                found |= {".".join(base + [a.name]) for a in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {a.name.partition(".")[2] for a in node.names if a.name.split(".")[0] == "speech_gestures"}
+    return found
+
+
+def test_layers_point_one_way():
+    offenders = []
+    for layer, forbidden in _FORBIDDEN_LAYERS.items():
+        for path in sorted((ROOT / layer).rglob("*.py")):
+            for target in _package_imports(path):
+                if target.split(".")[0] in forbidden:
+                    offenders.append(f"{path.relative_to(ROOT)} imports {target}")
+    assert offenders == []
+
+
+def test_the_layering_check_sees_upward_imports(tmp_path):
+    # The rule above must catch a relative import that climbs a layer, and pass a sibling one.
+    fake = tmp_path / "probe.py"
+    fake.write_text("from ..core.audio import load_audio\nfrom .config import PriorConfig\nfrom ..errors import InputError\n"
+                    "from . import blocks\n")
+    assert _package_imports(fake, Path("models/probe.py")) == {"core.audio", "models.config", "errors", "models",
+                                                               "models.blocks"}
