@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError, SpeechGesturesError
+from ..sampling_settings import SamplingSettings, range_text
 
 log = logging.getLogger("speech_gestures")
 
@@ -46,10 +47,10 @@ def cmd_generate(a: argparse.Namespace) -> int:
     words = load_transcript(a.transcript, wav=wav) if a.transcript else []
     if not a.transcript:
         log.warning("no transcript given: generating from the audio alone")
+    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
     gen = Generator(a.model, a.device, threads=a.threads)
     t_load = time.monotonic()
-    takes = gen.generate(wav, words, candidates=a.candidates, top_k=a.top_k, temperature=a.temperature,
-                         seed=a.seed, fps=a.fps)
+    takes = gen.generate(wav, words, settings, fps=a.fps)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for k in range(a.candidates):
@@ -97,8 +98,8 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
-    result = evaluate(a.model, a.data, fgd_dir=a.fgd, candidates=a.candidates, top_k=a.top_k, seed=a.seed,
-                      train_fraction=a.train_fraction)
+    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
+    result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd, train_fraction=a.train_fraction)
     print(format_table(result))
     out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
     out.write_text(json.dumps(result, indent=2))
@@ -111,6 +112,21 @@ def cmd_engine(a: argparse.Namespace) -> int:
     return serve()
 
 
+def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
+    """--candidates, --top-k, --temperature, --seed with the defaults and ranges of SamplingSettings
+    (the values are checked when the settings are built, with the range in the message)."""
+    d = SamplingSettings()
+
+    rng = range_text
+    parser.add_argument("--candidates", type=int, default=candidates or d.candidates,
+                        help=f"number of takes ({rng('candidates')}, default {candidates or d.candidates})")
+    parser.add_argument("--top-k", type=int, default=d.top_k,
+                        help=f"top-k sampling, 0 = no filter ({rng('top_k')}, default {d.top_k})")
+    parser.add_argument("--temperature", type=float, default=d.temperature,
+                        help=f"sampling temperature ({rng('temperature')}, default {d.temperature:g})")
+    parser.add_argument("--seed", type=int, default=d.seed, help=f"random seed ({rng('seed')}, default {d.seed})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="speech-gestures", description="Speech to co-speech gesture motion (SMPL-X).")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -120,10 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--audio", required=True, help="speech audio (wav, flac, ogg, mp3)")
     g.add_argument("--transcript", help="TextGrid, SRT, WebVTT, JSON word timestamps or plain text")
     g.add_argument("--model", help="model folder (default: the bundled model)")
-    g.add_argument("--candidates", type=int, default=4, help="number of takes (default 4)")
-    g.add_argument("--top-k", type=int, default=10, help="top-k sampling, 0 = no filter (default 10)")
-    g.add_argument("--temperature", type=float, default=1.0, help="sampling temperature (default 1.0)")
-    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _sampling_arguments(g)
     g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
     g.add_argument("--device", default="cpu", choices=["cpu", "gpu", "auto"], help="where to run the model")
     g.add_argument("--threads", type=int, default=1,
@@ -166,9 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--model", required=True)
     e.add_argument("--data", required=True)
     e.add_argument("--fgd", help="FGD autoencoder folder (default: <model>/fgd, trained if missing)")
-    e.add_argument("--candidates", type=int, default=5)
-    e.add_argument("--top-k", type=int, default=10)
-    e.add_argument("--seed", type=int, default=0)
+    _sampling_arguments(e, candidates=5)
     e.add_argument("--train-fraction", type=float, default=0.85)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
     e.set_defaults(func=cmd_evaluate)

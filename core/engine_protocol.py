@@ -10,12 +10,26 @@ Protocol: one JSON object per line.
            {"id": 7, "event": "result", ...}
            {"id": 7, "event": "error", "error": {"type": "TranscriptError", "message": "...", "hint": "..."}}
 Commands: ping, load, generate, reroll, cancel (params: target id), shutdown. The engine is stateless
-between requests apart from its model cache: every request carries what it needs. Bulk arrays travel
-through ``.npz`` files named by the request (``out``).
+between requests apart from its model and decoded-audio caches: every request carries what it needs.
+Bulk arrays travel through ``.npz`` files named by the request (``out``), and only there.
 
 generate / reroll params: model (folder, "" = bundled default), device ("cpu" | "gpu" | "auto"),
 audio (path), start / end (seconds in the file; end null = to the end), words ([[text, start, end],
-...] in file time) or transcript (path) or transcript_text (string), candidates, top_k, temperature,
-seed, fps, num_frames (optional), out (.npz path). reroll also takes tokens (num_slots x D) and slots.
-The npz holds ``quats`` (K, N, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D).
+...] in file time) or transcript (path) or transcript_text (string), the sampling settings
+(candidates, top_k, temperature, seed: ``sampling_settings.SamplingSettings``, whose limits apply),
+fps, num_frames (optional), out (.npz path). reroll also takes tokens (num_slots x D), slots, and
+optionally frames ([first, end) output frames to return, e.g. the slot and its cross-fade; default
+the whole take): only the windows holding the slots are sampled and only those covering ``frames``
+decoded, so a reroll costs the same on any clip length.
+
+The result event: npz, model_id, audio_hash (SHA-1 of the audio file, so the client need not read
+it), num_slots, depth, fps, num_frames (the take's length), first_frame and frames (the output
+frames in the npz: [first_frame, first_frame + frames)), seed, duration, words (file time).
+The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D).
+
+Compatibility: version 1 clients (no ``frames``; tokens read from the npz) work unchanged: without
+``frames`` a reroll returns the whole take, first_frame 0. The JSON ``tokens`` field of version 1
+results is gone (the npz always had them).
 """
+
+PROTOCOL_VERSION = 2

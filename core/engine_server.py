@@ -19,12 +19,15 @@ from ..errors import CancelledError, EngineError, SpeechGesturesError
 
 log = logging.getLogger(__name__)
 
+_AUDIO_CACHE_FILES = 4  # recordings kept decoded between requests
+
 
 class _Server:
     def __init__(self, out) -> None:
         self.out = out
         self.lock = threading.Lock()
         self.generators: dict[tuple[str, str], Any] = {}
+        self.audio_cache: dict[tuple, tuple] = {}  # see audio()
         self.cancelled: set[int] = set()
         self.requests: "queue.Queue[dict | None]" = queue.Queue()
 
@@ -76,7 +79,8 @@ class _Server:
         cmd = req.get("cmd")
         if cmd == "ping":
             import torch
-            return {"pid": os.getpid(), "python": sys.executable, "torch": torch.__version__,
+            from .engine_protocol import PROTOCOL_VERSION
+            return {"pid": os.getpid(), "python": sys.executable, "torch": torch.__version__, "protocol": PROTOCOL_VERSION,
                     "cuda": torch.cuda.is_available()}
         if cmd == "load":
             g = self.generator(req)
@@ -92,11 +96,35 @@ class _Server:
             self.generators[key] = Generator(key[0] or None, key[1])
         return self.generators[key]
 
+    def audio(self, path: str):
+        """(16 kHz mono samples, SHA-1 of the file) of ``path``, decoded once per file version.
+
+        Keyed by size and modification time, so a replaced file is read again; the last few files
+        stay in memory because rerolls ask for the same recording over and over (decoding and
+        hashing a minute of audio costs more than a local reroll).
+        """
+        from .audio import file_hash, load_audio
+
+        try:
+            st = os.stat(path)
+            key = (path, st.st_size, st.st_mtime_ns)
+        except OSError:
+            key = None  # load_audio raises the AudioError that says what is wrong
+        hit = self.audio_cache.get(key) if key else None
+        if hit is None:
+            hit = (load_audio(path), file_hash(path))
+            if key:
+                self.audio_cache[key] = hit
+                while len(self.audio_cache) > _AUDIO_CACHE_FILES:
+                    self.audio_cache.pop(next(iter(self.audio_cache)))
+        return hit
+
     def generate(self, req: dict, reroll: bool) -> dict:
         import numpy as np
 
-        from .audio import SAMPLE_RATE, load_audio, slice_audio
         from ..errors import InputError
+        from ..sampling_settings import SamplingSettings
+        from .audio import SAMPLE_RATE, slice_audio
         from .transcript import load_transcript, parse_transcript_text
         from .words import Word
 
@@ -111,7 +139,7 @@ class _Server:
         g = self.generator(req)
         if not req.get("audio"):
             raise InputError("No audio file given.", "Pick a sound strip or pass --audio.")
-        wav_full = load_audio(req["audio"])
+        wav_full, audio_hash = self.audio(str(req["audio"]))
         start = float(req.get("start") or 0.0)
         end = req.get("end")
         end = len(wav_full) / SAMPLE_RATE if end is None else float(end)
@@ -129,20 +157,22 @@ class _Server:
         else:
             words = []
         local = [Word(w.text, w.start - start, w.end - start) for w in words if w.end > start and w.start < end]
-        common = dict(top_k=int(req.get("top_k", 10)), temperature=float(req.get("temperature", 1.0)),
-                      fps=float(req.get("fps", 30.0)), num_frames=req.get("num_frames"), progress=progress)
+        common = dict(fps=float(req.get("fps", 30.0)), num_frames=req.get("num_frames"), progress=progress)
         if reroll:
-            takes = g.reroll(wav, local, np.asarray(req["tokens"]), [int(s) for s in req["slots"]],
-                             seed=int(req.get("seed", 0)), **common)
+            frames = req.get("frames")
+            settings = SamplingSettings.from_mapping(req, candidates=1)
+            takes = g.reroll(wav, local, np.asarray(req["tokens"]), [int(s) for s in req["slots"]], settings,
+                             frames=None if frames is None else (int(frames[0]), int(frames[1])), **common)
         else:
-            takes = g.generate(wav, local, candidates=int(req.get("candidates", 4)), seed=int(req.get("seed", 0)),
-                               **common)
+            takes = g.generate(wav, local, SamplingSettings.from_mapping(req), **common)
         out = Path(req.get("out") or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
         out.parent.mkdir(parents=True, exist_ok=True)
         np.savez(out, quats=takes.quats, tokens=takes.tokens)
-        return {"npz": str(out), "model_id": takes.model_id, "tokens": takes.tokens.tolist(),
+        total = int(req.get("num_frames") or 0) or (takes.first_frame + takes.num_frames)
+        return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
-                "fps": takes.fps, "num_frames": takes.num_frames, "seed": takes.seed, "duration": takes.duration,
+                "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,
+                "frames": takes.num_frames, "seed": takes.seed, "duration": takes.duration,
                 "words": [[w.text, w.start + start, w.end + start] for w in local]}
 
 

@@ -22,6 +22,7 @@ from ..models.checkpoint import load_module
 from ..models.fgd import FGDAutoencoder, encode_windows
 from .dataset import load_split
 from ..errors import DataError
+from ..sampling_settings import SamplingSettings
 from .generate import Generator
 from .metrics import frechet_distance, beat_consistency, codebook_usage, diversity, reconstruction_l1, wrist_speed_ratio
 from .motion import features_to_poses
@@ -42,9 +43,10 @@ def _joints(features: np.ndarray) -> np.ndarray:
     return joint_positions(features_to_poses(features))
 
 
-def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None = None, candidates: int = 5,
-             top_k: int = 10, seed: int = 0, train_fraction: float = 0.85) -> dict:
+def evaluate(model_dir: str | Path, data: str | Path, settings: SamplingSettings = SamplingSettings(candidates=5),
+             fgd_dir: str | Path | None = None, train_fraction: float = 0.85) -> dict:
     gen = Generator(model_dir)
+    candidates, seed = settings.candidates, settings.seed
     _, val = load_split(data, train_fraction, mirror=False)
     if not any(c.num_frames >= 64 for c in val):  # checked before an FGD model is trained for nothing
         raise DataError(f"No validation part in {data} is 3.2 s (64 frames) long, so there is nothing to evaluate.",
@@ -70,8 +72,7 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
         codes_all.append(out.codes.reshape(-1, out.codes.shape[-1]).numpy())
         recon_w.append(gen.norm.denormalize(out.recon.numpy()))
         # -- Transformer inference on the validation speech
-        takes = gen.generate(clip.wav, clip.words, candidates=candidates, top_k=top_k, seed=seed,
-                             fps=MODEL_FPS, num_frames=clip.num_frames)
+        takes = gen.generate(clip.wav, clip.words, settings, fps=MODEL_FPS, num_frames=clip.num_frames)
         real_joints = _joints(clip.features)
         bc_real.append(beat_consistency(real_joints, clip.wav, MODEL_FPS))
         feats = []
@@ -91,7 +92,7 @@ def evaluate(model_dir: str | Path, data: str | Path, fgd_dir: str | Path | None
     usage, perplexity = codebook_usage(np.concatenate(codes_all), gen.vae.cfg.codebook_size)
     result = {
         "model": gen.id, "data": str(data), "validation_windows": int(len(real)), "candidates": candidates,
-        "top_k": top_k, "seed": seed, "note": FGD_NOTE,
+        "top_k": settings.top_k, "temperature": settings.temperature, "seed": seed, "note": FGD_NOTE,
         "vae": {"l1": float(np.mean(l1s)), "fgd": fgd(fgd_model, real, recon),
                 "codebook_usage": usage.tolist(), "codebook_perplexity": perplexity.tolist()},
         "inference": {"fgd": fgd(fgd_model, real, gen_all), "diversity": float(np.mean(div_gen)),

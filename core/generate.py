@@ -8,7 +8,10 @@ Pipeline for a clip of ``num_slots`` 0.2 s slots (core/windows.py explains the w
 3. decode: RQ-VAE decoder per window -> (K, W, F, 126) normalised -> de-normalise -> blend windows
 4. rotations: 6D -> quaternions (K, N20, 21, 4) -> slerp to the requested rate
 
-A reroll is the same pipeline with every token locked except the chosen slots.
+A reroll is the same pipeline with every token locked except the chosen slots, and it is local:
+step 1-2 run only for windows that hold a free slot (up to the last free slot), steps 3-4 only for
+the windows that cover the output frames asked for (the slot and its cross-fade). So a one-slot
+reroll costs the same on a 10 s or a 10 min clip.
 """
 
 from __future__ import annotations
@@ -27,8 +30,9 @@ from ..models.rq_transformer import RQTransformer
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
 from ..errors import InputError, ModelError
-from .motion import Motion, continuous_quats, resample_quats
-from .rotations import quat_to_aa, matrix_to_quat, sixd_to_matrix
+from ..sampling_settings import SamplingSettings
+from .motion import Motion, continuous_quats, output_positions, quats_at
+from .rotations import matrix_to_quat, sixd_to_matrix
 from .model_folder import load_vae
 from .words import Word, words_to_frames
 from .vocab import Vocabulary
@@ -42,16 +46,18 @@ Progress = Callable[[float, str], None]  # (fraction done, message); may raise C
 
 
 @dataclass
-class Takes:
-    """Result of a generate or reroll call."""
+class GeneratedMotion:
+    """What a generate or reroll call returns: K takes' motion over frames ``first_frame ..`` and
+    their tokens over the whole clip."""
 
     quats: np.ndarray          # (K, N, 21, 4) float32 body joint local rotations (w, x, y, z) at ``fps``
-    tokens: np.ndarray         # (K, num_slots, D) int64 token stacks on the global slot grid
+    tokens: np.ndarray         # (K, num_slots, D) int64 token stacks on the global slot grid (whole clip)
     fps: float
     seed: int
     model_id: str
     duration: float            # seconds of audio covered
     words: list[Word] = field(default_factory=list)
+    first_frame: int = 0       # output frame index of quats[:, 0] (a local reroll returns a span)
 
     @property
     def num_frames(self) -> int:
@@ -59,11 +65,7 @@ class Takes:
 
     def motion(self, k: int) -> Motion:
         """Candidate ``k`` (0-based) as SMPL-X motion: body joints from the model, the rest at rest."""
-        n = self.num_frames
-        poses = np.zeros((n, 55, 3), np.float32)
-        poses[:, 1:22] = quat_to_aa(self.quats[k].astype(np.float64)).astype(np.float32)
-        return Motion(poses=poses, trans=np.zeros((n, 3), np.float32), fps=self.fps,
-                      betas=np.zeros(300, np.float32), gender="neutral", model="smplx2020")
+        return Motion.from_body_quats(self.quats[k], self.fps)
 
 
 class Generator:
@@ -97,62 +99,79 @@ class Generator:
 
     # -- 1. condition ---------------------------------------------------------------------------
     @torch.no_grad()
-    def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan) -> torch.Tensor:
-        """(W, F, C) speech condition of every window of ``plan``."""
+    def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, windows: list[int]) -> torch.Tensor:
+        """(len(windows), F, C) speech condition of the given windows of ``plan``."""
         frames = self.window_slots * SLOT_FRAMES
         wins, ids = [], []
-        for s in plan.starts:
-            t0 = s * SLOT_SECONDS
+        for w in windows:
+            t0 = plan.starts[w] * SLOT_SECONDS
             wins.append(slice_audio(wav, t0, t0 + self.window_samples / SAMPLE_RATE)[: self.window_samples])
             ids.append(self.vocab.encode(words_to_frames(words, frames, MODEL_FPS, start=t0)))
-        wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W, S)
-        ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W, F)
+        wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W', S)
+        ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
         return self.prior.condition(wav_t, ids_t)
 
     # -- 2. tokens ------------------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, cond: torch.Tensor, plan: WindowPlan, candidates: int, top_k: int, temperature: float,
-               seed: int, locked: np.ndarray | None = None, progress: Progress | None = None) -> np.ndarray:
-        """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free."""
-        k, t, d = candidates, self.window_slots, self.depth
+    def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
+               locked: np.ndarray | None = None, progress: Progress | None = None) -> np.ndarray:
+        """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free.
+
+        Only windows that hold a free slot are conditioned and sampled, each up to its last free
+        slot (everything after it is locked): a reroll of one slot costs one window, not the clip.
+        """
+        k, t, d = settings.candidates, self.window_slots, self.depth
         tokens = torch.full((k, plan.padded_slots, d), -1, dtype=torch.long)
         if locked is not None:
             tokens[:, : plan.num_slots] = torch.from_numpy(np.asarray(locked, dtype=np.int64))
-        gen = torch.Generator(device=self.device).manual_seed(int(seed))
-        passes = [p for p in plan.passes() if p]
-        for i, wins in enumerate(passes):
+        # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
+        tokens[:, plan.num_slots:] = 0
+        gen = torch.Generator(device=self.device).manual_seed(settings.seed)
+        passes = plan.passes()
+        for i, pass_windows in enumerate(passes):
+            # Windows of this pass with a free slot, and the slots to run in each: up to the last free one.
+            free = (tokens < 0).any(dim=(0, 2))  # (padded_slots,) bool, recomputed: the pass before filled some
+            wins = [w for w in pass_windows if bool(free[plan.starts[w]:plan.starts[w] + t].any())]
+            if not wins:
+                continue
             if progress:
                 progress(0.1 + 0.7 * i / len(passes), f"sampling tokens (pass {i + 1}/{len(passes)})")
-            # Batch = candidates x windows of this pass: (K * Wp, ...)
+            run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
+            cond = self.condition(wav, words, plan, wins)  # (Wp, F, C)
+            # Batch = candidates x windows of this pass: (K * Wp, ...), row k * Wp + j.
             starts = [plan.starts[w] for w in wins]
-            lock = torch.stack([tokens[:, s:s + t] for s in starts], 1).reshape(k * len(wins), t, d)
-            c = cond[wins].unsqueeze(0).expand(k, -1, -1, -1).reshape(k * len(wins), *cond.shape[1:])
-            codes = sample_codes(self.prior, c, lock.to(self.device), top_k=top_k, temperature=temperature,
-                                 generator=gen, use_cache=self.use_cache).cpu().reshape(k, len(wins), t, d)
+            lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
+            c = cond.unsqueeze(0).expand(k, -1, -1, -1).reshape(k * len(wins), *cond.shape[1:])
+            codes = sample_codes(self.prior, c, lock.to(self.device), top_k=settings.top_k,
+                                 temperature=settings.temperature, generator=gen,
+                                 use_cache=self.use_cache).cpu().reshape(k, len(wins), run, d)
             for j, s in enumerate(starts):
-                tokens[:, s:s + t] = codes[:, j]
+                tokens[:, s:s + run] = codes[:, j]
         return tokens[:, : plan.num_slots].numpy()
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
     @torch.no_grad()
-    def decode(self, tokens: np.ndarray, plan: WindowPlan) -> np.ndarray:
-        """(K, num_slots, D) tokens -> (K, num_slots * 4, 21, 4) quaternions at the model rate."""
+    def decode(self, tokens: np.ndarray, plan: WindowPlan, frames: tuple[int, int] | None = None) -> np.ndarray:
+        """(K, num_slots, D) tokens -> (K, m1 - m0, 21, 4) quaternions at the model rate.
+
+        ``frames`` = (m0, m1): the model frames wanted (default all, ``num_slots * 4``); only the
+        windows that cover them are decoded, so a reroll's splice costs one or two windows.
+        """
         k, t = tokens.shape[0], self.window_slots
+        total = plan.num_slots * SLOT_FRAMES
+        m0, m1 = frames if frames is not None else (0, total)
         full = np.zeros((k, plan.padded_slots, self.depth), np.int64)
         full[:, : plan.num_slots] = tokens
         # Padding slots beyond the audio repeat the last real slot, so the decoder sees no jump.
         full[:, plan.num_slots:] = tokens[:, -1:]
-        wins = np.stack([full[:, s:s + t] for s in plan.starts], 1)          # (K, W, T, D)
+        windows = plan.windows_covering(m0 // SLOT_FRAMES, -(-m1 // SLOT_FRAMES))
+        wins = np.stack([full[:, plan.starts[w]:plan.starts[w] + t] for w in windows], 1)  # (K, W', T, D)
         x = self.vae.decode(torch.from_numpy(wins.reshape(-1, t, self.depth)).to(self.device))
-        x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(plan.starts), t * SLOT_FRAMES, -1)
-        feats = np.stack([blend_windows(x[i], plan) for i in range(k)])[:, : plan.num_slots * SLOT_FRAMES]
-        mats = sixd_to_matrix(feats.reshape(k, -1, 21, 6).astype(np.float64))   # (K, N20, 21, 3, 3)
+        x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(windows), t * SLOT_FRAMES, -1)
+        span0 = plan.starts[windows[0]] * SLOT_FRAMES
+        feats = np.stack([blend_windows(x[i], plan, windows=windows) for i in range(k)])[:, m0 - span0: m1 - span0]
+        mats = sixd_to_matrix(feats.reshape(k, m1 - m0, 21, 6).astype(np.float64))   # (K, M, 21, 3, 3)
         return matrix_to_quat(mats).astype(np.float32)
-
-    def _output(self, q20: np.ndarray, fps: float, num_frames: int) -> np.ndarray:
-        """(K, N20, 21, 4) at the model rate -> (K, num_frames, 21, 4) at ``fps``, sign-continuous."""
-        return np.stack([resample_quats(continuous_quats(q), MODEL_FPS, fps, num_frames)
-                         for q in q20]).astype(np.float32)
 
     def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None) -> tuple[float, int, WindowPlan]:
         """(duration in s, output frame count, window plan) of a clip."""
@@ -160,35 +179,42 @@ class Generator:
         return duration, _output_frames(num_frames, duration, fps), plan_windows(num_slots_for(duration),
                                                                                 self.window_slots)
 
-    def _takes(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, duration: float, candidates: int,
-               top_k: int, temperature: float, seed: int, fps: float, num_frames: int,
-               locked: np.ndarray | None, progress: Progress | None) -> Takes:
-        """Steps 1-4 of the module docstring for ``candidates`` takes; ``locked`` (K, num_slots, D)."""
+    def _takes(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, duration: float,
+               settings: SamplingSettings, fps: float, num_frames: int, span: tuple[int, int],
+               locked: np.ndarray | None, progress: Progress | None) -> GeneratedMotion:
+        """Steps 1-4 of the module docstring; output frames ``span`` = [first, end) at ``fps``."""
         _report(progress, 0.02, "encoding speech")
-        cond = self.condition(wav, words, plan)
-        tokens = self.sample(cond, plan, candidates, top_k, temperature, seed, locked=locked, progress=progress)
+        tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress)
         _report(progress, 0.85, "decoding motion")
-        quats = self._output(self.decode(tokens, plan), fps, num_frames)
+        first, end = span
+        m0, m1, pos = output_positions(first, end, fps, plan.num_slots * SLOT_FRAMES)
+        q20 = self.decode(tokens, plan, (m0, m1))  # (K, m1 - m0, 21, 4)
+        quats = output_quats(q20, pos)
         _report(progress, 1.0, "done")
-        return Takes(quats, tokens, fps, seed, self.id, duration, list(words))
+        return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first)
 
-    def generate(self, wav: np.ndarray, words: list[Word], candidates: int = 4, top_k: int = 10,
-                 temperature: float = 1.0, seed: int = 0, fps: float = 30.0, num_frames: int | None = None,
-                 progress: Progress | None = None) -> Takes:
+    def generate(self, wav: np.ndarray, words: list[Word], settings: SamplingSettings = SamplingSettings(),
+                 fps: float = 30.0, num_frames: int | None = None,
+                 progress: Progress | None = None) -> GeneratedMotion:
         """K candidate takes for the whole of ``wav`` (16 kHz mono); frame i of the output is at i / fps."""
-        _check_sampling(candidates, top_k, temperature, fps)
+        _check_fps(fps)
         t0 = time.monotonic()
         duration, num_frames, plan = self._plan(wav, fps, num_frames)
-        takes = self._takes(wav, words, plan, duration, candidates, top_k, temperature, seed, fps, num_frames,
-                            None, progress)
-        log.info("generated %d takes of %.1f s in %.2f s", candidates, duration, time.monotonic() - t0)
+        takes = self._takes(wav, words, plan, duration, settings, fps, num_frames, (0, num_frames), None, progress)
+        log.info("generated %d takes of %.1f s in %.2f s", settings.candidates, duration, time.monotonic() - t0)
         return takes
 
-    def reroll(self, wav: np.ndarray, words: list[Word], tokens: np.ndarray, slots: list[int], seed: int,
-               top_k: int = 10, temperature: float = 1.0, fps: float = 30.0, num_frames: int | None = None,
-               progress: Progress | None = None) -> Takes:
-        """Resample the D tokens of ``slots`` of one take (tokens (num_slots, D)), all others kept."""
-        _check_sampling(1, top_k, temperature, fps)
+    def reroll(self, wav: np.ndarray, words: list[Word], tokens: np.ndarray, slots: list[int],
+               settings: SamplingSettings, fps: float = 30.0, num_frames: int | None = None,
+               frames: tuple[int, int] | None = None, progress: Progress | None = None) -> GeneratedMotion:
+        """Resample the D tokens of ``slots`` of one take (tokens (num_slots, D)), all others kept
+        (``settings.candidates`` is ignored: a reroll makes one take).
+
+        ``frames`` = [first, end): the output frames wanted (default the whole take). Only the
+        windows holding the slots are sampled and only those covering ``frames`` decoded.
+        """
+        _check_fps(fps)
+        settings = settings.replace(candidates=1)  # a reroll makes one take
         duration, num_frames, plan = self._plan(wav, fps, num_frames)
         tokens = np.asarray(tokens, dtype=np.int64)
         if tokens.shape != (plan.num_slots, self.depth):
@@ -199,10 +225,20 @@ class Generator:
         if bad or not slots:
             raise InputError(f"Slot(s) {bad or slots} are outside this take (0..{plan.num_slots - 1}).",
                              "Pick a slot inside the strip's range.")
+        span = (0, num_frames) if frames is None else (int(frames[0]), int(frames[1]))
+        if not 0 <= span[0] < span[1] <= num_frames:
+            raise InputError(f"frames {list(span)} are not a range inside the take's {num_frames} frames.",
+                             "Ask for [first, end) with 0 <= first < end <= num_frames.")
         locked = tokens.copy()
         locked[list(slots)] = -1
-        return self._takes(wav, words, plan, duration, 1, top_k, temperature, seed, fps, num_frames,
-                           locked[None], progress)
+        return self._takes(wav, words, plan, duration, settings, fps, num_frames, span, locked[None], progress)
+
+
+def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Model-rate rotations (K, M, 21, 4) -> (K, len(pos), 21, 4) float32 at the output positions
+    (core.motion.output_positions), sign-continuous along time so keys never interpolate through a
+    spurious turn (decoded quaternions come from matrices, w >= 0 per frame)."""
+    return np.stack([quats_at(continuous_quats(q), pos) for q in q20]).astype(np.float32)
 
 
 def _report(progress: Progress | None, frac: float, msg: str) -> None:
@@ -210,15 +246,9 @@ def _report(progress: Progress | None, frac: float, msg: str) -> None:
         progress(frac, msg)
 
 
-def _check_sampling(candidates: int, top_k: int, temperature: float, fps: float) -> None:
-    if not 1 <= candidates <= 64:
-        raise InputError(f"candidates must be between 1 and 64, not {candidates}.", "")
-    if top_k < 0:
-        raise InputError(f"top_k must be >= 0 (0 = no filter), not {top_k}.", "")
-    if not temperature > 0:
-        raise InputError(f"temperature must be > 0, not {temperature}.", "Try 1.0.")
-    if not 1 <= fps <= 240:
-        raise InputError(f"fps must be between 1 and 240, not {fps}.", "")
+def _check_fps(fps: float) -> None:
+    if not (isinstance(fps, (int, float)) and 1 <= fps <= 240):
+        raise InputError(f"fps must be between 1 and 240, not {fps!r}.", "Use the scene's frame rate, e.g. 24 or 30.")
 
 
 def _output_frames(num_frames: int | None, duration: float, fps: float) -> int:

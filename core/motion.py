@@ -74,6 +74,17 @@ class Motion:
         """Seconds covered, ``num_frames / fps`` (each frame lasts 1/fps)."""
         return self.num_frames / self.fps
 
+    @classmethod
+    def from_body_quats(cls, quats: np.ndarray, fps: float) -> "Motion":
+        """SMPL-X motion from the 21 body joints' rotations (N, 21, 4) (w, x, y, z), as the model
+        makes them: root, jaw, eyes, hands and translation at rest; betas / gender / model as the
+        SMPL-X 2020 neutral body that BEAT2 files name."""
+        n = int(quats.shape[0])
+        poses = np.zeros((n, NUM_JOINTS, 3), np.float32)
+        poses[:, 1:22] = quat_to_aa(np.asarray(quats, np.float64)).astype(np.float32)
+        return cls(poses=poses, trans=np.zeros((n, 3), np.float32), fps=fps,
+                   betas=np.zeros(300, np.float32), gender="neutral", model="smplx2020")
+
 
 # -- file I/O -----------------------------------------------------------------------------------
 
@@ -195,6 +206,35 @@ def _sample_points(n: int, src_fps: float, dst_fps: float,
     return i0, i1, frac
 
 
+def quats_at(q: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Quaternion tracks (N, J, 4) at fractional frame positions ``pos`` (M,) -> (M, J, 4).
+
+    Each output is the shortest-path slerp of the two frames around its position (positions are
+    clipped to [0, N - 1], so the ends are held); a whole position copies its frame unchanged. The
+    one resampler: rate changes, partial spans and irregular keys (:func:`key_positions`) use it.
+    """
+    q = np.asarray(q)
+    n = q.shape[0]
+    pos = np.clip(np.asarray(pos, np.float64), 0.0, n - 1)
+    i0 = np.floor(pos).astype(np.int64)
+    i1 = np.minimum(i0 + 1, n - 1)
+    frac = pos - i0
+    out = quat_slerp(q[i0], q[i1], frac[:, None].astype(q.dtype))  # t (M, 1) over (M, J)
+    exact = frac == 0
+    out[exact] = q[i0[exact]]
+    return out
+
+
+def key_positions(key_frames: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Fractional positions in a sorted key list ``key_frames`` (K,) of ``frames`` (M,), for
+    :func:`quats_at`: a frame on a key gets its index, one between keys a fraction, one outside is
+    held at the first / last key."""
+    key_frames = np.asarray(key_frames, np.float64)
+    if len(key_frames) < 2:
+        return np.zeros(len(frames))
+    return np.interp(np.asarray(frames, np.float64), key_frames, np.arange(len(key_frames), dtype=np.float64))
+
+
 def resample_quats(q: np.ndarray, src_fps: float, dst_fps: float,
                    num_out: int | None = None) -> np.ndarray:
     """Resample quaternion tracks (N, J, 4) from ``src_fps`` to ``dst_fps`` -> (M, J, 4).
@@ -203,12 +243,22 @@ def resample_quats(q: np.ndarray, src_fps: float, dst_fps: float,
     frames around it. By default M = floor((N - 1) / src_fps * dst_fps) + 1, the frames inside the
     source span; output frames landing on a source frame are copied from it unchanged.
     """
-    q = np.asarray(q)
-    i0, i1, frac = _sample_points(q.shape[0], src_fps, dst_fps, num_out)
-    out = quat_slerp(q[i0], q[i1], frac[:, None].astype(q.dtype))  # t (M, 1) over (M, J)
-    exact = frac == 0
-    out[exact] = q[i0[exact]]
-    return out
+    i0, i1, frac = _sample_points(np.asarray(q).shape[0], src_fps, dst_fps, num_out)
+    return quats_at(q, i0 + frac)
+
+
+def output_positions(first: int, end: int, fps: float, num_model_frames: int,
+                     model_fps: float = 20.0) -> tuple[int, int, np.ndarray]:
+    """Which model-rate frames output frames ``[first, end)`` at ``fps`` need, and where they fall.
+
+    Output frame ``i`` is at time ``i / fps``. Returns ``(m0, m1, pos)``: the model frames
+    ``[m0, m1)`` to compute and the positions (end - first,) of the output frames within them, for
+    :func:`quats_at` (past the last model frame it is held, as :func:`resample_quats` does).
+    """
+    pos = np.clip(np.arange(first, end, dtype=np.float64) * model_fps / fps, 0.0, num_model_frames - 1)
+    m0 = int(np.floor(pos[0]))
+    m1 = min(int(np.floor(pos[-1])) + 2, num_model_frames)
+    return m0, m1, pos - m0
 
 
 def continuous_quats(q: np.ndarray) -> np.ndarray:

@@ -39,6 +39,13 @@ class WindowPlan:
         """Slots covered by all windows together (>= num_slots)."""
         return self.starts[-1] + self.window_slots
 
+    def windows_covering(self, first_slot: int, end_slot: int) -> list[int]:
+        """Indices of the windows that share a slot with ``[first_slot, end_slot)`` (at least one)."""
+        hit = [i for i, s in enumerate(self.starts) if s < end_slot and s + self.window_slots > first_slot]
+        if not hit:
+            raise ValueError(f"slots [{first_slot}, {end_slot}) are outside the plan's {self.padded_slots} slots")
+        return hit
+
     def passes(self) -> tuple[list[int], list[int]]:
         """Window indices of the two sampling passes: even windows, then odd windows."""
         idx = list(range(len(self.starts)))
@@ -58,29 +65,37 @@ def plan_windows(num_slots: int, window_slots: int = 16, overlap_slots: int = 2)
     return WindowPlan(num_slots, window_slots, overlap_slots, tuple(i * stride for i in range(count)))
 
 
-def blend_windows(frames: np.ndarray, plan: WindowPlan, slot_frames: int = SLOT_FRAMES) -> np.ndarray:
+def blend_windows(frames: np.ndarray, plan: WindowPlan, slot_frames: int = SLOT_FRAMES,
+                  windows: list[int] | None = None) -> np.ndarray:
     """Join decoded windows into one sequence, cross-fading linearly where windows overlap.
 
-    frames: (W, F, C) with F = window_slots * slot_frames  ->  (padded_slots * slot_frames, C)
+    frames: (W', F, C) with F = window_slots * slot_frames, the decoded ``windows`` of ``plan``
+    (consecutive indices; default all) -> (span, C), the frames from the first window's start to
+    the last one's end. A frame of the span that all its covering windows are in is exactly what
+    blending the whole plan gives there; a frame at the span's edge whose other covering window is
+    missing is only that window's (the caller asks for the windows covering what it keeps).
     """
+    windows = list(range(len(plan.starts))) if windows is None else list(windows)
     w_count, f, c = frames.shape
-    if w_count != len(plan.starts) or f != plan.window_slots * slot_frames:
-        raise ValueError(f"frames {frames.shape} do not match the plan ({len(plan.starts)} windows)")
-    out = np.zeros((plan.padded_slots * slot_frames, c), dtype=np.float64)
+    if w_count != len(windows) or f != plan.window_slots * slot_frames or windows != list(
+            range(windows[0], windows[0] + len(windows))):
+        raise ValueError(f"frames {frames.shape} do not match windows {windows} of the plan")
+    first = plan.starts[windows[0]] * slot_frames
+    out = np.zeros((plan.starts[windows[-1]] * slot_frames + f - first, c), dtype=np.float64)
     weight = np.zeros(out.shape[0], dtype=np.float64)
     o = plan.overlap_slots * slot_frames
     # Ramp weights (0, 1) at the edges a window shares with a neighbour; 1 elsewhere. Where two
     # windows overlap their ramps sum to exactly 1, so the division below is a no-op except at the
-    # ends of the clip.
+    # ends of the clip (or of a partial span).
     ramp = (np.arange(o) + 0.5) / o if o else np.zeros(0)
-    for i, s in enumerate(plan.starts):
+    for j, i in enumerate(windows):
         w = np.ones(f)
         if i > 0 and o:
             w[:o] = ramp
-        if i < w_count - 1 and o:
+        if i < len(plan.starts) - 1 and o:
             w[f - o:] = ramp[::-1]
-        a = s * slot_frames
-        out[a:a + f] += frames[i] * w[:, None]
+        a = plan.starts[i] * slot_frames - first
+        out[a:a + f] += frames[j] * w[:, None]
         weight[a:a + f] += w
     return (out / weight[:, None]).astype(frames.dtype)
 

@@ -10,6 +10,7 @@ import pytest
 
 from speech_gestures.core.audio import load_audio
 from speech_gestures.core.generate import DEFAULT_MODEL, Generator
+from speech_gestures.sampling_settings import SamplingSettings as S
 from speech_gestures.core.metrics import mean_wrist_speed
 from speech_gestures.core.motion import load_motion
 from speech_gestures.core.skeleton import joint_positions
@@ -44,8 +45,8 @@ def test_default_model_is_bundled_and_small():
 def test_held_out_speech_gives_distinct_seeded_lively_takes(gen, shared_data, real_wrist_speed, clip, transcript):
     wav = load_audio(shared_data / clip)[: 30 * 16000]
     words = load_transcript(shared_data / transcript, wav=load_audio(shared_data / clip))
-    a = gen.generate(wav, words, candidates=3, seed=11, fps=30.0)
-    b = gen.generate(wav, words, candidates=3, seed=11, fps=30.0)
+    a = gen.generate(wav, words, S(candidates=3, seed=11), fps=30.0)
+    b = gen.generate(wav, words, S(candidates=3, seed=11), fps=30.0)
     np.testing.assert_array_equal(a.quats, b.quats)
     speeds = []
     for k in range(3):

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.engine_client import EngineClient
-from speech_gestures.errors import AudioError, CancelledError, EngineError, InputError
+from speech_gestures.core.audio import file_hash
+from speech_gestures.errors import AudioError, EngineError, InputError
 
 
 @pytest.fixture(scope="module")
@@ -40,14 +41,25 @@ def test_generate_slice_and_reroll(client, request_args):
     # Words come back in file time, limited to the slice.
     assert r["words"] and all(w[2] > 2.0 and w[1] < 12.0 for w in r["words"])
 
-    tokens = np.asarray(r["tokens"][0])
+    # The result travels once: tokens only in the npz; the audio's hash comes back with it.
+    assert "tokens" not in r and r["audio_hash"] == file_hash(args["audio"])
+    assert r["first_frame"] == 0 and r["frames"] == 250
+    tokens = data["tokens"][0]
     rr = client.request("reroll", timeout=300, **dict(args, tokens=tokens.tolist(), slots=[10, 11], seed=77,
                                                       top_k=0, temperature=2.0))
-    new = np.asarray(rr["tokens"][0])
+    rerolled = dict(np.load(rr["npz"]))  # read now: the next request writes the same file
+    new = rerolled["tokens"][0]
     keep = np.ones(50, bool)
     keep[[10, 11]] = False
     np.testing.assert_array_equal(new[keep], tokens[keep])
     assert not np.array_equal(new[[10, 11]], tokens[[10, 11]])
+    # A local reroll (protocol 2) returns only the frames asked for, and the same motion there.
+    local = client.request("reroll", timeout=300, **dict(args, tokens=tokens.tolist(), slots=[10, 11], seed=77,
+                                                         top_k=0, temperature=2.0, frames=[50, 80]))
+    assert (local["first_frame"], local["frames"], local["num_frames"]) == (50, 30, 250)
+    q_local, q_full = np.load(local["npz"])["quats"], rerolled["quats"]
+    assert q_local.shape == (1, 30, 21, 4)
+    assert np.abs(np.sum(q_local[0] * q_full[0, 50:80], axis=-1)).min() > 1 - 1e-5
 
 
 def test_user_errors_come_back_typed(client, request_args, tmp_path):
