@@ -208,7 +208,7 @@ def _generate(context: Any, obj: Any, model: str | None) -> list:
     made = [a for a in bpy.data.actions if a not in before and takes.is_take(a)]
     if not made:
         raise InputError("Generate made no takes.", "See the messages above.")
-    return takes.generation_takes(obj, takes.read_tags(made[0])["generation"])
+    return takes.generation_takes(obj, takes.take_info(made[0])["generation"])
 
 
 def _export_all(context: Any, obj: Any, actions: list, out: Path, fmt: str) -> list[Path]:

@@ -27,8 +27,8 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from ..errors import InputError, MotionError, SpeechGesturesError
-from ..core.motion import Motion, save_motion
-from ..core.rotations import quat_conjugate, quat_mul, quat_normalize, quat_slerp, quat_to_aa
+from ..core.motion import Motion, key_positions, quats_at, save_motion
+from ..core.rotations import quat_conjugate, quat_mul, quat_normalize
 from ..core.skeleton import BODY_JOINT_NAMES
 from . import actions, rig, sequencer, takes
 
@@ -59,11 +59,8 @@ def resolve_armature(obj: Any) -> Any | None:
 
 def take_frame_range(action: Any) -> tuple[int, int]:
     """(first, last) scene frame keyed by a take, both inclusive (``frame_start + num_frames - 1``)."""
-    tags = takes.read_tags(action)
-    if tags is None or "frame_start" not in tags or "num_frames" not in tags:
-        raise MotionError(f"{action.name!r} is not a Speech Gestures take (no frame range in its tags).",
-                          "Assign one of the generated takes.")
-    return tags["frame_start"], tags["frame_start"] + tags["num_frames"] - 1
+    tags = takes.TakeTags.read(action)  # MotionError naming the action when it is no (complete) take
+    return tags.frame_start, tags.last_frame
 
 
 def _require_take(obj: Any) -> tuple[Any, Any]:
@@ -186,23 +183,6 @@ def bone_to_smplx_quats(armature_obj: Any, bone_names: list[str], quats: np.ndar
     return quat_mul(quat_mul(corr, quats), quat_conjugate(corr))
 
 
-def _on_grid(frames: np.ndarray, quats: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Quaternions (N, B, 4) at the key ``frames`` -> at ``grid`` (M,), slerp between neighbours.
-
-    Takes are keyed on every frame, so this is normally a plain selection; an artist who deleted or
-    moved keys still gets one pose per frame (held before the first and after the last key).
-    """
-    idx = np.searchsorted(frames, grid - 1e-4)
-    exact = (idx < len(frames)) & (np.abs(frames[np.minimum(idx, len(frames) - 1)] - grid) < 1e-4)
-    if exact.all():
-        return quats[idx]
-    i1 = np.clip(np.searchsorted(frames, grid), 1, len(frames) - 1) if len(frames) > 1 else np.zeros(len(grid), int)
-    i0 = np.maximum(i1 - 1, 0)
-    span = np.where(frames[i1] > frames[i0], frames[i1] - frames[i0], 1.0)
-    t = np.clip((grid - frames[i0]) / span, 0.0, 1.0)[:, None]  # (M, 1): one weight per frame, all bones
-    return quat_slerp(quats[i0], quats[i1], t)
-
-
 def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     """The take's body rotations as SMPL-X ``Motion`` (poses (N, 55, 3)) at the scene rate.
 
@@ -216,14 +196,12 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     grid = np.arange(first, last + 1, dtype=np.float64)  # (N,)
     if len(grid) == 0:
         raise MotionError(f"Take {action.name!r} has no frames.", "Generate the take again.")
-    bone_q = _on_grid(frames, bone_q, grid)
+    # Takes are keyed on every frame, so this is normally a plain selection; an artist who deleted or
+    # moved keys still gets one pose per frame (held before the first and after the last key).
+    bone_q = quats_at(bone_q, key_positions(frames, grid))
     q = quat_normalize(bone_to_smplx_quats(arm, names, bone_q))  # (N, 21, 4)
-    n = len(grid)
-    poses = np.zeros((n, 55, 3), np.float32)
-    poses[:, 1:22] = quat_to_aa(q).astype(np.float32)
-    # betas / gender / model as the engine writes its own .npz takes (core/generate.Takes.motion).
-    return Motion(poses=poses, trans=np.zeros((n, 3), np.float32), fps=sequencer.scene_fps(context.scene),
-                  betas=np.zeros(300, np.float32), gender="neutral", model="smplx2020")
+    # betas / gender / model as the engine writes its own .npz takes.
+    return Motion.from_body_quats(q, sequencer.scene_fps(context.scene))
 
 
 def export_take(context: Any, obj: Any, filepath: str | os.PathLike, fmt: str) -> Path:

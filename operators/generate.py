@@ -19,10 +19,10 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy.props import StringProperty
 
-from ..core.audio import file_hash
-from ..errors import InputError
+from ..errors import EngineError, InputError
+from ..sampling_settings import SamplingSettings
 from . import takes as tk
 from .actions import assign_action, new_action, write_bone_quaternions
 from .engine_jobs import EngineJob
@@ -30,6 +30,7 @@ from .engine_result import result_bone_quats
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
 from .rig import find_armature
+from .properties import sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
 
@@ -50,38 +51,30 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene."""
     scene = context.scene
-    if not 1 <= candidates <= 16:
-        raise InputError(f"Candidates must be between 1 and 16, not {candidates}.", "")
-    if not 0 <= top_k <= 256:
-        raise InputError(f"Top-k must be between 0 and 256, not {top_k}.", "")
-    if not 0.05 <= temperature <= 5.0:
-        raise InputError(f"Temperature must be between 0.05 and 5, not {temperature}.", "")
-    if seed < 0:
-        raise InputError(f"The seed must be >= 0, not {seed}.", "")
+    settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed)
     arm, bone_names = find_armature(context)
-    rng = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
+    strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
-    words, source = resolve_transcript(transcript, rng.name, rng.filepath)
-    params = request_params(context, audio=rng.filepath, start=rng.sound_start, end=rng.sound_end, words=words,
-                            candidates=candidates, top_k=top_k, temperature=temperature, seed=seed, fps=rng.fps,
-                            num_frames=rng.num_frames)
-    state = {"armature": arm.name, "bones": bone_names, "range": rng, "generation": uuid.uuid4().hex,
-             "audio_hash": file_hash(rng.filepath), "transcript": source}
-    job = EngineJob("generate", params, f"Generating {candidates} take{'s' if candidates > 1 else ''}",
+    words, source = resolve_transcript(transcript, strip_span.name, strip_span.filepath)
+    params = request_params(context, audio=strip_span.filepath, start=strip_span.sound_start,
+                            end=strip_span.sound_end, words=words, settings=settings, fps=strip_span.fps,
+                            num_frames=strip_span.num_frames)
+    state = {"armature": arm.name, "bones": bone_names, "range": strip_span, "generation": uuid.uuid4().hex,
+             "transcript": source}
+    k = settings.candidates
+    job = EngineJob("generate", params, f"Generating {k} take{'s' if k > 1 else ''}",
                     lambda result: apply_generate(state, params, result))
     job.info.update(state=state)
     return job
 
 
 def request_params(context: bpy.types.Context | None, *, audio: str, start: float, end: float, words: dict,
-                   candidates: int, top_k: int, temperature: float, seed: int, fps: float, num_frames: int,
-                   **extra: Any) -> dict:
+                   settings: SamplingSettings, fps: float, num_frames: int, **extra: Any) -> dict:
     """The engine request shared by generate and reroll (contract "Engine"): model and device from
     the preferences, the audio range in file seconds, ``words`` (one of ``words`` / ``transcript`` /
     ``transcript_text``), sampling settings, output rate and length; ``extra`` adds e.g. tokens and slots."""
-    return dict(engine_params(context), audio=audio, start=float(start), end=float(end), candidates=int(candidates),
-                top_k=int(top_k), temperature=float(temperature), seed=int(seed), fps=float(fps),
-                num_frames=int(num_frames), **words, **extra)
+    return dict(engine_params(context), audio=audio, start=float(start), end=float(end), **settings.to_dict(),
+                fps=float(fps), num_frames=int(num_frames), **words, **extra)
 
 
 def apply_generate(state: dict, params: dict, result: dict) -> str:
@@ -89,12 +82,16 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     arm = bpy.data.objects.get(state["armature"])
     if arm is None or arm.type != "ARMATURE":
         raise InputError(f"The armature {state['armature']!r} is gone.", "Generate again with an armature selected.")
-    rng: StripRange = state["range"]
+    strip_span: StripRange = state["range"]
     bones = state["bones"]
-    k, n = params["candidates"], rng.num_frames
+    k, n = params["candidates"], strip_span.num_frames
     bone_quats, tokens = result_bone_quats(result, arm, bones, k, n, None,
                                            "The extension and engine versions may differ.")  # (K, N, B, 4), (K, S, D)
-    frames = rng.frame_start + np.arange(n, dtype=np.float64)
+    audio_hash = str(result.get("audio_hash") or "")
+    if not audio_hash:
+        raise EngineError("The engine did not say which audio it read (no audio_hash).",
+                          "The extension and engine versions differ; restart Blender.")
+    frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
     made = []
     protect = False
@@ -106,12 +103,12 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             # zero-user data-blocks on save (checked on 5.0.1), so every take keeps a fake user.
             act.use_fake_user = True
             write_bone_quaternions(act, arm, bones, frames, bone_quats[c])
-            tk.write_tags(act, tk.build_tags(
+            tk.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
-                tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=rng.name,
-                audio=rng.filepath, audio_hash=state["audio_hash"], sound_start=rng.sound_start,
-                sound_end=rng.sound_end, frame_start=rng.frame_start, fps=rng.fps, num_frames=n,
-                top_k=params["top_k"], temperature=params["temperature"], words=result.get("words", [])))
+                tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,
+                audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
+                sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
+                top_k=params["top_k"], temperature=params["temperature"], words=result.get("words", [])).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user)
         if protect:
@@ -129,8 +126,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
         for act in made:
             bpy.data.actions.remove(act)
         raise
-    return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {rng.frame_start}-"
-            f"{rng.frame_end - 1} ({state['transcript']}); playing {made[0].name!r}")
+    return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"
+            f"{strip_span.frame_end - 1} ({state['transcript']}); playing {made[0].name!r}")
 
 
 class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
@@ -147,13 +144,11 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
                                description=("Text data-block name or transcript file (TextGrid, text, SRT, WebVTT, "
                                             "JSON). Empty: a Text named like the strip or a file beside the audio"),
                                default="")
-    candidates: IntProperty(name="Candidates", description="How many alternative takes to generate",
-                            default=4, min=1, max=16)
-    top_k: IntProperty(name="Top-k", description="Sample among the k most likely codes (0 = no filter)",
-                       default=10, min=0, max=256)
-    temperature: FloatProperty(name="Temperature", description="Sampling temperature (1 = as trained)",
-                               default=1.0, min=0.05, max=5.0, soft_max=2.0)
-    seed: IntProperty(name="Seed", description="Random seed; the same seed gives the same takes", default=0, min=0)
+    # Unset, each falls back to the scene setting of the same name (``_setting``).
+    candidates: sampling_property("candidates")
+    top_k: sampling_property("top_k")
+    temperature: sampling_property("temperature")
+    seed: sampling_property("seed")
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:

@@ -7,8 +7,35 @@ keyframing a seed or a candidate count has no meaning.
 
 from __future__ import annotations
 
+from typing import Any
+
 import bpy
 from bpy.props import FloatProperty, IntProperty, StringProperty
+
+from ..sampling_settings import LIMITS, SamplingSettings
+
+_DEFAULTS = SamplingSettings()
+_SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings field
+    "candidates": ("Candidates", "How many alternative takes to generate; each becomes its own Action"),
+    "top_k": ("Top-k", "Sample each token only among the k most likely codes (0 = no filter). "
+                       "Small values are steadier, larger ones more varied"),
+    "temperature": ("Temperature", "Sampling temperature: below 1 is calmer and more repetitive, "
+                                   "above 1 is livelier and noisier"),
+    "seed": ("Seed", "Random seed of the request; the same seed gives the same takes"),
+}
+
+
+def sampling_property(field: str, **overrides) -> Any:
+    """The Blender property of a SamplingSettings field: its default and limits come from
+    ``sampling_settings`` (one source for the CLI, the engine and Blender), never animatable."""
+    name, description = _SAMPLING_UI[field]
+    lo, hi = LIMITS[field]
+    kw = dict(name=name, description=description, default=getattr(_DEFAULTS, field), min=lo, max=hi, options=set())
+    if field == "temperature":
+        kw.update(soft_max=2.0, step=5, precision=2)
+        return FloatProperty(**{**kw, **overrides})
+    return IntProperty(**{**kw, **overrides})
+
 
 
 class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
@@ -29,40 +56,7 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
         default="",
         options=set(),
     )
-    candidates: IntProperty(
-        name="Candidates",
-        description="How many alternative takes to generate; each becomes its own Action",
-        default=4,
-        min=1,
-        max=16,
-        options=set(),
-    )
-    top_k: IntProperty(
-        name="Top-k",
-        description=(
-            "Sample each token only among the k most likely codes (0 = no filter). "
-            "Small values are steadier, larger ones more varied"
-        ),
-        default=10,
-        min=0,
-        max=256,
-        options=set(),
-    )
-    temperature: FloatProperty(
-        name="Temperature",
-        description="Sampling temperature: below 1 is calmer and more repetitive, above 1 is livelier and noisier",
-        default=1.0,
-        min=0.05,
-        max=5.0,
-        soft_max=2.0,
-        step=5,
-        precision=2,
-        options=set(),
-    )
-    seed: IntProperty(
-        name="Seed",
-        description="Random seed of the first candidate; candidate i uses seed + i, so the same seed gives the same takes",
-        default=0,
-        min=0,
-        options=set(),
-    )
+    candidates: sampling_property("candidates")
+    top_k: sampling_property("top_k")
+    temperature: sampling_property("temperature")
+    seed: sampling_property("seed")

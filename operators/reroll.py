@@ -2,8 +2,10 @@
 
 Everything the request needs comes from the take's tags (tokens, seed, audio range, words, fps,
 frame count, sampling settings), so a reroll works after save and reload or an engine restart.
-The engine resamples the slot's D tokens with all others locked and decodes the whole take; only
-the slot's frames plus ``fade`` seconds on each side are written back: inside the fade the key is
+The engine resamples the slot's D tokens with all others locked, and returns only the slot's frames
+plus ``fade`` seconds on each side (protocol 2's ``frames``: it samples one window and decodes the
+one or two that cover them, so a reroll costs the same on any clip). Those frames are written back:
+inside the fade the key is
 ``slerp(old, new, w)`` with ``w`` ramping 0 -> 1 towards the slot, and keys with ``w = 0`` are not
 touched at all (the splice keeps them bitwise).
 """
@@ -18,9 +20,10 @@ import bpy
 import numpy as np
 from bpy.props import FloatProperty, IntProperty
 
-from ..core.audio import file_hash
 from ..errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
+from ..core.motion import key_positions, quats_at
 from ..core.rotations import quat_normalize, quat_slerp
+from ..sampling_settings import LIMITS, SamplingSettings
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob
@@ -37,33 +40,33 @@ MAX_FADE_S = 0.5
 _SEED_MOD = 2**31 - 1
 
 
-def reroll_seed(tags: dict) -> int:
+def reroll_seed(tags: tk.TakeTags) -> int:
     """A new seed for the next reroll of a take: from its seed, candidate and reroll count, so
     rerolls are reproducible and differ between takes and between successive rerolls."""
-    seed, candidate, rerolls = int(tags["seed"]), int(tags.get("candidate", 1)), int(tags["rerolls"])
+    seed, candidate, rerolls = tags.seed, tags.candidate, tags.rerolls
     return (seed * 1_000_003 + candidate * 7_919 + rerolls + 1) % _SEED_MOD
 
 
-def strip_drift(scene: Any, tags: dict) -> str:
+def strip_drift(scene: Any, tags: tk.TakeTags) -> str:
     """Why the take no longer lines up with its sound strip ('' when it still does).
 
     A reroll always follows the take (its tags), never the strip: the strip may have been moved,
     trimmed or retimed, or the scene rate changed, since the take was generated. The operator
     warns with this so the artist is not surprised by motion that is off the sound.
     """
-    strip = next((s for s in sound_strips(scene) if s.name == tags["strip"]), None)
+    strip = next((s for s in sound_strips(scene) if s.name == tags.strip), None)
     if strip is None:
         return ""  # another scene, or the strip was removed: nothing on the timeline to be off from
-    first, last = tags["frame_start"], tags["frame_start"] + tags["num_frames"] - 1
+    first, last = tags.frame_start, tags.frame_start + tags.num_frames - 1
     try:
-        rng = strip_range(scene, strip)
+        strip_span = strip_range(scene, strip)
     except SpeechGesturesError as err:
         return f"The strip {strip.name!r} changed since this take was generated ({err.message})"
-    if (rng.frame_start, rng.num_frames) == (first, tags["num_frames"]) and abs(rng.fps - tags["fps"]) < 1e-6 \
-            and abs(rng.sound_start - tags["sound_start"]) < 1e-6:
+    if (strip_span.frame_start, strip_span.num_frames) == (first, tags.num_frames) and abs(strip_span.fps - tags.fps) < 1e-6 \
+            and abs(strip_span.sound_start - tags.sound_start) < 1e-6:
         return ""
     return (f"The strip {strip.name!r} moved since this take was generated (take: frames {first}-{last} at "
-            f"{tags['fps']:g} fps; strip now: {rng.frame_start}-{rng.frame_end - 1} at {rng.fps:g} fps): the reroll "
+            f"{tags.fps:g} fps; strip now: {strip_span.frame_start}-{strip_span.frame_end - 1} at {strip_span.fps:g} fps): the reroll "
             "follows the take, not the strip. Generate again to follow the strip")
 
 
@@ -75,53 +78,64 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     if action is None:
         raise InputError(f"{arm.name!r} plays no Speech Gestures take.",
                          "Generate takes, or pick one with 'Use Take', before rerolling a slot.")
-    tags = tk.check_tags(tk.read_tags(action), repr(action.name))
+    tags = tk.TakeTags.read(action)
     if slot < 0:
         frame = context.scene.frame_current
         slot = tk.slot_at_frame(tags, frame)
         if slot is None:
-            first, last = tags["frame_start"], tags["frame_start"] + tags["num_frames"] - 1
-            raise InputError(f"The playhead (frame {frame}) is outside the take (frames {first}-{last}).",
+            raise InputError(f"The playhead (frame {frame}) is outside the take (frames {tags.frame_start}-"
+                             f"{tags.last_frame}).",
                              "Move the playhead onto the slot to reroll, or pick it in the slot list.")
     tk.slot_frame_range(tags, slot)  # InputError when out of range
-    audio = tags["audio"]
+    audio = tags.audio
     if not os.path.isfile(audio):
         raise AudioError(f"The take's audio file is missing: {audio}.",
                          "Put the file back where it was (the take remembers its path), or generate again.")
-    if file_hash(audio) != tags["audio_hash"]:
-        raise AudioError(f"The audio file {os.path.basename(audio)} changed since this take was generated.",
-                         "Restore the original recording, or generate new takes for the new one.")
+    # Whether the file changed is checked on the engine's answer (it hashes the file it reads), so
+    # the UI thread never reads a whole recording.
     fade = float(min(max(fade, 0.0), MAX_FADE_S))
     seed = reroll_seed(tags) if seed < 0 else int(seed)
-    params = request_params(context, audio=audio, start=tags["sound_start"], end=tags["sound_end"],
-                            words={"words": tk.take_words(tags)}, candidates=1, top_k=tags["top_k"],
-                            temperature=tags["temperature"], seed=seed, fps=tags["fps"], num_frames=tags["num_frames"],
-                            tokens=tk.take_tokens(tags).tolist(), slots=[int(slot)])
+    span = splice_span(tags, int(slot), fade)
+    settings = SamplingSettings(candidates=1, top_k=tags.top_k, temperature=tags.temperature, seed=seed)
+    params = request_params(context, audio=audio, start=tags.sound_start, end=tags.sound_end,
+                            words={"words": tags.word_list()}, settings=settings, fps=tags.fps,
+                            num_frames=tags.num_frames, tokens=tags.token_array().tolist(), slots=[int(slot)],
+                            frames=list(span))
     state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
-             "seed": seed, "fade": fade}
+             "seed": seed, "fade": fade, "span": span}
     job = EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
     job.info["warning"] = strip_drift(context.scene, tags)
     return job
 
 
-def splice_reroll(action: Any, arm: Any, bones: list[str], tags: dict, slot: int, new_bone_quats: np.ndarray,
+def splice_span(tags: tk.TakeTags, slot: int, fade: float) -> tuple[int, int]:
+    """Take frames ``[first, end)`` (0-based from the take's first key) that a reroll of ``slot``
+    rewrites: the slot and ``fade`` seconds on each side (the keys with a cross-fade weight > 0)."""
+    idx = np.flatnonzero(tk.crossfade_weights(tags, slot, fade) > 0)
+    if not len(idx):
+        raise InputError(f"Slot {slot} holds no frame at {tags.fps:g} fps.", "Pick a neighbouring slot.")
+    return int(idx[0]), int(idx[-1]) + 1
+
+
+def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, slot: int, new_bone_quats: np.ndarray,
                   fade: float) -> tuple[int, int]:
-    """Write ``new_bone_quats`` (N, B, 4) over ``slot`` with a ``fade``-second cross-fade each side.
+    """Write ``new_bone_quats`` (M, B, 4), the motion over :func:`splice_span`, over ``slot`` with a
+    ``fade``-second cross-fade each side.
 
     Returns the spliced scene frames ``(first, last)`` (inclusive).
     """
-    w = tk.crossfade_weights(tags, slot, fade)  # (N,)
-    idx = np.flatnonzero(w > 0)
-    if not len(idx):
-        raise InputError(f"Slot {slot} holds no frame at {tags['fps']:g} fps.", "Pick a neighbouring slot.")
-    frames = tags["frame_start"] + idx.astype(np.float64)  # (M,) contiguous
+    first, end = splice_span(tags, slot, fade)
+    w = tk.crossfade_weights(tags, slot, fade)[first:end]  # (M,) > 0
+    new = np.asarray(new_bone_quats, dtype=np.float64)
+    if new.shape[0] != end - first:
+        raise MotionError(f"The rerolled motion has {new.shape[0]} frames, the splice needs {end - first}.",
+                          "Reroll again.")
+    frames = tags.frame_start + np.arange(first, end, dtype=np.float64)  # (M,) contiguous
     old_f, old_q = read_bone_quaternions(action, arm, bones)  # (K,), (K, B, 4)
-    # Old rotation at each spliced frame: exact where keyed (np.interp returns knots as they are).
-    old = np.stack([np.stack([np.interp(frames, old_f, old_q[:, b, c]) for c in range(4)], -1)
-                    for b in range(len(bones))], 1)  # (M, B, 4)
-    old = quat_normalize(old)
-    new = np.asarray(new_bone_quats, dtype=np.float64)[idx]  # (M, B, 4)
-    weight = np.broadcast_to(w[idx, None], new.shape[:2])  # (M, B)
+    # Old rotation at each spliced frame: exactly the key where there is one.
+    old = quat_normalize(quats_at(old_q, key_positions(old_f, frames)))  # (M, B, 4)
+    weight = np.broadcast_to(w[:, None], new.shape[:2])  # (M, B)
+    # slerp flips the new rotation into the old one's hemisphere, so the keys stay sign-continuous.
     splice_bone_quaternions(action, arm, bones, frames, quat_slerp(old, new, weight))
     return int(frames[0]), int(frames[-1])
 
@@ -132,20 +146,28 @@ def apply_reroll(state: dict, result: dict) -> str:
     action = bpy.data.actions.get(state["action"])
     if arm is None or action is None:
         raise InputError("The armature or take of this reroll is gone.", "Reroll again.")
-    tags = tk.read_tags(action)
-    if tags is None or tags["tokens"] != state["tags"]["tokens"]:
+    try:
+        tags = tk.TakeTags.read(action)
+    except MotionError:
+        tags = None
+    if tags is None or tags.tokens != state["tags"].tokens:
         raise MotionError(f"{action.name!r} changed while its slot was rerolled.", "Reroll again.")
-    if result.get("model_id") and tags["model"] and result["model_id"] != tags["model"]:
-        raise ModelError(f"This take was made with model {tags['model']}, but the engine now loads "
+    if result.get("audio_hash") and result["audio_hash"] != tags.audio_hash:
+        raise AudioError(f"The audio file {os.path.basename(tags.audio)} changed since this take was generated.",
+                         "Restore the original recording, or generate new takes for the new one.")
+    if result.get("model_id") and tags.model and result["model_id"] != tags.model:
+        raise ModelError(f"This take was made with model {tags.model}, but the engine now loads "
                          f"{result['model_id']}; rerolling would mix two models.",
                          "Set the model folder in the preferences back to the take's model, or generate new takes.")
-    bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, tags["num_frames"],
-                                       (tags["num_slots"], tags["depth"]),
+    first, end = state["span"]
+    if int(result.get("first_frame", 0)) != first:
+        raise MotionError(f"The engine returned frames from {result.get('first_frame')}, the splice starts at {first}.",
+                          "The extension and engine versions may differ; restart Blender.")
+    bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
+                                       (tags.num_slots, tags.depth),
                                        "The take's audio range or model changed; generate new takes.")
     first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q[0], state["fade"])
-    group = action[tk.TAG]
-    group["tokens"] = tk.tokens_to_flat(tokens[0])
-    group["rerolls"] = tags["rerolls"] + 1
+    tags.rerolled(tokens[0]).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "
             f"frames {first}-{last} rewritten")
 
@@ -160,7 +182,7 @@ class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, bpy.types.Operator):
     slot: IntProperty(name="Slot", description="Slot to resample (-1: the slot under the playhead)", default=-1,
                       min=-1)
     seed: IntProperty(name="Seed", description="Random seed (-1: a new one derived from the take's seed)",
-                      default=-1, min=-1)
+                      default=-1, min=-1, max=LIMITS["seed"][1])
     fade: FloatProperty(name="Cross-fade (s)",
                         description="Seconds on each side of the slot over which the new motion blends into the old",
                         default=DEFAULT_FADE_S, min=0.0, max=MAX_FADE_S)

@@ -53,7 +53,7 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     act = _pick_take(obj, index, action_name)
     playing = tk.active_take(obj) == act
     # .get: a take whose tags lost keys can still be deleted (it is what one does with it).
-    siblings = tk.generation_takes(obj, tk.read_tags(act).get("generation", ""))
+    siblings = tk.generation_takes(obj, tk.take_info(act)["generation"])
     rest = [a for a in siblings if a != act]
     name = act.name
     if playing:
@@ -150,7 +150,7 @@ class SPEECH_GESTURES_OT_jump_to_slot(bpy.types.Operator):
     def execute(self, context: bpy.types.Context) -> set[str]:
         take = tk.active_take(context.active_object)
         try:
-            first, _end = tk.slot_frame_range(tk.check_tags(tk.read_tags(take), repr(take.name)), self.slot)
+            first, _end = tk.slot_frame_range(tk.TakeTags.read(take), self.slot)
         except SpeechGesturesError as err:
             self.report({"ERROR"}, error_report(err))
             return {"CANCELLED"}

@@ -4,7 +4,7 @@ A take is an Action with the custom property group ``action["speech_gestures"]``
 "Takes in the .blend"): everything a reroll needs (tokens, seed, model id, audio range, words,
 frame mapping) lives there, so it works after save, reload, undo or an engine restart.
 
-Most of this module works on plain tag dicts and needs no Blender; the few functions that take an
+Most of this module works on :class:`TakeTags` and needs no Blender; the few functions that take an
 Action or an Object only use ``.get`` / ``[]`` / ``animation_data`` (duck typed), and
 :func:`list_takes` looks through ``bpy.data.actions`` unless given a collection.
 
@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from typing import Any, Iterable, Sequence
 
 import numpy as np
@@ -28,70 +29,111 @@ from ..core.windows import SLOT_SECONDS
 TAG = "speech_gestures"
 _EPS = 1e-6  # frames/slots: absorbs float error at exact slot boundaries
 
-# Keys every take carries (contract), and their Python types when read back.
-_INT_KEYS = ("candidate", "seed", "num_slots", "depth", "frame_start", "num_frames", "top_k", "rerolls")
-_FLOAT_KEYS = ("sound_start", "sound_end", "fps", "temperature", "created")
-_STR_KEYS = ("model", "generation", "armature", "strip", "audio", "audio_hash", "words")
-REQUIRED_KEYS = _INT_KEYS + ("sound_start", "sound_end", "fps", "temperature") + _STR_KEYS + ("tokens",)
-
-
 # ==== tags ========================================================================================
 
-def tokens_to_flat(tokens: np.ndarray) -> list[int]:
-    """(num_slots, D) token stacks -> flat list of ints, slot-major (as stored in the tags)."""
-    arr = np.asarray(tokens)
-    if arr.ndim != 2:
-        raise MotionError(f"Expected tokens of shape (num_slots, D), got {arr.shape}.", "")
-    return [int(v) for v in arr.reshape(-1)]
+@dataclass(frozen=True)
+class TakeTags:
+    """Everything a take remembers, as stored in ``action["speech_gestures"]`` (one place reads and
+    writes it; the stored layout is the contract's and unchanged since the first version)."""
+
+    candidate: int               # 1-based number within its generation
+    seed: int                    # seed of the request that made (or last rerolled) it
+    model: str                   # model id (models/checkpoint.model_id)
+    tokens: tuple[int, ...]      # (num_slots * depth,) token stacks, slot-major
+    num_slots: int
+    depth: int
+    generation: str              # uuid shared by the takes of one Generate
+    armature: str                # object name it was made for
+    strip: str                   # sound strip name
+    audio: str                   # audio file path
+    audio_hash: str              # SHA-1 of the audio file (the engine reports it)
+    sound_start: float           # file seconds of the first frame
+    sound_end: float
+    frame_start: int             # scene frame of output frame 0
+    fps: float                   # scene rate at generation
+    num_frames: int              # keyed frames
+    top_k: int
+    temperature: float
+    words: tuple[tuple[str, float, float], ...]  # (text, start, end) in file seconds
+    rerolls: int = 0
+    created: float = 0.0         # seconds since the epoch: orders generations
+
+    @classmethod
+    def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,
+              **values: Any) -> "TakeTags":
+        """Tags of a new take: ``tokens`` (num_slots, D); ``words`` [[text, start, end], ...] file time;
+        ``created`` default now."""
+        arr = np.asarray(tokens)
+        if arr.ndim != 2:
+            raise MotionError(f"Expected tokens of shape (num_slots, D), got {arr.shape}.", "")
+        return cls(tokens=tuple(int(v) for v in arr.reshape(-1)), num_slots=int(arr.shape[0]), depth=int(arr.shape[1]),
+                   words=tuple((str(t), float(a), float(b)) for t, a, b in words),
+                   created=float(time.time() if created is None else created), **values)
+
+    @classmethod
+    def read(cls, action: Any, name: str | None = None) -> "TakeTags":
+        """The tags of ``action``; MotionError when it is no take or lacks keys (another version's
+        take, or edited)."""
+        raw = _raw_tags(action)
+        label = name or (repr(action.name) if hasattr(action, "name") else "this action")
+        if raw is None:
+            raise MotionError(f"{label} is not a Speech Gestures take.", "Generate takes first, or assign one of them.")
+        missing = [f.name for f in fields(cls) if f.name not in raw and f.default is MISSING]
+        if missing:
+            raise MotionError(f"The tags of {label} lack {', '.join(missing)}.",
+                              "The take was made by another version or edited; generate a new take.")
+        try:
+            words = raw["words"]
+            words = json.loads(words) if isinstance(words, str) else list(words)
+            values = {f.name: _TYPES[f.name](raw[f.name]) for f in fields(cls) if f.name in raw and f.name != "words"}
+            values["words"] = tuple((str(t), float(a), float(b)) for t, a, b in words)
+            tags = cls(**values)
+        except (TypeError, ValueError) as err:
+            raise MotionError(f"The tags of {label} are damaged ({err}).", "Generate a new take.") from err
+        if len(tags.tokens) != tags.num_slots * tags.depth:
+            raise MotionError(f"The take stores {len(tags.tokens)} tokens, but {tags.num_slots} slots x {tags.depth} "
+                              f"levels need {tags.num_slots * tags.depth}.",
+                              "The take's tags were edited or damaged; generate a new take.")
+        return tags
+
+    def write(self, action: Any) -> None:
+        """Store as the action's ``speech_gestures`` property group (replacing any)."""
+        d = asdict(self)
+        d["tokens"] = list(self.tokens)
+        d["words"] = json.dumps([list(w) for w in self.words])
+        action[TAG] = d
+
+    def token_array(self) -> np.ndarray:
+        """(num_slots, D) int64 tokens."""
+        return np.asarray(self.tokens, dtype=np.int64).reshape(self.num_slots, self.depth)
+
+    def word_list(self) -> list[list]:
+        """[[text, start, end], ...] in file seconds (as the engine takes them)."""
+        return [list(w) for w in self.words]
+
+    def rerolled(self, tokens: np.ndarray) -> "TakeTags":
+        """These tags after a reroll gave ``tokens`` (num_slots, D)."""
+        return replace(self, tokens=tuple(int(v) for v in np.asarray(tokens).reshape(-1)), rerolls=self.rerolls + 1)
+
+    @property
+    def last_frame(self) -> int:
+        return self.frame_start + self.num_frames - 1
 
 
-def tokens_from_flat(flat: Sequence[int], num_slots: int, depth: int) -> np.ndarray:
-    """Flat stored tokens -> (num_slots, D) int64; MotionError if the count does not match."""
-    arr = np.asarray(list(flat), dtype=np.int64)
-    if arr.size != num_slots * depth:
-        raise MotionError(f"The take stores {arr.size} tokens, but {num_slots} slots x {depth} levels need "
-                          f"{num_slots * depth}.", "The take's tags were edited or damaged; generate a new take.")
-    return arr.reshape(num_slots, depth)
+_TYPES: dict[str, Any] = {f.name: {"int": int, "float": float, "str": str}.get(f.type, lambda v: v)
+                          for f in fields(TakeTags)}
+_TYPES["tokens"] = lambda v: tuple(int(x) for x in v)
 
 
-def build_tags(*, candidate: int, seed: int, model: str, tokens: np.ndarray, generation: str, armature: str,
-               strip: str, audio: str, audio_hash: str, sound_start: float, sound_end: float, frame_start: int,
-               fps: float, num_frames: int, top_k: int, temperature: float,
-               words: Iterable[Sequence[Any]], rerolls: int = 0, created: float | None = None) -> dict:
-    """The tag dict of one take. ``tokens`` (num_slots, D); ``words`` [[text, start, end], ...] file time.
-
-    ``created`` (seconds since the epoch, default now) orders generations in :func:`list_takes`;
-    the generation uuid alone has no order.
-    """
-    tokens = np.asarray(tokens)
-    return {
-        "candidate": int(candidate),
-        "seed": int(seed),
-        "model": str(model),
-        "tokens": tokens_to_flat(tokens),
-        "num_slots": int(tokens.shape[0]),
-        "depth": int(tokens.shape[1]),
-        "generation": str(generation),
-        "armature": str(armature),
-        "strip": str(strip),
-        "audio": str(audio),
-        "audio_hash": str(audio_hash),
-        "sound_start": float(sound_start),
-        "sound_end": float(sound_end),
-        "frame_start": int(frame_start),
-        "fps": float(fps),
-        "num_frames": int(num_frames),
-        "top_k": int(top_k),
-        "temperature": float(temperature),
-        "words": json.dumps([[str(t), float(a), float(b)] for t, a, b in words]),
-        "rerolls": int(rerolls),
-        "created": float(time.time() if created is None else created),
-    }
-
-
-def write_tags(action: Any, tags: dict) -> None:
-    """Store ``tags`` as the action's ``speech_gestures`` property group (replacing any)."""
-    action[TAG] = tags
+def _raw_tags(action: Any) -> dict | None:
+    """The stored group as a plain dict, or None when ``action`` is not a take (no group / tokens)."""
+    if action is None:
+        return None
+    group = action.get(TAG) if hasattr(action, "get") else None
+    if group is None:
+        return None
+    raw = _plain(group)
+    return raw if isinstance(raw, dict) and "tokens" in raw else None
 
 
 def _plain(value: Any) -> Any:
@@ -105,50 +147,23 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def read_tags(action: Any) -> dict | None:
-    """The take's tags as a plain dict (types normalised), or None if ``action`` is not a take."""
-    if action is None:
-        return None
-    group = action.get(TAG) if hasattr(action, "get") else None
-    if group is None:
-        return None
-    tags = _plain(group)
-    if not isinstance(tags, dict) or "tokens" not in tags:
-        return None
-    for k in _INT_KEYS:
-        if k in tags:
-            tags[k] = int(tags[k])
-    for k in _FLOAT_KEYS:
-        if k in tags:
-            tags[k] = float(tags[k])
-    tags["tokens"] = [int(v) for v in tags["tokens"]]
-    return tags
-
-
-def check_tags(tags: dict | None, name: str = "this action") -> dict:
-    """``tags`` if it has every key a reroll needs; MotionError naming the missing ones otherwise."""
-    if tags is None:
-        raise MotionError(f"{name} is not a Speech Gestures take.", "Generate takes first, or assign one of them.")
-    missing = [k for k in REQUIRED_KEYS if k not in tags]
-    if missing:
-        raise MotionError(f"The tags of {name} lack {', '.join(missing)}.",
-                          "The take was made by another version or edited; generate a new take.")
-    return tags
-
-
-def take_tokens(tags: dict) -> np.ndarray:
-    """(num_slots, D) int64 tokens of a take."""
-    return tokens_from_flat(tags["tokens"], tags["num_slots"], tags["depth"])
-
-
-def take_words(tags: dict) -> list[list]:
-    """[[text, start, end], ...] in file seconds."""
-    words = tags.get("words") or "[]"
-    return json.loads(words) if isinstance(words, str) else list(words)
-
-
 def is_take(action: Any) -> bool:
-    return read_tags(action) is not None
+    return _raw_tags(action) is not None
+
+
+def take_info(action: Any) -> dict:
+    """What listing and drawing need of a take, tolerant of damaged tags (never raises):
+    generation, candidate, created, armature, seed, rerolls (missing ones take neutral values)."""
+    raw = _raw_tags(action) or {}
+
+    def get(key: str, kind: type, default: Any) -> Any:
+        try:
+            return kind(raw[key])
+        except (KeyError, TypeError, ValueError):
+            return default
+    return {"generation": get("generation", str, ""), "candidate": get("candidate", int, 0),
+            "created": get("created", float, 0.0), "armature": get("armature", str, ""),
+            "seed": get("seed", int, None), "rerolls": get("rerolls", int, 0)}
 
 
 # ==== takes of an armature ========================================================================
@@ -165,17 +180,13 @@ def list_takes(obj: Any, actions: Iterable[Any] | None = None) -> list:
         import bpy
         actions = bpy.data.actions
     assigned = _assigned_action(obj)
-    found = []
-    for act in actions:
-        tags = read_tags(act)
-        if tags is not None and (tags.get("armature") == obj.name or act == assigned):
-            found.append((act, tags))
+    found = [(act, take_info(act)) for act in actions if is_take(act)]
+    found = [(act, info) for act, info in found if info["armature"] == obj.name or act == assigned]
     first_created: dict[str, float] = {}
-    for _, tags in found:
-        g = tags.get("generation", "")
-        first_created[g] = min(first_created.get(g, math.inf), tags.get("created", 0.0))
-    found.sort(key=lambda at: (first_created[at[1].get("generation", "")], at[1].get("generation", ""),
-                               at[1].get("candidate", 0), at[0].name))
+    for _, info in found:
+        g = info["generation"]
+        first_created[g] = min(first_created.get(g, math.inf), info["created"])
+    found.sort(key=lambda ai: (first_created[ai[1]["generation"]], ai[1]["generation"], ai[1]["candidate"], ai[0].name))
     return [act for act, _ in found]
 
 
@@ -192,33 +203,33 @@ def generation_takes(obj: Any, generation: str | None = None, actions: Iterable[
         return []
     if generation is None:
         act = active_take(obj)
-        generation = read_tags(act if act is not None else takes[-1]).get("generation", "")
-    return [a for a in takes if read_tags(a).get("generation", "") == generation]
+        generation = take_info(act if act is not None else takes[-1])["generation"]
+    return [a for a in takes if take_info(a)["generation"] == generation]
 
 
 # ==== the slot grid ===============================================================================
 
-def slot_count(tags: dict) -> int:
-    return int(tags["num_slots"])
+def slot_count(tags: TakeTags) -> int:
+    return int(tags.num_slots)
 
 
-def slot_at_frame(tags: dict, frame: float) -> int | None:
+def slot_at_frame(tags: TakeTags, frame: float) -> int | None:
     """Slot under scene ``frame`` (the slot whose 0.2 s contains the frame's time), None outside the take."""
-    rel = float(frame) - tags["frame_start"]
-    if rel < -_EPS or rel > tags["num_frames"] - 1 + _EPS:
+    rel = float(frame) - tags.frame_start
+    if rel < -_EPS or rel > tags.num_frames - 1 + _EPS:
         return None
-    slot = int(math.floor(rel / tags["fps"] / SLOT_SECONDS + _EPS))
+    slot = int(math.floor(rel / tags.fps / SLOT_SECONDS + _EPS))
     return min(max(slot, 0), slot_count(tags) - 1)
 
 
-def slot_frame_range(tags: dict, slot: int) -> tuple[int, int]:
+def slot_frame_range(tags: TakeTags, slot: int) -> tuple[int, int]:
     """Scene frames ``[first, end)`` whose times fall in ``slot`` (clipped to the take's keys).
 
     Consistent with :func:`slot_at_frame`: every frame in the range maps back to ``slot``. A slot
     may hold no frame at very low frame rates (then first == end).
     """
     _check_slot(tags, slot)
-    fps, n, f0 = tags["fps"], tags["num_frames"], tags["frame_start"]
+    fps, n, f0 = tags.fps, tags.num_frames, tags.frame_start
     first = math.ceil(slot * SLOT_SECONDS * fps - _EPS)
     end = math.ceil((slot + 1) * SLOT_SECONDS * fps - _EPS)
     if slot == slot_count(tags) - 1:
@@ -226,26 +237,26 @@ def slot_frame_range(tags: dict, slot: int) -> tuple[int, int]:
     return f0 + min(max(first, 0), n), f0 + min(max(end, 0), n)
 
 
-def slot_time_range(tags: dict, slot: int) -> tuple[float, float]:
+def slot_time_range(tags: TakeTags, slot: int) -> tuple[float, float]:
     """File seconds ``[start, end)`` of ``slot``."""
     _check_slot(tags, slot)
-    t0 = tags["sound_start"] + slot * SLOT_SECONDS
+    t0 = tags.sound_start + slot * SLOT_SECONDS
     return t0, t0 + SLOT_SECONDS
 
 
-def words_in_slot(tags: dict, slot: int) -> list[str]:
+def words_in_slot(tags: TakeTags, slot: int) -> list[str]:
     """Words spoken (even partly) during ``slot``, in order."""
     t0, t1 = slot_time_range(tags, slot)
-    return [str(w) for w, a, b in take_words(tags) if float(b) > t0 and float(a) < t1]
+    return [str(w) for w, a, b in tags.words if float(b) > t0 and float(a) < t1]
 
 
-def _check_slot(tags: dict, slot: int) -> None:
+def _check_slot(tags: TakeTags, slot: int) -> None:
     if not 0 <= int(slot) < slot_count(tags):
         raise InputError(f"Slot {slot} is outside this take (slots 0..{slot_count(tags) - 1}).",
                          "Pick a slot from the take's slot list, or move the playhead into the take.")
 
 
-def crossfade_weights(tags: dict, slot: int, fade_s: float) -> np.ndarray:
+def crossfade_weights(tags: TakeTags, slot: int, fade_s: float) -> np.ndarray:
     """(num_frames,) weight of the new motion for a reroll of ``slot``: 1 over the slot's frames,
     ramping linearly to 0 over ``fade_s`` seconds on each side, 0 beyond.
 
@@ -254,14 +265,14 @@ def crossfade_weights(tags: dict, slot: int, fade_s: float) -> np.ndarray:
     with weight 0 are left out of the splice and so stay bitwise untouched.
     """
     first, end = slot_frame_range(tags, slot)
-    n, fps = tags["num_frames"], tags["fps"]
+    n, fps = tags.num_frames, tags.fps
     rel = np.arange(n, dtype=np.float64)
-    inside = (rel >= first - tags["frame_start"]) & (rel < end - tags["frame_start"])
+    inside = (rel >= first - tags.frame_start) & (rel < end - tags.frame_start)
     if fade_s <= 0:
         return inside.astype(np.float64)
     t = rel / fps
-    t0 = (first - tags["frame_start"]) / fps  # first key of the slot
-    t1 = (end - 1 - tags["frame_start"]) / fps  # last key of the slot
+    t0 = (first - tags.frame_start) / fps  # first key of the slot
+    t1 = (end - 1 - tags.frame_start) / fps  # last key of the slot
     w = np.minimum(t - (t0 - fade_s), (t1 + fade_s) - t) / fade_s
     w = np.clip(w, 0.0, 1.0)
     w[inside] = 1.0

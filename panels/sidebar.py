@@ -65,7 +65,7 @@ def playing_take(obj: Any | None) -> tuple[Any | None, dict | None]:
     if take is None:
         return None, None
     try:
-        return take, tk.check_tags(tk.read_tags(take))
+        return take, tk.TakeTags.read(take)
     except SpeechGesturesError:
         return take, None
 
@@ -151,15 +151,15 @@ class SPEECH_GESTURES_UL_takes(bpy.types.UIList):
 
     def draw_item(self, context: bpy.types.Context, layout: bpy.types.UILayout, data: Any, item: Any,
                   icon: int, active_data: Any, active_propname: str, index: int = 0) -> None:
-        tags = tk.read_tags(item) or {}
+        tags = tk.take_info(item)
         obj = active_armature(context)
         playing = obj is not None and tk.active_take(obj) == item
         row = layout.row(align=True)
         row.label(text=item.name, icon="PLAY" if playing else "ACTION")
         sub = row.row(align=True)
         sub.alignment = "RIGHT"
-        info = f"seed {tags.get('seed', '?')}"
-        if tags.get("rerolls"):
+        info = f"seed {'?' if tags['seed'] is None else tags['seed']}"
+        if tags["rerolls"]:
             info += f", {tags['rerolls']} reroll{'s' if tags['rerolls'] > 1 else ''}"
         sub.label(text=info)
         use = sub.operator("speech_gestures.use_candidate", text="", icon="CHECKMARK", emboss=not playing,
