@@ -126,9 +126,10 @@ class Generator:
             # Batch = candidates x windows of this pass: (K * Wp, ...)
             starts = [plan.starts[w] for w in wins]
             lock = torch.stack([tokens[:, s:s + t] for s in starts], 1).reshape(k * len(wins), t, d)
-            c = cond[wins].unsqueeze(0).expand(k, -1, -1, -1).reshape(k * len(wins), *cond.shape[1:])
+            c = cond[wins]  # (Wp, F, C): one condition per window, shared by its k candidates
             codes = sample_codes(self.prior, c, lock.to(self.device), top_k=top_k, temperature=temperature,
-                                 generator=gen, use_cache=self.use_cache).cpu().reshape(k, len(wins), t, d)
+                                 generator=gen, use_cache=self.use_cache,
+                                 candidates=k).cpu().reshape(k, len(wins), t, d)
             for j, s in enumerate(starts):
                 tokens[:, s:s + t] = codes[:, j]
         return tokens[:, : plan.num_slots].numpy()

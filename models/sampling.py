@@ -42,18 +42,27 @@ def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
     return torch.where(locked >= 0, locked, code)
 
 
+def _repeat(x: Tensor, k: int) -> Tensor:
+    """x (Wp, ...) -> (k * Wp, ...), row i * Wp + j = x[j]: the rows of k candidates."""
+    return x.unsqueeze(0).expand(k, *x.shape).reshape(k * x.shape[0], *x.shape[1:])
+
+
 @torch.no_grad()
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
-                 generator: torch.Generator | None = None, use_cache: bool = True) -> Tensor:
-    """Sample codes for each window of the batch.
+                 generator: torch.Generator | None = None, use_cache: bool = True,
+                 candidates: int = 1) -> Tensor:
+    """Sample ``candidates`` (K) takes of each of the Wp windows of ``cond``.
 
-    cond (B, F, C) condition (``model.condition``); locked (B, T, D) long, -1 = free, else the code
-    to keep (None: all free, T = cfg.slots). The generator must live on the model's device.
-    Returns codes (B, T, D) long.
+    cond (Wp, F, C) condition of each window (``model.condition``), shared by its K candidates;
+    the batch is B = K * Wp rows, row k * Wp + j being candidate k of window j. locked (B, T, D)
+    long, -1 = free, else the code to keep (None: all free, T = cfg.slots). The generator must live
+    on the model's device. Returns codes (B, T, D) long.
     """
     cfg = model.cfg
-    b = cond.shape[0]
+    if candidates < 1:
+        raise InputError(f"candidates must be >= 1, got {candidates}", "ask for at least one take")
+    b = candidates * cond.shape[0]
     if locked is None:
         locked = torch.full((b, cfg.slots, cfg.depth), -1, dtype=torch.long, device=cond.device)
     if locked.dim() != 3 or locked.shape[0] != b or locked.shape[1] > cfg.slots \
@@ -74,12 +83,16 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     model.eval()
     try:
         codes = torch.zeros_like(locked)  # (B, T, D) filled slot by slot
-        # 1. The speech prefix: with the cache, run it once; its keys/values are the start of the
-        #    temporal cache.
-        prefix = model.prefix_embeddings(cond)  # (B, F, W)
+        # 1. The speech prefix, once per window: with the cache, run it once and expand its keys /
+        #    values to the K candidates, the start of the temporal cache; without, expand the
+        #    prefix itself (the reference recomputes it with every step).
+        prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
         temporal_past: list[KV] | None = None
         if use_cache:
-            _, temporal_past = model.temporal(prefix)
+            _, window_kv = model.temporal(prefix)  # (Wp, H, F, W/H) each
+            temporal_past = [(_repeat(k, candidates), _repeat(v, candidates)) for k, v in window_kv]
+        else:
+            prefix = _repeat(prefix, candidates)  # (B, F, W)
         for t in range(t_slots):
             # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
             if use_cache:

@@ -184,6 +184,22 @@ def test_cached_sampling_equals_uncached(model_cond, seed, top_k, temperature, w
     assert torch.equal(out[0], out[1])
 
 
+@pytest.mark.parametrize("seed,with_locked", [(0, False), (1, True)])
+def test_candidates_share_one_window_condition(model_cond, seed, with_locked):
+    # K candidates of Wp windows (row k * Wp + j) from the (Wp, F, C) condition: the same tokens as
+    # the condition repeated per row, cached and uncached.
+    model, cond = model_cond
+    k = 2
+    locked = random_locked(k * cond.shape[0], seed) if with_locked else None
+    repeated = cond.unsqueeze(0).expand(k, *cond.shape).reshape(k * cond.shape[0], *cond.shape[1:])
+    out = []
+    for c, candidates, use_cache in ((cond, k, True), (cond, k, False), (repeated, 1, True)):
+        g = torch.Generator().manual_seed(seed)
+        out.append(sample_codes(model, c, locked, 5, 1.0, g, use_cache=use_cache, candidates=candidates))
+    assert out[0].shape == (k * cond.shape[0], TINY.slots, TINY.depth)
+    assert torch.equal(out[0], out[1]) and torch.equal(out[0], out[2])
+
+
 @pytest.mark.parametrize("top_k", [1, 2, 5])
 def test_samples_stay_in_top_k_and_locked_tokens_kept(model_cond, top_k):
     model, cond = model_cond
@@ -225,6 +241,10 @@ def test_sampling_rejects_bad_arguments(model_cond):
         sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth + 1), -1))
     with pytest.raises(InputError):
         sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), TINY.codebook_size))
+    with pytest.raises(InputError):
+        sample_codes(model, cond, None, candidates=0)
+    with pytest.raises(InputError):  # locked must have K * Wp rows
+        sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), -1), candidates=2)
 
 
 # -------------------------------------------------------------------------------------------------
