@@ -1,8 +1,10 @@
 """The self-attention block shared by the temporal and the depth transformer.
 
-One implementation for training and for cached sampling: ``forward(x, past_kv)`` takes the keys and
-values of the positions already seen and returns them extended by the new positions. Nothing is
-cached inside the module, so the caller owns (and can drop, copy or batch) the cache.
+One implementation for training and for cached sampling: ``forward(x, past)`` takes the keys and
+values of the positions already seen (a ``KVCache``) and returns them extended by the new positions.
+Nothing is cached inside the module, so the caller owns (and can drop, copy or batch) the cache.
+The cache's buffers are preallocated for the whole sequence, so a sampling step writes its one new
+position in place instead of copying the whole cache with ``torch.cat``.
 
 Layout (supplementary "SelfAttnBlock"): pre-LayerNorm, causal multi-head attention with separate
 key / query / value / proj Linear layers, attention and residual dropout, then a 4x GELU MLP.
@@ -16,8 +18,63 @@ from torch import Tensor, nn
 
 from ..errors import ModelError
 
-# Keys and values of one block's attention, each (B, H, P, C / H) for P positions seen so far.
-KV = tuple[Tensor, Tensor]
+class KVCache:
+    """Keys and values of one block's attention for the P positions seen so far.
+
+    k, v: (B, H, capacity, C/H) buffers; positions 0..length-1 are filled. ``append`` writes new
+    positions after ``length`` and returns a longer cache on the same buffers, so a cache object
+    never changes once made (appending twice to the same cache overwrites the first append).
+    """
+
+    __slots__ = ("k", "v", "length")
+
+    def __init__(self, k: Tensor, v: Tensor, length: int | None = None) -> None:
+        self.k, self.v = k, v
+        self.length = k.shape[2] if length is None else length
+
+    @classmethod
+    def empty(cls, batch: int, heads: int, head_dim: int, capacity: int, like: Tensor) -> "KVCache":
+        """Room for ``capacity`` positions of ``batch`` rows, dtype and device of ``like``."""
+        shape = (batch, heads, capacity, head_dim)
+        return cls(like.new_empty(shape), like.new_empty(shape), 0)
+
+    @property
+    def capacity(self) -> int:
+        return self.k.shape[2]
+
+    @property
+    def keys(self) -> Tensor:
+        return self.k[:, :, : self.length]  # (B, H, P, C/H)
+
+    @property
+    def values(self) -> Tensor:
+        return self.v[:, :, : self.length]  # (B, H, P, C/H)
+
+    def append(self, k: Tensor, v: Tensor) -> "KVCache":
+        """k, v (B, H, L, C/H) of L new positions -> the cache of P + L positions (same buffers)."""
+        end = self.length + k.shape[2]
+        if end > self.capacity:
+            raise ModelError(f"KV cache of {self.capacity} positions cannot take {end}",
+                             "preallocate the cache for the whole sequence")
+        self.k[:, :, self.length: end] = k
+        self.v[:, :, self.length: end] = v
+        return KVCache(self.k, self.v, end)
+
+    def cleared(self) -> "KVCache":
+        """An empty cache on the same buffers (for the next sequence of the same batch)."""
+        return KVCache(self.k, self.v, 0)
+
+    def repeat(self, times: int, capacity: int) -> "KVCache":
+        """This cache's positions for ``times`` copies of the batch, in new buffers of ``capacity``.
+
+        Row r * B + j of the result holds row j: one window's keys/values for each of its candidates.
+        """
+        b, h, p, c = self.keys.shape
+        out = KVCache.empty(times * b, h, c, capacity, self.k)
+        out.k.view(times, b, h, capacity, c)[:, :, :, :p] = self.keys  # broadcast over the copies
+        out.v.view(times, b, h, capacity, c)[:, :, :, :p] = self.values
+        out.length = p
+        return out
 
 
 class CausalSelfAttention(nn.Module):
@@ -40,17 +97,19 @@ class CausalSelfAttention(nn.Module):
         b, length, c = x.shape
         return x.view(b, length, self.heads, c // self.heads).transpose(1, 2)  # (B, H, L, C/H)
 
-    def forward(self, x: Tensor, past_kv: KV | None = None) -> tuple[Tensor, KV]:
-        """x (B, L, C) new positions; past_kv keys/values (B, H, P, C/H) of the P earlier ones.
+    def forward(self, x: Tensor, past: KVCache | None = None) -> tuple[Tensor, KVCache]:
+        """x (B, L, C) new positions; past the keys/values (B, H, P, C/H) of the P earlier ones.
 
-        Returns y (B, L, C) and the present keys/values (B, H, P + L, C/H).
+        Returns y (B, L, C) and the present cache of P + L positions (past's buffers, or for no
+        past a cache holding just the L new ones).
         """
         b, length, c = x.shape
         q, k, v = self._split(self.query(x)), self._split(self.key(x)), self._split(self.value(x))
-        if past_kv is not None:
-            k = torch.cat((past_kv[0], k), dim=2)  # (B, H, P + L, C/H)
-            v = torch.cat((past_kv[1], v), dim=2)
-        present = (k, v)
+        if past is None:
+            present = KVCache(k, v)
+        else:
+            present = past.append(k, v)  # written in place after the P cached positions
+            k, v = present.keys, present.values  # (B, H, P + L, C/H)
         past_len = k.shape[2] - length
         drop = self.attn_drop_p if self.training else 0.0
         if past_len == 0:
@@ -83,19 +142,28 @@ class SelfAttentionBlock(nn.Module):
             nn.Dropout(dropout),
         )
 
-    def forward(self, x: Tensor, past_kv: KV | None = None) -> tuple[Tensor, KV]:
-        """x (B, L, C), past_kv (B, H, P, C/H) each -> y (B, L, C), present (B, H, P + L, C/H) each."""
-        a, present = self.attn(self.ln1(x), past_kv)
+    def forward(self, x: Tensor, past: KVCache | None = None) -> tuple[Tensor, KVCache]:
+        """x (B, L, C), past of P positions -> y (B, L, C), present of P + L positions."""
+        a, present = self.attn(self.ln1(x), past)
         x = x + a
         x = x + self.mlp(self.ln2(x))
         return x, present
 
 
 def run_blocks(blocks: nn.ModuleList, x: Tensor,
-               past: list[KV] | None = None) -> tuple[Tensor, list[KV]]:
-    """Run a stack of blocks; ``past`` holds one KV per block (or None), the result likewise."""
+               past: list[KVCache] | None = None) -> tuple[Tensor, list[KVCache]]:
+    """Run a stack of blocks; ``past`` holds one cache per block (or None), the result likewise."""
     present = []
     for i, block in enumerate(blocks):
         x, kv = block(x, None if past is None else past[i])
         present.append(kv)
     return x, present
+
+
+def empty_caches(blocks: nn.ModuleList, batch: int, capacity: int, like: Tensor) -> list[KVCache]:
+    """One empty cache per block of the stack, room for ``capacity`` positions of ``batch`` rows."""
+    caches = []
+    for block in blocks:
+        heads, width = block.attn.heads, block.attn.proj.in_features
+        caches.append(KVCache.empty(batch, heads, width // heads, capacity, like))
+    return caches

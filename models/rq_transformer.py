@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import InputError
-from .attention import KV, SelfAttentionBlock, run_blocks
+from .attention import KVCache, SelfAttentionBlock, run_blocks
 from .config import PriorConfig
 from .encoders import AudioEncoder, TextEncoder
 
@@ -97,7 +97,7 @@ class RQTransformer(nn.Module):
             emb = torch.cat((self.start.expand(b, -1, -1), emb), dim=1)  # (B, L, W)
         return emb + self.temporal_pos[:, start:stop]
 
-    def temporal(self, x: Tensor, past: list[KV] | None = None) -> tuple[Tensor, list[KV]]:
+    def temporal(self, x: Tensor, past: list[KVCache] | None = None) -> tuple[Tensor, list[KVCache]]:
         """Temporal transformer on new positions x (B, L, W) after ``past`` -> (B, L, W), present."""
         x, present = run_blocks(self.temporal_blocks, self.drop(x), past)
         return self.temporal_ln(x), present
@@ -112,7 +112,7 @@ class RQTransformer(nn.Module):
         v = torch.cat((h.unsqueeze(1), cum), dim=1)[:, start:stop]  # (B', stop - start, W)
         return v + self.depth_pos[:, start:stop]
 
-    def depth(self, v: Tensor, past: list[KV] | None = None) -> tuple[Tensor, list[KV]]:
+    def depth(self, v: Tensor, past: list[KVCache] | None = None) -> tuple[Tensor, list[KVCache]]:
         """Depth transformer on new positions v (B', L, W) -> logits (B', L, N), present."""
         x, present = run_blocks(self.depth_blocks, self.drop(v), past)
         return self.classifier(x), present

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputError
-from .attention import KV
+from .attention import KVCache, empty_caches
 from .rq_transformer import RQTransformer
 
 
@@ -83,14 +83,18 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     model.eval()
     try:
         codes = torch.zeros_like(locked)  # (B, T, D) filled slot by slot
-        # 1. The speech prefix, once per window: with the cache, run it once and expand its keys /
-        #    values to the K candidates, the start of the temporal cache; without, expand the
-        #    prefix itself (the reference recomputes it with every step).
+        # 1. The speech prefix, once per window: with the cache, run it once and copy its keys /
+        #    values to each of the K candidates, at the start of temporal caches preallocated for
+        #    the prefix and every slot; without, expand the prefix itself (the reference
+        #    recomputes it at every step).
         prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
-        temporal_past: list[KV] | None = None
+        temporal_past: list[KVCache] | None = None
+        depth_caches: list[KVCache] = []
         if use_cache:
-            _, window_kv = model.temporal(prefix)  # (Wp, H, F, W/H) each
-            temporal_past = [(_repeat(k, candidates), _repeat(v, candidates)) for k, v in window_kv]
+            _, window_kv = model.temporal(prefix)  # per block (Wp, H, F, W/H) keys and values
+            capacity = prefix.shape[1] + t_slots
+            temporal_past = [kv.repeat(candidates, capacity) for kv in window_kv]  # (B, H, F, W/H)
+            depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
         else:
             prefix = _repeat(prefix, candidates)  # (B, F, W)
         for t in range(t_slots):
@@ -102,8 +106,8 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
                 u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
                 out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
             h = out[:, -1]  # (B, W)
-            # 3. Depth steps within slot t; each slot starts its own depth cache.
-            depth_past: list[KV] | None = None
+            # 3. Depth steps within slot t; each slot starts its depth caches empty.
+            depth_past = [c.cleared() for c in depth_caches]
             for d in range(depth):
                 if use_cache:
                     v = model.depth_inputs(h, codes[:, t], d, d + 1)  # (B, 1, W)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from speech_gestures.errors import InputError, ModelError
-from speech_gestures.models.attention import SelfAttentionBlock
+from speech_gestures.models.attention import KVCache, SelfAttentionBlock
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.encoders import AudioEncoder, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
@@ -103,11 +103,27 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
     torch.manual_seed(0)
     block = SelfAttentionBlock(32, 2, 0.0).eval()
     x = torch.randn(2, 10, 32)
-    full, (k, v) = block(x)
-    first, past = block(x[:, :4])
+    full, whole = block(x)
+    empty = KVCache.empty(2, 2, 16, 12, x)
+    first, past = block(x[:, :4], empty)
     rest, present = block(x[:, 4:], past)  # 6 new positions after 4 cached: the explicit mask path
+    last, _ = block(x[:, 9:], block(x[:, :9], empty.cleared())[1])  # one new position
     assert torch.allclose(torch.cat((first, rest), dim=1), full, atol=1e-5)
-    assert torch.allclose(present[0], k, atol=1e-6) and present[0].shape == (2, 2, 10, 16)
+    assert torch.allclose(last, full[:, 9:], atol=1e-5)
+    assert present.keys.shape == (2, 2, 10, 16) and present.capacity == 12
+    assert torch.allclose(present.keys, whole.keys, atol=1e-6)
+    assert torch.allclose(present.values, whole.values, atol=1e-6)
+    assert past.length == 4 and empty.length == 0  # appending returns a new, longer cache
+    with pytest.raises(ModelError):
+        block(x[:, :3], present)  # 13 positions do not fit in 12
+
+
+def test_kv_cache_repeat_orders_rows_candidate_major():
+    k = torch.arange(2 * 1 * 3 * 2, dtype=torch.float32).view(2, 1, 3, 2)  # (Wp=2, H, P, C/H)
+    rep = KVCache(k, -k).repeat(3, capacity=5)
+    assert rep.k.shape == (6, 1, 5, 2) and rep.length == 3
+    for i in range(6):
+        assert torch.equal(rep.keys[i], k[i % 2]) and torch.equal(rep.values[i], -k[i % 2])
 
 
 @pytest.mark.parametrize("t", [0, 1, 2])
