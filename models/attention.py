@@ -6,8 +6,10 @@ Nothing is cached inside the module, so the caller owns (and can drop, copy or b
 The cache's buffers are preallocated for the whole sequence, so a sampling step writes its one new
 position in place instead of copying the whole cache with ``torch.cat``.
 
-Layout (supplementary "SelfAttnBlock"): pre-LayerNorm, causal multi-head attention with separate
-key / query / value / proj Linear layers, attention and residual dropout, then a 4x GELU MLP.
+Layout (supplementary "SelfAttnBlock"): pre-LayerNorm, causal multi-head attention, attention and
+residual dropout, then a 4x GELU MLP. The paper's separate query / key / value Linear layers are one
+fused ``qkv`` Linear (rows: query, key, value), one matmul instead of three; checkpoints saved with
+the separate ``query`` / ``key`` / ``value`` weights still load (``_fuse_qkv_weights``).
 """
 
 from __future__ import annotations
@@ -77,6 +79,16 @@ class KVCache:
         return out
 
 
+def _fuse_qkv_weights(state_dict: dict, prefix: str, *args) -> None:
+    """Load-time hook: a checkpoint's separate query / key / value Linear -> the fused ``qkv``."""
+    names = [f"{prefix}{part}.{p}" for part in ("query", "key", "value") for p in ("weight", "bias")]
+    if f"{prefix}qkv.weight" in state_dict or not all(n in state_dict for n in names):
+        return
+    for p in ("weight", "bias"):
+        parts = [state_dict.pop(f"{prefix}{part}.{p}") for part in ("query", "key", "value")]
+        state_dict[f"{prefix}qkv.{p}"] = torch.cat(parts, dim=0)  # (3C, C) / (3C,)
+
+
 class CausalSelfAttention(nn.Module):
     """Multi-head self-attention in which a position attends to itself and to earlier positions."""
 
@@ -86,16 +98,11 @@ class CausalSelfAttention(nn.Module):
             raise ModelError(f"transformer width {width} is not divisible by {heads} heads",
                              "choose a width that is a multiple of the number of heads")
         self.heads = heads
-        self.key = nn.Linear(width, width)
-        self.query = nn.Linear(width, width)
-        self.value = nn.Linear(width, width)
+        self.qkv = nn.Linear(width, 3 * width)  # query, key, value projections, fused
         self.proj = nn.Linear(width, width)
         self.attn_drop_p = dropout  # applied inside scaled_dot_product_attention
         self.resid_drop = nn.Dropout(dropout)
-
-    def _split(self, x: Tensor) -> Tensor:
-        b, length, c = x.shape
-        return x.view(b, length, self.heads, c // self.heads).transpose(1, 2)  # (B, H, L, C/H)
+        self._register_load_state_dict_pre_hook(_fuse_qkv_weights)
 
     def forward(self, x: Tensor, past: KVCache | None = None) -> tuple[Tensor, KVCache]:
         """x (B, L, C) new positions; past the keys/values (B, H, P, C/H) of the P earlier ones.
@@ -104,7 +111,8 @@ class CausalSelfAttention(nn.Module):
         past a cache holding just the L new ones).
         """
         b, length, c = x.shape
-        q, k, v = self._split(self.query(x)), self._split(self.key(x)), self._split(self.value(x))
+        qkv = self.qkv(x).view(b, length, 3, self.heads, c // self.heads)  # (B, L, 3, H, C/H)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, H, L, C/H)
         if past is None:
             present = KVCache(k, v)
         else:

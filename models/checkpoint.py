@@ -123,7 +123,11 @@ def load_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optim
     for key, value in meta["scalars"].items():
         idx, name = key.split(".", 1)
         state.setdefault(int(idx), {})[name] = value
-    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    except (ValueError, KeyError) as e:  # another parameter layout (e.g. before the q/k/v fusion)
+        raise ModelError(f"The {part} training state in {folder} does not fit this model's parameters: {e}",
+                         "It was saved by another version; train without --resume (the weights still load).") from e
     return meta["info"]
 
 

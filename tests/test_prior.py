@@ -263,6 +263,26 @@ def test_sampling_rejects_bad_arguments(model_cond):
         sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), -1), candidates=2)
 
 
+def test_checkpoint_with_separate_query_key_value_loads_into_the_fused_projection(model_cond):
+    # Checkpoints written before the q/k/v fusion hold attn.query / attn.key / attn.value.
+    model, cond = model_cond
+    old = {}
+    for name, tensor in model.state_dict().items():
+        if ".attn.qkv." in name:
+            for part, chunk in zip(("query", "key", "value"), tensor.chunk(3, dim=0)):
+                old[name.replace(".qkv.", f".{part}.")] = chunk.clone()
+        else:
+            old[name] = tensor
+    assert any(".attn.key.weight" in n for n in old) and not any(".qkv." in n for n in old)
+    loaded = tiny_model(seed=5)
+    loaded.load_state_dict(old, strict=True)
+    _, _, codes = tiny_batch()
+    with torch.no_grad():
+        assert torch.equal(loaded(cond, codes), model(cond, codes))
+    a, b = (sample_codes(m, cond, None, 5, 1.0, torch.Generator().manual_seed(3)) for m in (model, loaded))
+    assert torch.equal(a, b)
+
+
 # -------------------------------------------------------------------------------------------------
 # Training and the paper's configuration
 
