@@ -36,7 +36,8 @@ def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
     # Scale by the temperature, then keep only the top k candidates.
     logits = top_k_filter(logits / temperature, top_k)
     probs = torch.softmax(logits, dim=-1)  # (B, N)
-    # Draw for every row, locked or not, so the random stream does not depend on what is locked.
+    # Draw for every row, locked or not: within a sampled slot the random stream does not depend
+    # on which rows are locked (slots locked in every row draw nothing).
     code = torch.multinomial(probs, 1, generator=generator).squeeze(1)  # (B,)
     # A locked code overrides the sample and is what the next steps see.
     return torch.where(locked >= 0, locked, code)
@@ -82,7 +83,13 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     was_training = model.training
     model.eval()
     try:
-        codes = torch.zeros_like(locked)  # (B, T, D) filled slot by slot
+        # Slots with a free token in some row; a slot locked in every row needs no depth steps,
+        # and the temporal steps stop after the last free slot (nothing later reads them).
+        codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
+        sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
+        if not any(sampled):
+            return codes
+        t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
         # 1. The speech prefix, once per window: with the cache, run it once and copy its keys /
         #    values to each of the K candidates, at the start of temporal caches preallocated for
         #    the prefix and every slot; without, expand the prefix itself (the reference
@@ -97,7 +104,7 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
             depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
         else:
             prefix = _repeat(prefix, candidates)  # (B, F, W)
-        for t in range(t_slots):
+        for t in range(t_stop):
             # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
             if use_cache:
                 u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
@@ -106,6 +113,8 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
                 u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
                 out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
             h = out[:, -1]  # (B, W)
+            if not sampled[t]:
+                continue  # every row keeps its locked codes of slot t
             # 3. Depth steps within slot t; each slot starts its depth caches empty.
             depth_past = [c.cleared() for c in depth_caches]
             for d in range(depth):
