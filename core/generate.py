@@ -141,10 +141,10 @@ class Generator:
             # Batch = candidates x windows of this pass: (K * Wp, ...), row k * Wp + j.
             starts = [plan.starts[w] for w in wins]
             lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
-            c = cond.unsqueeze(0).expand(k, -1, -1, -1).reshape(k * len(wins), *cond.shape[1:])
-            codes = sample_codes(self.prior, c, lock.to(self.device), top_k=settings.top_k,
-                                 temperature=settings.temperature, generator=gen,
-                                 use_cache=self.use_cache).cpu().reshape(k, len(wins), run, d)
+            # cond (Wp, F, C): one condition per window, its prefix run once and shared by the k candidates.
+            codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
+                                 temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
+                                 candidates=k).cpu().reshape(k, len(wins), run, d)
             for j, s in enumerate(starts):
                 tokens[:, s:s + run] = codes[:, j]
         return tokens[:, : plan.num_slots].numpy()

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputError
-from .attention import KV
+from .attention import KVCache, empty_caches
 from .rq_transformer import RQTransformer
 
 
@@ -36,24 +36,34 @@ def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
     # Scale by the temperature, then keep only the top k candidates.
     logits = top_k_filter(logits / temperature, top_k)
     probs = torch.softmax(logits, dim=-1)  # (B, N)
-    # Draw for every row, locked or not, so the random stream does not depend on what is locked.
+    # Draw for every row, locked or not: within a sampled slot the random stream does not depend
+    # on which rows are locked (slots locked in every row draw nothing).
     code = torch.multinomial(probs, 1, generator=generator).squeeze(1)  # (B,)
     # A locked code overrides the sample and is what the next steps see.
     return torch.where(locked >= 0, locked, code)
 
 
+def _repeat(x: Tensor, k: int) -> Tensor:
+    """x (Wp, ...) -> (k * Wp, ...), row i * Wp + j = x[j]: the rows of k candidates."""
+    return x.unsqueeze(0).expand(k, *x.shape).reshape(k * x.shape[0], *x.shape[1:])
+
+
 @torch.no_grad()
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
-                 generator: torch.Generator | None = None, use_cache: bool = True) -> Tensor:
-    """Sample codes for each window of the batch.
+                 generator: torch.Generator | None = None, use_cache: bool = True,
+                 candidates: int = 1) -> Tensor:
+    """Sample ``candidates`` (K) takes of each of the Wp windows of ``cond``.
 
-    cond (B, F, C) condition (``model.condition``); locked (B, T, D) long, -1 = free, else the code
-    to keep (None: all free, T = cfg.slots). The generator must live on the model's device.
-    Returns codes (B, T, D) long.
+    cond (Wp, F, C) condition of each window (``model.condition``), shared by its K candidates;
+    the batch is B = K * Wp rows, row k * Wp + j being candidate k of window j. locked (B, T, D)
+    long, -1 = free, else the code to keep (None: all free, T = cfg.slots). The generator must live
+    on the model's device. Returns codes (B, T, D) long.
     """
     cfg = model.cfg
-    b = cond.shape[0]
+    if candidates < 1:
+        raise InputError(f"candidates must be >= 1, got {candidates}", "ask for at least one take")
+    b = candidates * cond.shape[0]
     if locked is None:
         locked = torch.full((b, cfg.slots, cfg.depth), -1, dtype=torch.long, device=cond.device)
     if locked.dim() != 3 or locked.shape[0] != b or locked.shape[1] > cfg.slots \
@@ -73,14 +83,28 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     was_training = model.training
     model.eval()
     try:
-        codes = torch.zeros_like(locked)  # (B, T, D) filled slot by slot
-        # 1. The speech prefix: with the cache, run it once; its keys/values are the start of the
-        #    temporal cache.
-        prefix = model.prefix_embeddings(cond)  # (B, F, W)
-        temporal_past: list[KV] | None = None
+        # Slots with a free token in some row; a slot locked in every row needs no depth steps,
+        # and the temporal steps stop after the last free slot (nothing later reads them).
+        codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
+        sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
+        if not any(sampled):
+            return codes
+        t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
+        # 1. The speech prefix, once per window: with the cache, run it once and copy its keys /
+        #    values to each of the K candidates, at the start of temporal caches preallocated for
+        #    the prefix and every slot; without, expand the prefix itself (the reference
+        #    recomputes it at every step).
+        prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
+        temporal_past: list[KVCache] | None = None
+        depth_caches: list[KVCache] = []
         if use_cache:
-            _, temporal_past = model.temporal(prefix)
-        for t in range(t_slots):
+            _, window_kv = model.temporal(prefix)  # per block (Wp, H, F, W/H) keys and values
+            capacity = prefix.shape[1] + t_slots
+            temporal_past = [kv.repeat(candidates, capacity) for kv in window_kv]  # (B, H, F, W/H)
+            depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
+        else:
+            prefix = _repeat(prefix, candidates)  # (B, F, W)
+        for t in range(t_stop):
             # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
             if use_cache:
                 u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
@@ -89,8 +113,10 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
                 u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
                 out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
             h = out[:, -1]  # (B, W)
-            # 3. Depth steps within slot t; each slot starts its own depth cache.
-            depth_past: list[KV] | None = None
+            if not sampled[t]:
+                continue  # every row keeps its locked codes of slot t
+            # 3. Depth steps within slot t; each slot starts its depth caches empty.
+            depth_past = [c.cleared() for c in depth_caches]
             for d in range(depth):
                 if use_cache:
                     v = model.depth_inputs(h, codes[:, t], d, d + 1)  # (B, 1, W)

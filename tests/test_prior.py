@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from speech_gestures.errors import InputError, ModelError
-from speech_gestures.models.attention import SelfAttentionBlock
+from speech_gestures.models.attention import KVCache, SelfAttentionBlock
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.encoders import AudioEncoder, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
@@ -103,11 +103,27 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
     torch.manual_seed(0)
     block = SelfAttentionBlock(32, 2, 0.0).eval()
     x = torch.randn(2, 10, 32)
-    full, (k, v) = block(x)
-    first, past = block(x[:, :4])
+    full, whole = block(x)
+    empty = KVCache.empty(2, 2, 16, 12, x)
+    first, past = block(x[:, :4], empty)
     rest, present = block(x[:, 4:], past)  # 6 new positions after 4 cached: the explicit mask path
+    last, _ = block(x[:, 9:], block(x[:, :9], empty.cleared())[1])  # one new position
     assert torch.allclose(torch.cat((first, rest), dim=1), full, atol=1e-5)
-    assert torch.allclose(present[0], k, atol=1e-6) and present[0].shape == (2, 2, 10, 16)
+    assert torch.allclose(last, full[:, 9:], atol=1e-5)
+    assert present.keys.shape == (2, 2, 10, 16) and present.capacity == 12
+    assert torch.allclose(present.keys, whole.keys, atol=1e-6)
+    assert torch.allclose(present.values, whole.values, atol=1e-6)
+    assert past.length == 4 and empty.length == 0  # appending returns a new, longer cache
+    with pytest.raises(ModelError):
+        block(x[:, :3], present)  # 13 positions do not fit in 12
+
+
+def test_kv_cache_repeat_orders_rows_candidate_major():
+    k = torch.arange(2 * 1 * 3 * 2, dtype=torch.float32).view(2, 1, 3, 2)  # (Wp=2, H, P, C/H)
+    rep = KVCache(k, -k).repeat(3, capacity=5)
+    assert rep.k.shape == (6, 1, 5, 2) and rep.length == 3
+    for i in range(6):
+        assert torch.equal(rep.keys[i], k[i % 2]) and torch.equal(rep.values[i], -k[i % 2])
 
 
 @pytest.mark.parametrize("t", [0, 1, 2])
@@ -184,6 +200,22 @@ def test_cached_sampling_equals_uncached(model_cond, seed, top_k, temperature, w
     assert torch.equal(out[0], out[1])
 
 
+@pytest.mark.parametrize("seed,with_locked", [(0, False), (1, True)])
+def test_candidates_share_one_window_condition(model_cond, seed, with_locked):
+    # K candidates of Wp windows (row k * Wp + j) from the (Wp, F, C) condition: the same tokens as
+    # the condition repeated per row, cached and uncached.
+    model, cond = model_cond
+    k = 2
+    locked = random_locked(k * cond.shape[0], seed) if with_locked else None
+    repeated = cond.unsqueeze(0).expand(k, *cond.shape).reshape(k * cond.shape[0], *cond.shape[1:])
+    out = []
+    for c, candidates, use_cache in ((cond, k, True), (cond, k, False), (repeated, 1, True)):
+        g = torch.Generator().manual_seed(seed)
+        out.append(sample_codes(model, c, locked, 5, 1.0, g, use_cache=use_cache, candidates=candidates))
+    assert out[0].shape == (k * cond.shape[0], TINY.slots, TINY.depth)
+    assert torch.equal(out[0], out[1]) and torch.equal(out[0], out[2])
+
+
 @pytest.mark.parametrize("top_k", [1, 2, 5])
 def test_samples_stay_in_top_k_and_locked_tokens_kept(model_cond, top_k):
     model, cond = model_cond
@@ -225,6 +257,30 @@ def test_sampling_rejects_bad_arguments(model_cond):
         sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth + 1), -1))
     with pytest.raises(InputError):
         sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), TINY.codebook_size))
+    with pytest.raises(InputError):
+        sample_codes(model, cond, None, candidates=0)
+    with pytest.raises(InputError):  # locked must have K * Wp rows
+        sample_codes(model, cond, torch.full((3, TINY.slots, TINY.depth), -1), candidates=2)
+
+
+def test_checkpoint_with_separate_query_key_value_loads_into_the_fused_projection(model_cond):
+    # Checkpoints written before the q/k/v fusion hold attn.query / attn.key / attn.value.
+    model, cond = model_cond
+    old = {}
+    for name, tensor in model.state_dict().items():
+        if ".attn.qkv." in name:
+            for part, chunk in zip(("query", "key", "value"), tensor.chunk(3, dim=0)):
+                old[name.replace(".qkv.", f".{part}.")] = chunk.clone()
+        else:
+            old[name] = tensor
+    assert any(".attn.key.weight" in n for n in old) and not any(".qkv." in n for n in old)
+    loaded = tiny_model(seed=5)
+    loaded.load_state_dict(old, strict=True)
+    _, _, codes = tiny_batch()
+    with torch.no_grad():
+        assert torch.equal(loaded(cond, codes), model(cond, codes))
+    a, b = (sample_codes(m, cond, None, 5, 1.0, torch.Generator().manual_seed(3)) for m in (model, loaded))
+    assert torch.equal(a, b)
 
 
 # -------------------------------------------------------------------------------------------------
