@@ -13,7 +13,8 @@ import bpy
 
 from ..errors import CancelledError, SpeechGesturesError
 from . import engine_session
-from .engine_jobs import EngineJob, JobRunner, busy, release_ui, tag_sidebar_redraw
+from . import engine_jobs
+from .engine_jobs import EngineJob, JobRunner, busy, release_ui
 from .errors_text import error_report
 
 log = logging.getLogger(__name__)
@@ -118,7 +119,7 @@ class EngineJobOperator:
         context.window_manager.progress_update(pct)
         if context.workspace is not None:
             context.workspace.status_text_set(f"{r.job.title}: {r.message} ({pct}%)   Esc: cancel")
-        tag_sidebar_redraw(context.window_manager)
+        engine_jobs.tag_sidebar_redraw(context.window_manager)
 
     def _end(self, context: bpy.types.Context) -> None:
         runner = self._runner

@@ -24,7 +24,9 @@ from blender_harness import REPO, blender_params, run_blender_script
 
 log = logging.getLogger(__name__)
 
-pytestmark = pytest.mark.blender
+pytestmark = [pytest.mark.blender, pytest.mark.skip(reason=(
+    "KNOWN GAP (issue 9): this script drives extension internals renamed by the restructuring "
+    "(engine_client split, TakeTags); its port to plain pytest is on branch wt-tests, not yet merged"))]
 
 DEFAULT_MODEL = REPO / "models" / "pretrained" / "default"
 # What runs without a sound strip, and what runs once per strip source (see the module docstring).

@@ -237,3 +237,111 @@ class StripSource:
 CREATED = StripSource("created", start=37, trims=(10, 20))
 FIXTURE = StripSource("fixture", start=37, trims=(12, 30))
 SOURCES = (FIXTURE, CREATED)
+
+
+# ---- transitional names ------------------------------------------------------------------------
+# The restructuring of issue 9 renamed extension internals these scripts drive (operators/
+# engine_client.py split into engine_session / engine_jobs / job_operator / errors_text, the take
+# operations and transcript lookup out of operators/generate.py, tag dicts into TakeTags). Until
+# these checks are ported to the plain-pytest Blender suite, ``legacy_modules`` maps the old names
+# onto the new code, live (module globals such as the session's client are read at each access).
+
+class _Merged:
+    def __init__(self, aliases: dict[str, tuple[Any, str]], *modules: Any) -> None:
+        self._aliases, self._modules = aliases, modules
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name.startswith("_"):
+            object.__setattr__(self, name, value)
+            return
+        for mod in self._modules:  # a test's patch goes to the module that owns the name
+            if hasattr(mod, name):
+                setattr(mod, name, value)
+                return
+        raise AttributeError(name)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in self._aliases:
+            mod, real = self._aliases[name]
+            return getattr(mod, real)
+        for mod in self._modules:
+            if hasattr(mod, name):
+                return getattr(mod, name)
+        raise AttributeError(name)
+
+
+class _TagDict(dict):
+    """A take's tags as the old dict, also readable as attributes (what the slot functions use)."""
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self[name]
+        except KeyError as err:
+            raise AttributeError(name) from err
+
+    def word_list(self) -> list:
+        return json.loads(self["words"])
+
+
+def legacy_modules(pkg: str) -> dict[str, Any]:
+    imp = importlib.import_module
+    session, jobs, job_op, text = (imp(f"{pkg}.operators.{n}") for n in
+                                   ("engine_session", "engine_jobs", "job_operator", "errors_text"))
+    takes = imp(f"{pkg}.operators.takes")
+    errors = imp(f"{pkg}.errors")
+    import numpy as np
+
+    def read_tags(action: Any) -> _TagDict | None:
+        if not takes.is_take(action):
+            return None
+        try:
+            t = takes.TakeTags.read(action)
+        except errors.MotionError:
+            raw = takes._raw_tags(action)
+            return _TagDict(raw)
+        d = _TagDict(vars(t))
+        d["tokens"], d["words"] = list(t.tokens), json.dumps([list(w) for w in t.words])
+        return d
+
+    def check_tags(tags: Any, name: str = "this action") -> Any:
+        if tags is None:
+            raise errors.MotionError(f"{name} is not a Speech Gestures take.", "")
+        missing = [f for f in takes.TakeTags.__dataclass_fields__ if f not in tags and f not in ("rerolls", "created")]
+        if missing:
+            raise errors.MotionError(f"The tags of {name} lack {', '.join(missing)}.", "generate a new take.")
+        return tags
+
+    def build_tags(*, tokens: Any, words: Any, **kw: Any) -> _TagDict:
+        t = takes.TakeTags.build(tokens=tokens, words=words, **kw)
+        d = _TagDict(vars(t))
+        d["tokens"], d["words"] = list(t.tokens), json.dumps([list(w) for w in t.words])
+        return d
+
+    def tokens_from_flat(flat: Any, num_slots: int, depth: int) -> Any:
+        arr = np.asarray(list(flat), dtype=np.int64)
+        if arr.size != num_slots * depth:
+            raise errors.MotionError(f"The take stores {arr.size} tokens, but {num_slots} slots x {depth} levels need {num_slots * depth}.", "")
+        return arr.reshape(num_slots, depth)
+
+    def _tags(t: Any) -> Any:
+        return t if isinstance(t, _TagDict) else _TagDict(t)
+
+    tk = _Merged({}, type("_TakesShim", (), {
+        "read_tags": staticmethod(read_tags), "check_tags": staticmethod(check_tags),
+        "build_tags": staticmethod(build_tags),
+        "write_tags": staticmethod(lambda action, tags: action.__setitem__(takes.TAG, dict(tags))),
+        "take_tokens": staticmethod(lambda t: np.asarray(t["tokens"], np.int64).reshape(t["num_slots"], t["depth"])),
+        "take_words": staticmethod(lambda t: json.loads(t["words"]) if isinstance(t["words"], str) else list(t["words"])),
+        "tokens_to_flat": staticmethod(lambda a: [int(v) for v in np.asarray(a).reshape(-1)]),
+        "tokens_from_flat": staticmethod(tokens_from_flat),
+        "slot_at_frame": staticmethod(lambda t, f: takes.slot_at_frame(_tags(t), f)),
+        "slot_frame_range": staticmethod(lambda t, s: takes.slot_frame_range(_tags(t), s)),
+        "slot_time_range": staticmethod(lambda t, s: takes.slot_time_range(_tags(t), s)),
+        "words_in_slot": staticmethod(lambda t, s: takes.words_in_slot(_tags(t), s)),
+        "crossfade_weights": staticmethod(lambda t, s, f: takes.crossfade_weights(_tags(t), s, f)),
+        "slot_count": staticmethod(lambda t: takes.slot_count(_tags(t))),
+    }), takes)
+    ec = _Merged({"get_client": (session, "client"), "stop_client": (jobs, "stop_all")}, session, jobs, job_op, text)
+    gen = _Merged({}, *(imp(f"{pkg}.operators.{n}") for n in
+                       ("generate", "engine_result", "rig", "transcript_source", "take_ops", "actions")))
+    return {"operators.takes": tk, "operators.engine_client": ec, "operators.generate": gen}

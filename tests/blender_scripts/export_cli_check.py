@@ -84,7 +84,7 @@ def synthetic_take(arm, frame_start: int, num_frames: int, seed: int = 0):
     ext.operators.actions.write_bone_quaternions(
         act, arm, names, frames, ext.operators.rig.smplx_to_bone_quats(arm, names, q))
     num_slots = int(np.ceil(num_frames / FPS / 0.2))
-    tk = ext.operators.takes
+    tk = _legacy()["operators.takes"]
     tk.write_tags(act, tk.build_tags(
         candidate=1, seed=seed, model="synthetic", tokens=np.zeros((num_slots, 4), np.int64), generation="g0",
         armature=arm.name, strip="Speech", audio="/nonexistent.wav", audio_hash="0", sound_start=0.0,
@@ -265,7 +265,7 @@ def check_panel_lists() -> dict:
     assert fc is not None and len(fc.keyframe_points) == 60
     flags, _ = sb.SPEECH_GESTURES_UL_slots.filter_items(fake, bpy.context, fc, "keyframe_points")
     rows = [i for i, f in enumerate(flags) if f]
-    tags = ext.operators.takes.read_tags(act)
+    tags = _legacy()["operators.takes"].read_tags(act)
     assert len(rows) == tags["num_slots"] == 12, (len(rows), tags["num_slots"])
     assert rows[:3] == [0, 5, 10], rows[:3]  # 25 fps: a slot every 5 frames from the take's first key
     scene.frame_set(5 + 12)  # slot 2 (frames 15..19 relative 10..14)
@@ -391,7 +391,7 @@ def check_panel_draw() -> dict:
     info["list_rows"] = len(rows)
     # A Generate in progress (a real job runner on an engine that never answers): the progress bar
     # instead of the button, from the public snapshot current_job().
-    ec = ext.operators.engine_client
+    ec = _legacy()["operators.engine_client"]
     runner = ec.JobRunner(ec.EngineJob("generate", {}, "Generating 3 takes", lambda result: ""), _SilentEngine())
     runner.start()
     try:
@@ -410,7 +410,7 @@ def check_panel_draw() -> dict:
     assert ("prop", "transcript") in drawn and ("prop_search", "transcript") not in drawn, drawn
     # A playing take whose tags lost keys (edited by hand, or another version's): every panel and
     # list still draws and says so, the highlight is off, Jump refuses with a report, Delete works.
-    tk = ext.operators.takes
+    tk = _legacy()["operators.takes"]
     damaged, _q = synthetic_take(arm, 1, 30)
     for key in ("num_slots", "generation"):
         del damaged[tk.TAG][key]
@@ -526,10 +526,10 @@ def check_cli_generate(work: Path, model: str, src: StripSource, textgrid: str) 
     files2 = sorted(p.name for p in out2.iterdir())
     info["files2"] = files2
     assert len(files2) == 1 and files2[0].endswith(".bvh"), files2
-    new = ext.operators.takes.generation_takes(bpy.data.objects["SMPLX"])
+    new = _legacy()["operators.takes"].generation_takes(bpy.data.objects["SMPLX"])
     assert len(new) == 1 and files2[0] == bpy.path.clean_name(new[0].name) + ".bvh", (files2, new)
     # Both takes of the first run survived the save (the unassigned one too), plus the new one.
-    info["takes_in_file"] = len(ext.operators.takes.list_takes(bpy.data.objects["SMPLX"]))
+    info["takes_in_file"] = len(_legacy()["operators.takes"].list_takes(bpy.data.objects["SMPLX"]))
     assert info["takes_in_file"] == 3, info
     return info
 
@@ -567,7 +567,7 @@ def main(zip_path: str, model: str, textgrid: str, work: str) -> int:
     run_check(checks, "cli_errors", check_cli_errors, work_dir, textgrid)
     for src in (FIXTURE, CREATED):
         run_check(checks, f"cli_generate[{src.label}]", check_cli_generate, work_dir, model, src, textgrid)
-    ext.operators.engine_client.stop_client()
+    _legacy()["operators.engine_client"].stop_client()
     run_check(checks, "unregister", check_unregister)
     emit_result({"facts": facts, "checks": checks})
     return report_failures(checks)
@@ -584,3 +584,9 @@ if __name__ == "__main__":
     MODULE = ""
     ext = None
     exit_after(lambda: main(*sys.argv[1:]))
+
+
+def _legacy() -> dict:
+    """Old internal names on the restructured extension (check_common.legacy_modules)."""
+    from check_common import MODULE, legacy_modules
+    return legacy_modules(MODULE)

@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from check_common import (MODULE as PKG, SOURCES, TEXTGRID, StripSource, choose_engine_python, emit_result,
+from check_common import (MODULE as PKG, legacy_modules, SOURCES, TEXTGRID, StripSource, choose_engine_python, emit_result,
                           exit_after, report_failures, require_empty_user_folder, run_check, run_op)
 
 FK_TOL = 1e-3  # metres
@@ -51,9 +51,9 @@ def install(zip_path: str, model_dir: str):
 
 
 def mods():
-    return {n: importlib.import_module(f"{PKG}.{n}") for n in
-            ("operators.takes", "operators.generate", "operators.reroll", "operators.engine_client",
-             "operators.actions", "operators.sequencer", "core.skeleton", "core.rotations")}
+    found = {n: importlib.import_module(f"{PKG}.{n}") for n in
+             ("operators.reroll", "operators.actions", "operators.sequencer", "core.skeleton", "core.rotations")}
+    return {**found, **legacy_modules(PKG)}
 
 
 def fresh(fps: int = 24):
@@ -129,8 +129,8 @@ def check_registration(m) -> dict:
     want = ["add_armature", "delete_take", "generate", "jump_to_slot", "reroll_slot", "use_candidate"]
     assert set(want) <= set(ops), ops
     assert "torch" not in sys.modules, "enabling imported torch"
-    classes = [getattr(mod, n) for mod in (m["operators.generate"], m["operators.reroll"]) for n in dir(mod)
-               if n.startswith("SPEECH_GESTURES_OT_")]
+    classes = [c for c in importlib.import_module(f"{PKG}.operators").classes
+               if c.__name__.startswith("SPEECH_GESTURES_OT_") and c.bl_idname.split(".")[1] not in ("pick_transcript_file", "export")]
     assert sorted(c.bl_idname.split(".")[1] for c in set(classes)) == want, classes
     # Every edit is one undo step; moving the playhead is navigation and pushes none.
     assert all(c.bl_options == ({"REGISTER"} if c.bl_idname == "speech_gestures.jump_to_slot"
