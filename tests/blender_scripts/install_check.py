@@ -152,7 +152,7 @@ def check_settings(bpy, check, result: dict) -> None:
     s.candidates, s.top_k, s.temperature, s.seed = 100, 1000, 0.0, -3
     clamped = (s.candidates, s.top_k, round(s.temperature, 6), s.seed)
     result["scene_clamped"] = clamped
-    check(clamped == (16, 256, 0.05, 0), f"limits not applied: {clamped}")
+    check(clamped == (32, 1000, 0.05, 0), f"limits not applied: {clamped}")  # sampling_settings.LIMITS; 1000 is inside top_k 0-1024
     prefs = bpy.context.preferences.addons[MODULE].preferences if MODULE in bpy.context.preferences.addons else None
     check(prefs is not None and hasattr(prefs, "engine_python"), "add-on preferences missing")
 
