@@ -6,7 +6,11 @@ from pathlib import Path
 
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from common import SHARED_DATA, tiny_model_commands
+
+# Tier 2 (tests/blender) runs inside Blender's Python, as its own pytest project (its pytest.ini):
+# never collect it in this torch-importing session.
+collect_ignore = ["blender"]
 
 
 @pytest.fixture(scope="session")
@@ -37,12 +41,7 @@ def extension_build_full(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return build_extension_zip(root / "dist", with_wheels=True, stage_dir=root / "stage")
 
 
-# --- A tiny trained model (real training on the BEAT2 clip, 2 epochs each stage), once per session ---
-
-TINY_VAE = ["--set", "hidden=32,32,32", "--set", "attn_blocks=1", "--set", "res_blocks=1"]
-TINY_PRIOR = ["--set", "width=64", "--set", "temporal_layers=2", "--set", "depth_layers=1",
-              "--set", "tcn_blocks=2", "--set", "tcn_channels=64"]
-
+# --- A tiny trained model (tests/common.py), trained once per session ---
 
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
@@ -50,9 +49,8 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
     from speech_gestures.core.cli import main
 
     folder = tmp_path_factory.mktemp("tiny_model")
-    beat2 = str(shared_data / "beat2")
-    assert main(["train-vae", "--data", beat2, "--out", str(folder), "--epochs", "3", "--quiet", *TINY_VAE]) == 0
-    assert main(["train-prior", "--data", beat2, "--model", str(folder), "--epochs", "3", "--quiet", *TINY_PRIOR]) == 0
+    for argv in tiny_model_commands(shared_data / "beat2", folder):
+        assert main(argv) == 0, argv
     return folder
 
 

@@ -1,0 +1,254 @@
+"""Helpers the Blender tests share: operator output capture, the two ways to get a sound strip,
+the artist's own keyed object. Imported by conftest.py after it pointed Blender at a throw-away
+user folder (so importing bpy here is safe).
+
+Sound strips (DESIGN.md section 5): the PyPI bpy 4.2 wheel has no Audaspace, so ``new_sound``
+fails there, but it reads sound strips from a file. :data:`FIXTURE` opens
+``tests/fixtures/speech_strips_42.blend`` (made by scripts/make_blend_fixture.py under bpy 4.5,
+readable by 4.2 and 5.0) and :data:`CREATED` makes the strip with ``new_sound``; tests that need a
+strip are parametrized over both, so every version exercises the same strips, and ``[created]`` is
+skipped (saying why) only where Blender 4.2 cannot create one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import bpy
+import numpy as np
+import pytest
+
+EXT_REPO = "user_default"
+MODULE = f"bl_ext.{EXT_REPO}.speech_gestures"  # the installed extension's module
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLES = REPO / "examples"
+WAV = EXAMPLES / "example_speech.wav"
+TEXTGRID = EXAMPLES / "example_speech.TextGrid"
+FIXTURE_BLEND = REPO / "tests" / "fixtures" / "speech_strips_42.blend"
+USER = Path(os.environ["BLENDER_USER_RESOURCES"])  # the throw-away user folder conftest.py made
+
+
+def raise_error(ex: BaseException) -> None:
+    """``handle_error`` for addon_utils: fail loudly instead of printing."""
+    raise ex
+
+
+# ---------------------------------------------------------------- running operators
+
+@contextlib.contextmanager
+def captured_output(out: list):
+    """Capture what Blender prints to fd 1 and 2 (operator reports in background mode)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as f:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+            f.seek(0)
+            out.append(f.read().decode("utf-8", "replace"))
+
+
+def run_op(op, **kw) -> tuple[set, str]:
+    """(returned set, printed output). Called from Python, an operator that reports an ERROR raises
+    RuntimeError with the report's text: that comes back as ({"CANCELLED"}, text) (the operator's
+    only way to report an error is report({'ERROR'}) + CANCELLED)."""
+    out: list = []
+    err = ""
+    with captured_output(out):
+        try:
+            ret = op(**kw)
+        except RuntimeError as e:
+            ret, err = {"CANCELLED"}, str(e)
+    return ret, out[0] + err
+
+
+# ---------------------------------------------------------------- sound strips
+
+def strip_collection(scene) -> Any:
+    """The scene's top-level strips (5.0 ``strips``, 4.2 ``sequences``), making the editor if needed."""
+    ed = scene.sequence_editor or scene.sequence_editor_create()
+    return ed.strips if hasattr(ed, "strips") else ed.sequences
+
+
+def skip_without_audaspace(err: RuntimeError, ran_instead: str) -> None:
+    """``new_sound`` failed with ``err``: skip the test if this is Blender 4.2's PyPI wheel, which
+    has no Audaspace (and only there); on any other build re-raise, failing the test."""
+    if bpy.app.version[:2] != (4, 2) or "Audaspace" not in str(err):
+        raise err
+    pytest.skip(f"bpy {bpy.app.version_string} cannot create sound strips (no Audaspace; new_sound: "
+                f"{str(err).strip()}); {ran_instead}")
+
+
+def use_scene(scene) -> None:
+    """Make ``scene`` the context scene. Headless bpy (5.0.1 and 4.2.23) has a window after
+    ``open_mainfile``, and ``window.scene`` is what ``bpy.context.scene`` follows."""
+    window = bpy.context.window
+    if window is None and bpy.context.window_manager.windows:
+        window = bpy.context.window_manager.windows[0]
+    assert window is not None, "no window to switch scenes in"
+    window.scene = scene
+    assert bpy.context.scene == scene, (bpy.context.scene, scene)
+
+
+@dataclass(frozen=True)
+class StripSource:
+    """How a test gets its sound strip: where it starts and how it is trimmed (frames)."""
+
+    label: str               # "created" | "fixture": the test id of the tests that use it
+    start: int               # strip.frame_start
+    trims: tuple[int, int]   # (frame_offset_start, frame_offset_end)
+
+    def __str__(self) -> str:
+        return self.label
+
+    @property
+    def first_frame(self) -> int:
+        """The strip's first visible frame."""
+        return self.start + self.trims[0]
+
+    def open(self, fps: int, folder: Path) -> tuple[Any, Any]:
+        """A scene at ``fps`` holding one sound strip, audio copied into ``folder``: (scene, strip).
+
+        The file is replaced (an empty one, or the fixture), so earlier Python references die; the
+        preferences and the enabled extension stay (checked).
+        """
+        folder.mkdir(parents=True, exist_ok=True)
+        if self.label == "fixture":
+            scene, strip = self._open_fixture(fps, folder)
+        else:
+            scene, strip = self._create(fps, folder)
+        assert MODULE in bpy.context.preferences.addons, f"loading the {self.label} file disabled the extension"
+        assert strip.type == "SOUND" and int(strip.frame_final_start) == self.first_frame, (
+            strip.type, strip.frame_final_start, self.first_frame)
+        return scene, strip
+
+    def _create(self, fps: int, folder: Path) -> tuple[Any, Any]:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        scene = bpy.context.scene
+        scene.render.fps, scene.render.fps_base = fps, 1.0  # before adding: the length in frames is fixed then
+        wav = folder / "speech.wav"
+        shutil.copy(WAV, wav)
+        try:
+            strip = strip_collection(scene).new_sound("speech", str(wav), 1, self.start)
+        except RuntimeError as err:
+            skip_without_audaspace(err, f"the same test ran on the sound strips read from {FIXTURE_BLEND.name}")
+        strip.frame_offset_start, strip.frame_offset_end = self.trims
+        return scene, strip
+
+    def _open_fixture(self, fps: int, folder: Path) -> tuple[Any, Any]:
+        # The strip's sound path is "//example_speech.wav": the wav goes beside the copied .blend.
+        blend = folder / FIXTURE_BLEND.name
+        shutil.copy(FIXTURE_BLEND, blend)
+        shutil.copy(WAV, folder / WAV.name)
+        bpy.ops.wm.open_mainfile(filepath=str(blend))
+        scene = bpy.data.scenes[f"fps{fps}"]
+        use_scene(scene)
+        assert (scene.render.fps, scene.render.fps_base) == (fps, 1.0), (scene.render.fps, scene.render.fps_base)
+        strips = [s for s in strip_collection(scene) if s.type == "SOUND"]
+        assert len(strips) == 1 and strips[0].name == "Speech", [(s.name, s.type) for s in strips]
+        strip = strips[0]
+        assert (strip.frame_start, strip.frame_offset_start, strip.frame_offset_end) == (self.start, *self.trims), (
+            strip.frame_start, strip.frame_offset_start, strip.frame_offset_end)
+        assert os.path.isfile(bpy.path.abspath(strip.sound.filepath)), strip.sound.filepath
+        return scene, strip
+
+
+# The strip a test makes itself (needs Audaspace), and the fixture's (scripts/make_blend_fixture.py).
+CREATED = StripSource("created", start=37, trims=(10, 20))
+FIXTURE = StripSource("fixture", start=37, trims=(12, 30))
+SOURCES = (FIXTURE, CREATED)
+# For @pytest.mark.parametrize("src", **PER_SOURCE): test ids [fixture] and [created].
+PER_SOURCE = {"argvalues": SOURCES, "ids": [s.label for s in SOURCES]}
+
+
+# ---------------------------------------------------------------- scenes
+
+def artist_object():
+    """A cube with the artist's own keyed action: it must never change."""
+    mesh = bpy.data.meshes.new("cube")
+    cube = bpy.data.objects.new("Cube", mesh)
+    bpy.context.scene.collection.objects.link(cube)
+    for f, x in ((1, 0.0), (20, 1.5), (40, -0.5)):
+        cube.location.x = x
+        cube.keyframe_insert("location", index=0, frame=f)
+    return cube, cube.animation_data.action
+
+
+def artist_keys(obj) -> list:
+    """(data path, index, key coordinates) of every F-curve of ``obj``'s action, on either action API."""
+    from bpy_extras import anim_utils  # present in both versions
+
+    act = obj.animation_data.action
+    if hasattr(act, "fcurves"):
+        fcs = list(act.fcurves)
+    else:
+        bag = anim_utils.action_get_channelbag_for_slot(act, obj.animation_data.action_slot)
+        fcs = list(bag.fcurves)
+    out = []
+    for fc in fcs:
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out.append((fc.data_path, fc.array_index, co.tolist()))
+    return out
+
+
+class FakeEvent:
+    """An event for a modal() call (background mode delivers none)."""
+
+    def __init__(self, type_: str, value: str = "NOTHING") -> None:
+        self.type, self.value = type_, value
+
+
+class SilentEngine:
+    """Stands in for the engine client: takes the request, never answers, accepts the cancel."""
+
+    def __init__(self, calls: list | None = None) -> None:
+        self.calls = calls if calls is not None else []
+
+    def submit(self, cmd: str, **params) -> int:
+        return 1
+
+    def poll(self, rid: int) -> list:
+        return []
+
+    def cancel(self, rid: int) -> None:
+        self.calls.append("engine cancel")
+
+
+# ---------------------------------------------------------------- registration
+
+def our_classes() -> list[type]:
+    """Every Blender class (bpy_struct subclass) defined in the extension's loaded modules.
+
+    PropertyGroups and AddonPreferences do not show up in ``dir(bpy.types)`` (operators, panels and
+    menus do), so the extension's classes are found through its modules and asked directly.
+    """
+    found = {}
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not (name == MODULE or name.startswith(MODULE + ".")):
+            continue
+        for obj in vars(mod).values():
+            if (isinstance(obj, type) and issubclass(obj, bpy.types.bpy_struct)
+                    and obj.__module__.startswith(MODULE)):
+                found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return list(found.values())
+
+
+def registered_class_names() -> list[str]:
+    return sorted(c.__name__ for c in our_classes() if c.is_registered)
