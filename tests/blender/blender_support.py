@@ -13,6 +13,7 @@ skipped (saying why) only where Blender 4.2 cannot create one.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import shutil
 import sys
@@ -44,15 +45,19 @@ def raise_error(ex: BaseException) -> None:
 
 @contextlib.contextmanager
 def captured_output(out: list):
-    """Capture what Blender prints to fd 1 and 2 (operator reports in background mode)."""
+    """Capture what Blender prints, as one string appended to ``out``: operator reports in
+    background mode go to ``sys.stdout`` (PySys_WriteStdout: pytest's capture object, not fd 1),
+    other messages to fd 1 and 2 from C."""
     sys.stdout.flush()
     sys.stderr.flush()
     saved = os.dup(1), os.dup(2)
+    py_out = io.StringIO()
     with tempfile.TemporaryFile(mode="w+b") as f:
         os.dup2(f.fileno(), 1)
         os.dup2(f.fileno(), 2)
         try:
-            yield
+            with contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_out):
+                yield
         finally:
             sys.stdout.flush()
             sys.stderr.flush()
@@ -61,7 +66,9 @@ def captured_output(out: list):
             os.close(saved[0])
             os.close(saved[1])
             f.seek(0)
-            out.append(f.read().decode("utf-8", "replace"))
+            out.append(f.read().decode("utf-8", "replace") + py_out.getvalue())
+        # Shown with the test's captured output when it fails.
+        sys.stdout.write(out[-1])
 
 
 def run_op(op, **kw) -> tuple[set, str]:
@@ -252,3 +259,46 @@ def our_classes() -> list[type]:
 
 def registered_class_names() -> list[str]:
     return sorted(c.__name__ for c in our_classes() if c.is_registered)
+
+
+# ---------------------------------------------------------------- takes without the engine
+
+def clear_scene(fps: int = 25):
+    """Empty the current scene (objects, actions, texts, strips) without reloading preferences.
+
+    ``read_factory_settings`` would also reset the preferences, i.e. disable the extension.
+    """
+    scene = bpy.context.scene
+    for coll in (bpy.data.objects, bpy.data.actions, bpy.data.texts, bpy.data.armatures, bpy.data.meshes):
+        for block in list(coll):
+            coll.remove(block)
+    if scene.sequence_editor is not None:
+        scene.sequence_editor_clear()
+    scene.render.fps, scene.render.fps_base = fps, 1.0
+    scene.frame_start, scene.frame_end, scene.frame_current = 1, 250, 1
+    return scene
+
+
+def synthetic_take(ext, arm, frame_start: int, num_frames: int, seed: int = 0, fps: int = 25):
+    """A tagged take of smooth random SMPL-X body rotations, keyed and assigned like Generate does.
+
+    Returns (action, SMPL-X local quaternions (N, 21, 4)).
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(num_frames)[:, None, None] / fps  # (N, 1, 1)
+    amp, freq, phase = rng.uniform(0.1, 0.6, (1, 21, 3)), rng.uniform(0.3, 1.5, (1, 21, 3)), rng.uniform(0, 6, (1, 21, 3))
+    aa = amp * np.sin(2 * np.pi * freq * t + phase)  # (N, 21, 3)
+    q = ext.rotations.aa_to_quat(aa)
+    rig, actions, tk = ext.rig, ext.actions, ext.takes
+    names = [rig.find_smplx_bones(arm)[j].name for j in ext.skeleton.BODY_JOINT_NAMES]
+    act = actions.new_action(f"{arm.name} take 1", arm)
+    frames = frame_start + np.arange(num_frames, dtype=np.float64)
+    actions.write_bone_quaternions(act, arm, names, frames, rig.smplx_to_bone_quats(arm, names, q))
+    num_slots = int(np.ceil(num_frames / fps / 0.2))
+    tk.write_tags(act, tk.build_tags(
+        candidate=1, seed=seed, model="synthetic", tokens=np.zeros((num_slots, 4), np.int64), generation="g0",
+        armature=arm.name, strip="Speech", audio="/nonexistent.wav", audio_hash="0", sound_start=0.0,
+        sound_end=num_frames / fps, frame_start=frame_start, fps=fps, num_frames=num_frames, top_k=10,
+        temperature=1.0, words=[["hello", 0.0, 0.5], ["world", 0.6, 1.0]]))
+    actions.assign_action(arm, act)
+    return act, q
