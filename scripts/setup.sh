@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up the project's Python environments from nothing (idempotent):
 #   .venv        Python 3.11 + torch CPU + the engine's dependencies + bpy 5.0.1 + pytest
-#   .venv-bpy42  Blender 4.2 as a Python module, for the oldest-supported-Blender tests
+#   .venv-bpy42  Blender 4.2 as a Python module + pytest, for the oldest-supported-Blender tests (tests/blender)
 # A stamp file holds the hash of the requirements, so a second run with nothing changed is instant.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,9 +1,6 @@
-"""Helpers for tests that drive real Blender (the ``bpy`` module) in a subprocess.
-
-Each check runs as its own process (``<bpy venv python> tests/blender_scripts/<check>.py ...``) so that
-the Blender version is chosen per test, every run starts from an empty throw-away user folder
-(``BLENDER_USER_RESOURCES``), and a crash in Blender fails one test instead of the pytest session.
-A check script prints one line ``SPEECH_GESTURES_RESULT {json}`` and exits non-zero on failure.
+"""What the packaging tests (tier 3) need of the project's Blender venvs: which exist, building the
+extension zip, and running part of the Blender suite (tests/blender) in one of them as a child
+process, for what needs its own process: a zip with wheels in its own throw-away user folder.
 
 Blender versions are the project's bpy venvs: ``.venv`` (bpy 5.0.1) and ``.venv-bpy42`` (bpy 4.2);
 a version whose venv is missing is skipped with the reason, not failed.
@@ -13,29 +10,22 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPTS = Path(__file__).resolve().parent / "blender_scripts"
 BUILD_SCRIPT = REPO / "scripts" / "build_extension.py"
-RESULT_PREFIX = "SPEECH_GESTURES_RESULT "
+BLENDER_TESTS = REPO / "tests" / "blender"
 
 # Blender version label -> venv holding that bpy wheel.
 BLENDER_VENVS: dict[str, Path] = {
     "5.0": REPO / ".venv",
     "4.2": REPO / ".venv-bpy42",
 }
-
-# Variables that would point part of Blender's user folder somewhere else than the throw-away one.
-_USER_PATH_VARS = (
-    "BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS", "BLENDER_USER_DATAFILES", "BLENDER_USER_EXTENSIONS",
-)
 
 
 def venv_python(venv: Path) -> Path:
@@ -91,56 +81,36 @@ def build_extension_zip(
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def run_blender_script(
-    script: str | Path,
-    *args: str,
-    python: Path,
-    user_resources: Path | None = None,
-    env: dict[str, str] | None = None,
-    timeout: float = 600,
-    keep_user_resources: bool = False,
-) -> dict:
-    """Run a Blender check script with ``python`` and a fresh user folder; return its JSON summary.
+def run_blender_tests(python: Path, *args: str, report: Path, env: dict[str, str] | None = None,
+                      timeout: float = 900) -> dict[str, dict]:
+    """Run ``python -m pytest <args>`` on the Blender suite (a child process with its own throw-away
+    user folder, tests/blender/conftest.py) and return its JUnit report as
+    ``{test name: {"outcome": "passed" | "failed" | "error" | "skipped", "message", properties...}}``.
 
-    ``script`` is a path or a file name in ``tests/blender_scripts``. ``user_resources`` must be an
-    empty (or not yet existing) folder; by default a temporary one is made and deleted afterwards
-    (installed wheels take ~200 MB). Fails the test with the script's stderr on a non-zero exit,
-    a timeout, or a missing result line.
+    ``args`` are paths inside tests/blender and pytest options; ``report`` is where the JUnit XML goes.
+    Fails the calling test with the run's output if the child crashed or wrote no report.
     """
-    script = Path(script)
-    if not script.is_absolute():
-        script = SCRIPTS / script
-    own_dir = user_resources is None
-    if own_dir:
-        user_resources = Path(tempfile.mkdtemp(prefix="sg_blender_user_"))
-    user_resources.mkdir(parents=True, exist_ok=True)
-    if any(user_resources.iterdir()):
-        raise ValueError(f"user_resources must be empty: {user_resources}")
-
-    run_env = {k: v for k, v in os.environ.items() if k not in _USER_PATH_VARS}
-    run_env.update(env or {})
-    run_env["BLENDER_USER_RESOURCES"] = str(user_resources)
-    # The user's ~/.local site-packages must not leak into the Blender under test.
-    run_env["PYTHONNOUSERSITE"] = "1"
-    cmd = [str(python), str(script), *args]
+    cmd = [str(python), "-m", "pytest", "-p", "no:cacheprovider", "-q", "-rA", f"--junitxml={report}", *args]
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=run_env, cwd=REPO)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                              env={**os.environ, **(env or {})})
     except subprocess.TimeoutExpired as err:
-        pytest.fail(f"{script.name} timed out after {timeout} s\nstdout:\n{err.stdout}\nstderr:\n{err.stderr}",
+        pytest.fail(f"{' '.join(cmd)} timed out after {timeout} s\n{err.stdout}\n{err.stderr}", pytrace=False)
+    if not report.is_file():
+        pytest.fail(f"{' '.join(cmd)} exited {proc.returncode} without a report\n{proc.stdout[-6000:]}\n"
+                    f"{proc.stderr[-6000:]}", pytrace=False)
+    tests: dict[str, dict] = {}
+    for case in ET.parse(report).getroot().iter("testcase"):
+        outcome, message = "passed", ""
+        for kind in ("failure", "error", "skipped"):
+            node = case.find(kind)
+            if node is not None:
+                outcome = "failed" if kind == "failure" else kind
+                message = f"{node.get('message', '')}\n{node.text or ''}".strip()
+        props = {p.get("name"): p.get("value") for p in case.iter("property")}
+        tests[case.get("name")] = {"outcome": outcome, "message": message, **props}
+    tests_failed = [n for n, t in tests.items() if t["outcome"] in ("failed", "error")]
+    if proc.returncode != 0 and not tests_failed:
+        pytest.fail(f"{' '.join(cmd)} exited {proc.returncode}\n{proc.stdout[-6000:]}\n{proc.stderr[-6000:]}",
                     pytrace=False)
-    finally:
-        if own_dir and not keep_user_resources:
-            shutil.rmtree(user_resources, ignore_errors=True)
-
-    result = None
-    for line in proc.stdout.splitlines():
-        if line.startswith(RESULT_PREFIX):
-            result = json.loads(line[len(RESULT_PREFIX):])
-    if proc.returncode != 0 or result is None:
-        pytest.fail(
-            f"{script.name} with {python} exited {proc.returncode}"
-            f"{'' if result is not None else ' without a result line'}\n"
-            f"stderr:\n{proc.stderr[-8000:]}\nstdout:\n{proc.stdout[-4000:]}",
-            pytrace=False,
-        )
-    return result
+    return tests

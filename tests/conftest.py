@@ -1,4 +1,4 @@
-"""Shared pytest fixtures."""
+"""Fixtures of the plain-pytest and packaging tests (tiers 1 and 3; tier 2, tests/blender, has its own)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from common import SHARED_DATA, tiny_model_commands
+import common
+from common import SHARED_DATA
 
 # Tier 2 (tests/blender) runs inside Blender's Python, as its own pytest project (its pytest.ini):
 # never collect it in this torch-importing session.
@@ -48,10 +49,10 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
     """A model folder trained for a few epochs with tiny sizes: real files, real code path, seconds."""
     from speech_gestures.core.cli import main
 
-    folder = tmp_path_factory.mktemp("tiny_model")
-    for argv in tiny_model_commands(shared_data / "beat2", folder):
+    def train(argv: list[str]) -> None:
         assert main(argv) == 0, argv
-    return folder
+
+    return common.tiny_model(tmp_path_factory.mktemp("tiny_model"), train)
 
 
 def pytest_configure(config):

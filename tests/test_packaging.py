@@ -1,8 +1,10 @@
 """Tier 3, packaging: Blender's own builder validates and builds the extension; it installs cleanly.
 
-The light zip (pure Python) is built once per session and installed in a throw-away user folder on
-each available Blender version. The full zip (torch CPU and the other engine wheels bundled) is
-marked ``slow``: its build takes seconds, but each install extracts ~200 MB of wheels.
+The light zip (pure Python) is built once per session; its install, enable and disable in a clean
+user folder is tests/blender/test_install.py, part of the Blender suite of each version. The full zip
+(torch CPU and the other engine wheels bundled) runs that same file in a child process per Blender
+version, with the full zip installed instead; it is marked ``slow``: its build takes seconds, but
+each install extracts ~200 MB of wheels.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from blender_harness import REPO, blender_params, build_extension_zip, run_blender_script
+from blender_harness import BLENDER_TESTS, REPO, blender_params, build_extension_zip, run_blender_tests
 
 log = logging.getLogger(__name__)
 
@@ -129,33 +131,29 @@ def test_build_reports_builder_errors(tmp_path: Path) -> None:
 
 
 @pytest.mark.blender
-@pytest.mark.parametrize("python", blender_params())
-def test_install_enable_disable_light_zip(python: Path, extension_build: dict) -> None:
-    result = run_blender_script("install_check.py", extension_build["zip"], python=python, timeout=300)
-    assert result["failures"] == []
-    assert result["install_ret"] == ["FINISHED"]
-    assert result["torch_imported"] is False
-    assert result["leftovers_after_disable"] == [] and result["leftovers_after_second_disable"] == []
-    assert {"SpeechGesturesSceneSettings", "SpeechGesturesPreferences"} <= set(result["registered_classes"])
-    log.info("Blender %s light zip: install+enable %.3f s, cold enable %.3f s",
-             result["blender_version"], result["install_s"], result["enable_s"])
-
-
-@pytest.mark.blender
 @pytest.mark.slow
 @pytest.mark.parametrize("python", blender_params())
-def test_install_full_zip_with_wheels(python: Path, extension_build_full: dict) -> None:
-    """The zip with bundled wheels installs them on sys.path; the engine imports torch from them."""
+def test_install_full_zip_with_wheels(python: Path, extension_build_full: dict, tmp_path: Path) -> None:
+    """The zip with bundled wheels installs them on sys.path; the engine imports torch from them.
+
+    tests/blender/test_install.py in a child Blender with the full zip: every one of its tests must
+    pass, the wheel tests included (they skip only for a zip without wheels).
+    """
     assert any(w.startswith("torch-") for w in extension_build_full["wheels"])
     with zipfile.ZipFile(extension_build_full["zip"]) as zf:
         assert _zip_problems(zf.namelist(), wheels_allowed=True) == []
-    result = run_blender_script("install_check.py", extension_build_full["zip"], python=python, timeout=600)
-    assert result["failures"] == []
-    assert result["torch_installed_by_wheels"] is True
-    assert result["torch_imported"] is False
-    assert "/extensions/.local/" in result["engine_import_files"]["torch"]
-    log.info("Blender %s full zip: install+enable %.3f s, engine import %.3f s, cold enable %.3f s",
-             result["blender_version"], result["install_s"], result["engine_import_s"], result["enable_s"])
+    tests = run_blender_tests(python, str(BLENDER_TESTS / "test_install.py"), report=tmp_path / "junit.xml",
+                              env={"SG_EXTENSION_ZIP": extension_build_full["zip"]}, timeout=600)
+    not_passed = {name: t for name, t in tests.items() if t["outcome"] != "passed"}
+    assert not not_passed, "\n\n".join(f"{name} {t['outcome']}:\n{t['message']}" for name, t in not_passed.items())
+    for name in ("test_install_enables_the_extension", "test_enabling_imports_no_heavy_module",
+                 "test_wheels_extracted_onto_sys_path", "test_engine_imports_from_bundled_wheels",
+                 "test_disable_leaves_nothing_registered", "test_cold_enable_registers_again"):
+        assert name in tests, sorted(tests)
+    log.info("%s full zip: install+enable %s s, engine import %s s, cold enable %s s", python,
+             tests["test_install_enables_the_extension"].get("install_s"),
+             tests["test_engine_imports_from_bundled_wheels"].get("engine_import_s"),
+             tests["test_cold_enable_registers_again"].get("enable_s"))
 
 
 def test_build_script_cli_light(tmp_path: Path) -> None:

@@ -13,8 +13,8 @@ extension again for any test that needs it.
 
 Environment (all optional):
   SG_EXTENSION_ZIP    the zip to install (default: build the light zip with scripts/build_extension.py)
-  SG_TEST_TINY_MODEL  folder for the tiny trained model: trained there when it holds none, reused when
-                      it does (scripts/test.sh shares one between the two Blender versions)
+  SG_TEST_TINY_MODEL  folder for the tiny trained model: trained there when empty, reused when it holds
+                      a finished one (scripts/test.sh shares one between all its runs; tests/common.py)
   SG_ENGINE_PYTHON    a Python with torch for the engine, used where Blender's own Python has none
                       (Blender 4.2's venv; default: .venv/bin/python)
   SG_EXPECT_BLENDER   e.g. "4.2": stop unless this interpreter's Blender is that version
@@ -113,6 +113,9 @@ _CLI_BOOTSTRAP = (
 # ---------------------------------------------------------------- pytest hooks
 
 def pytest_configure(config: pytest.Config) -> None:
+    if config.inipath != Path(__file__).with_name("pytest.ini"):
+        raise pytest.UsageError("tests/blender is its own pytest project (tests/blender/pytest.ini): run it on its "
+                                "own, `<bpy venv>/bin/python -m pytest tests/blender`, not together with tests/")
     want = os.environ.get("SG_EXPECT_BLENDER", "")
     if want and not bpy.app.version_string.startswith(want):
         raise pytest.UsageError(f"SG_EXPECT_BLENDER={want}, but {sys.executable} runs Blender "
@@ -255,23 +258,19 @@ def ext(installed: Install) -> Extension:
 
 
 def _tiny_model(install: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = Path(os.environ.get("SG_TEST_TINY_MODEL") or tmp_path_factory.mktemp("tiny_model"))
-    if (folder / "prior.json").is_file() and (folder / "rqvae.json").is_file():
-        return folder  # trained by an earlier run of this script (scripts/test.sh shares it)
-    beat2 = common.SHARED_DATA / "beat2"
-    if not beat2.is_dir():
-        pytest.skip(f"real data folder not found: {beat2}")
-    shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir(parents=True)
-    extension = Extension(install)
+    if not (common.SHARED_DATA / "beat2").is_dir():
+        pytest.skip(f"real data folder not found: {common.SHARED_DATA / 'beat2'}")
+    root = Extension(install).root
     python = install.preferences.get("engine_python") or sys.executable
-    for argv in common.tiny_model_commands(beat2, folder):
+
+    def train(argv: list[str]) -> None:
         # The installed package, in the engine's Python (never torch in this process).
-        proc = subprocess.run([python, "-c", _CLI_BOOTSTRAP, str(extension.root), *argv],
+        proc = subprocess.run([python, "-c", _CLI_BOOTSTRAP, str(root), *argv],
                               capture_output=True, text=True, timeout=900)
         if proc.returncode != 0:
             pytest.fail(f"training the tiny model failed: {argv}\n{proc.stderr[-4000:]}", pytrace=False)
-    return folder
+
+    return common.tiny_model(tmp_path_factory.mktemp("tiny_model"), train)
 
 
 @pytest.fixture(scope="session")

@@ -125,11 +125,15 @@ def test_disable_leaves_nothing_registered(ext) -> None:
 
 
 @pytest.mark.disables_extension
-def test_cold_enable_registers_again(ext, record_property) -> None:
-    """Disable, forget our modules, enable: the timing covers import + register, as at start-up."""
-    installed = ext.install
+def test_cold_enable_registers_again(installed, record_property) -> None:
+    """Disabled, our modules forgotten, enable: the timing covers import + register, as at start-up.
+
+    Not through the ``ext`` fixture: the test before this one left the extension disabled, and
+    enabling it first would extract the full zip's wheels once more (seconds).
+    """
     site = installed.site_packages
-    addon_utils.disable(MODULE, default_set=True)
+    if MODULE in bpy.context.preferences.addons:
+        addon_utils.disable(MODULE, default_set=True)
     purged = [m for m in sys.modules if m == MODULE or m.startswith(MODULE + ".")]
     for name in purged:
         del sys.modules[name]
