@@ -71,6 +71,7 @@ except ImportError as _err:
 
 import addon_utils  # noqa: E402  (on the path bpy sets up)
 
+pytest.register_assert_rewrite("blender_support")
 from blender_support import EXT_REPO, MODULE, REPO, raise_error, registered_class_names  # noqa: E402
 
 _common_spec = importlib.util.spec_from_file_location("sg_tests_common", REPO / "tests" / "common.py")
@@ -96,19 +97,6 @@ INTERNALS = {
     "rotations": "core.rotations",
     "skeleton": "core.skeleton",
 }
-
-# The engine child's bootstrap for the tiny model's training: the installed package, by file location.
-_CLI_BOOTSTRAP = (
-    "import importlib.util, sys\n"
-    "root = sys.argv[1]\n"
-    "spec = importlib.util.spec_from_file_location('speech_gestures', root + '/__init__.py', "
-    "submodule_search_locations=[root])\n"
-    "mod = importlib.util.module_from_spec(spec); sys.modules['speech_gestures'] = mod\n"
-    "spec.loader.exec_module(mod)\n"
-    "from speech_gestures.core.cli import main\n"
-    "sys.exit(main(sys.argv[2:]))\n"
-)
-
 
 # ---------------------------------------------------------------- pytest hooks
 
@@ -263,10 +251,13 @@ def _tiny_model(install: Install, tmp_path_factory: pytest.TempPathFactory) -> P
     root = Extension(install).root
     python = install.preferences.get("engine_python") or sys.executable
 
+    # The installed package (its folder is named speech_gestures) run as `python -m speech_gestures`
+    # in the engine's Python: never torch in this process.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root.parent), os.environ.get("PYTHONPATH")]))}
+
     def train(argv: list[str]) -> None:
-        # The installed package, in the engine's Python (never torch in this process).
-        proc = subprocess.run([python, "-c", _CLI_BOOTSTRAP, str(root), *argv],
-                              capture_output=True, text=True, timeout=900)
+        proc = subprocess.run([python, "-m", "speech_gestures", *argv], capture_output=True, text=True,
+                              timeout=900, env=env, cwd=root.parent)
         if proc.returncode != 0:
             pytest.fail(f"training the tiny model failed: {argv}\n{proc.stderr[-4000:]}", pytrace=False)
 
