@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,8 +159,6 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Install:
     """The extension zip installed and enabled in the throw-away user folder, once per session."""
     zip_path = Path(os.environ.get("SG_EXTENSION_ZIP") or _build_light_zip(tmp_path_factory.mktemp("zip"))).resolve()
     with zipfile.ZipFile(zip_path) as zf:
-        import tomllib
-
         manifest = tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8"))
         bundled = "models/pretrained/default/prior.json" in zf.namelist()
     assert not any(USER.iterdir()), f"the user folder {USER} is not empty before the install"
@@ -172,7 +171,6 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Install:
                       wheels=list(manifest.get("wheels", [])), bundled_model=bundled,
                       registered_classes=registered_class_names())
     assert MODULE in bpy.context.preferences.addons, f"installing {zip_path} returned {ret}; {MODULE} is not enabled"
-    prefs = bpy.context.preferences.addons[MODULE].preferences
     # The engine's Python: Blender's own where it has torch (or bundled wheels), else SG_ENGINE_PYTHON,
     # as a user with a separate torch environment would set it. find_spec does not import torch.
     other = os.environ.get("SG_ENGINE_PYTHON", "")
