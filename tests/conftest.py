@@ -1,4 +1,4 @@
-"""Shared pytest fixtures."""
+"""Fixtures of the plain-pytest and packaging tests (tiers 1 and 3; tier 2, tests/blender, has its own)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,12 @@ from pathlib import Path
 
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+import common
+from common import SHARED_DATA
+
+# Tier 2 (tests/blender) runs inside Blender's Python, as its own pytest project (its pytest.ini):
+# never collect it in this torch-importing session.
+collect_ignore = ["blender"]
 
 
 @pytest.fixture(scope="session")
@@ -37,23 +42,17 @@ def extension_build_full(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return build_extension_zip(root / "dist", with_wheels=True, stage_dir=root / "stage")
 
 
-# --- A tiny trained model (real training on the BEAT2 clip, 2 epochs each stage), once per session ---
-
-TINY_VAE = ["--set", "hidden=32,32,32", "--set", "attn_blocks=1", "--set", "res_blocks=1"]
-TINY_PRIOR = ["--set", "width=64", "--set", "temporal_layers=2", "--set", "depth_layers=1",
-              "--set", "tcn_blocks=2", "--set", "tcn_channels=64"]
-
+# --- A tiny trained model (tests/common.py), trained once per session ---
 
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     """A model folder trained for a few epochs with tiny sizes: real files, real code path, seconds."""
     from speech_gestures.core.cli import main
 
-    folder = tmp_path_factory.mktemp("tiny_model")
-    beat2 = str(shared_data / "beat2")
-    assert main(["train-vae", "--data", beat2, "--out", str(folder), "--epochs", "3", "--quiet", *TINY_VAE]) == 0
-    assert main(["train-prior", "--data", beat2, "--model", str(folder), "--epochs", "3", "--quiet", *TINY_PRIOR]) == 0
-    return folder
+    def train(argv: list[str]) -> None:
+        assert main(argv) == 0, argv
+
+    return common.tiny_model(tmp_path_factory.mktemp("tiny_model"), train)
 
 
 def pytest_configure(config):
