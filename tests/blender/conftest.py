@@ -101,6 +101,7 @@ INTERNALS = {
     "preferences": "operators.preferences",
     "sidebar": "panels.sidebar",
     "errors": "errors",
+    "sampling_settings": "sampling_settings",
     "motion": "core.motion",
     "rotations": "core.rotations",
     "skeleton": "core.skeleton",

@@ -76,9 +76,11 @@ def test_scene_settings_defaults_and_limits(ext) -> None:
                 "top_k": s.top_k, "temperature": round(s.temperature, 6), "seed": s.seed}
     assert defaults == {"strip": "", "transcript": "", "candidates": 4, "top_k": 10,
                         "temperature": 1.0, "seed": 0}, f"unexpected defaults {defaults}"
-    s.candidates, s.top_k, s.temperature, s.seed = 100, 1000, 0.0, -3
+    s.candidates, s.top_k, s.temperature, s.seed = 100, 5000, 0.0, -3
     clamped = (s.candidates, s.top_k, round(s.temperature, 6), s.seed)
-    assert clamped == (16, 256, 0.05, 0), f"limits not applied: {clamped}"
+    lim = ext.sampling_settings.LIMITS  # the one definition the CLI and the engine use too
+    want = (lim["candidates"][1], lim["top_k"][1], lim["temperature"][0], lim["seed"][0])
+    assert clamped == want == (32, 1024, 0.05, 0), f"limits not applied: {clamped}"
     prefs = bpy.context.preferences.addons[MODULE].preferences
     assert prefs is not None and hasattr(prefs, "engine_python"), "add-on preferences missing"
 
