@@ -96,6 +96,24 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluate_listening(a: argparse.Namespace) -> int:
+    from .listening import evaluate_listening, format_listening, load_clip
+
+    transcripts = list(a.transcript or [])
+    if transcripts and len(transcripts) != len(a.audio):
+        raise InputError(f"{len(a.audio)} --audio but {len(transcripts)} --transcript given.",
+                         "Give one --transcript per --audio, in the same order, or none (a TextGrid beside each "
+                         "audio file is used when there is one).")
+    clips = [load_clip(audio, transcripts[i] if transcripts else None) for i, audio in enumerate(a.audio)]
+    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
+    result = evaluate_listening(a.model, clips, a.real, settings)
+    print(format_listening(result))
+    out = Path(a.json) if a.json else (Path(a.model) if a.model else Path.cwd()) / "listening.json"
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
@@ -183,6 +201,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--train-fraction", type=float, default=0.85)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
     e.set_defaults(func=cmd_evaluate)
+
+    li = sub.add_parser("evaluate-listening",
+                        help="measure how the motion follows the speech (silences, pauses, beats, seams) on any speech")
+    li.add_argument("--model", help="model folder (default: the bundled model)")
+    li.add_argument("--audio", required=True, action="append", help="speech recording; give two or more")
+    li.add_argument("--transcript", action="append",
+                    help="transcript of each --audio, in order (default: a TextGrid beside the audio, if any)")
+    li.add_argument("--real", required=True, help="a real SMPL-X motion file (BEAT2 .npz) to compare speeds with")
+    _sampling_arguments(li, candidates=3)
+    li.add_argument("--json", help="where to write the JSON (default: <model>/listening.json)")
+    li.set_defaults(func=cmd_evaluate_listening)
 
     s = sub.add_parser("engine", help="run the engine process (JSON lines on stdin/stdout)")
     s.set_defaults(func=cmd_engine)
