@@ -94,6 +94,7 @@ class Generator:
         self.id = model_id(self.model_dir)
         cfg = self.prior.cfg
         self.window_slots = cfg.slots
+        self.decode_overlap = cfg.slots // 2  # see decode()
         self.depth = cfg.depth
         self.window_samples = int(round(cfg.frames / MODEL_FPS * SAMPLE_RATE))
 
@@ -158,18 +159,22 @@ class Generator:
         windows that cover them are decoded, so a reroll's splice costs one or two windows.
         """
         k, t = tokens.shape[0], self.window_slots
-        total = plan.num_slots * SLOT_FRAMES
-        m0, m1 = frames if frames is not None else (0, total)
-        full = np.zeros((k, plan.padded_slots, self.depth), np.int64)
+        m0, m1 = frames if frames is not None else (0, plan.num_slots * SLOT_FRAMES)
+        # Decoding windows are not the sampling windows: they overlap by half a window, so every
+        # frame is the raised-cosine blend of two decodings and none comes from the edge of a
+        # window, where a decoder sees only one side of the motion (a hitch every 2.8 s otherwise).
+        # Tokens sit on one global slot grid, so any window placement decodes the same take.
+        dplan = plan_windows(plan.num_slots, t, self.decode_overlap)
+        full = np.zeros((k, dplan.padded_slots, self.depth), np.int64)
         full[:, : plan.num_slots] = tokens
         # Padding slots beyond the audio repeat the last real slot, so the decoder sees no jump.
         full[:, plan.num_slots:] = tokens[:, -1:]
-        windows = plan.windows_covering(m0 // SLOT_FRAMES, -(-m1 // SLOT_FRAMES))
-        wins = np.stack([full[:, plan.starts[w]:plan.starts[w] + t] for w in windows], 1)  # (K, W', T, D)
+        windows = dplan.windows_covering(m0 // SLOT_FRAMES, -(-m1 // SLOT_FRAMES))
+        wins = np.stack([full[:, dplan.starts[w]:dplan.starts[w] + t] for w in windows], 1)  # (K, W', T, D)
         x = self.vae.decode(torch.from_numpy(wins.reshape(-1, t, self.depth)).to(self.device))
         x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(windows), t * SLOT_FRAMES, -1)
-        span0 = plan.starts[windows[0]] * SLOT_FRAMES
-        feats = np.stack([blend_windows(x[i], plan, windows=windows) for i in range(k)])[:, m0 - span0: m1 - span0]
+        span0 = dplan.starts[windows[0]] * SLOT_FRAMES
+        feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, m0 - span0: m1 - span0]
         mats = sixd_to_matrix(feats.reshape(k, m1 - m0, 21, 6).astype(np.float64))   # (K, M, 21, 3, 3)
         return matrix_to_quat(mats).astype(np.float32)
 

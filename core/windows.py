@@ -84,10 +84,11 @@ def blend_windows(frames: np.ndarray, plan: WindowPlan, slot_frames: int = SLOT_
     out = np.zeros((plan.starts[windows[-1]] * slot_frames + f - first, c), dtype=np.float64)
     weight = np.zeros(out.shape[0], dtype=np.float64)
     o = plan.overlap_slots * slot_frames
-    # Ramp weights (0, 1) at the edges a window shares with a neighbour; 1 elsewhere. Where two
-    # windows overlap their ramps sum to exactly 1, so the division below is a no-op except at the
-    # ends of the clip (or of a partial span).
-    ramp = (np.arange(o) + 0.5) / o if o else np.zeros(0)
+    # Ramp weights (0, 1) at the edges a window shares with a neighbour; 1 elsewhere. Raised cosine
+    # (sin^2), so the ramps of two overlapping windows sum to exactly 1 (the division below is a
+    # no-op except at the ends of the clip or of a partial span) and the blend has no kink where a
+    # ramp starts or ends (a linear ramp's slope jumps there: a small hitch at every join).
+    ramp = np.sin(0.5 * np.pi * (np.arange(o) + 0.5) / o) ** 2 if o else np.zeros(0)
     for j, i in enumerate(windows):
         w = np.ones(f)
         if i > 0 and o:

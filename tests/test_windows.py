@@ -31,14 +31,14 @@ def test_num_slots_and_slot_of_time():
     assert slot_of_time(0.0) == 0 and slot_of_time(0.399) == 1 and slot_of_time(0.4) == 2
 
 
-def test_blend_is_identity_for_agreeing_windows_and_linear_in_overlaps():
+def test_blend_is_identity_for_agreeing_windows_and_smooth_in_overlaps():
     plan = plan_windows(40, 16, 2)
     n = plan.padded_slots * SLOT_FRAMES
     signal = np.sin(np.arange(n) / 7.0)[:, None].repeat(3, 1)
     wins = np.stack([signal[s * 4:s * 4 + 64] for s in plan.starts])
     np.testing.assert_allclose(blend_windows(wins, plan), signal, atol=1e-12)
 
-    # Two windows disagreeing by a constant: the overlap ramps linearly from one to the other.
+    # Two windows disagreeing by a constant: the overlap ramps (raised cosine) from one to the other.
     wins = np.stack([np.zeros((64, 1)), np.ones((64, 1)), np.ones((64, 1))])[: len(plan.starts)]
     wins[0] = 0.0
     out = blend_windows(wins, plan)[:, 0]
@@ -53,3 +53,15 @@ def test_blend_rejects_wrong_shapes():
     plan = plan_windows(20)
     with pytest.raises(ValueError):
         blend_windows(np.zeros((1, 64, 2)), plan)
+
+
+def test_blend_ramp_has_no_kink_at_the_overlap_edges():
+    # Raised cosine: the cross-fade starts and ends with zero slope, so a join adds no acceleration
+    # spike where a linear ramp's slope would jump from 0 to 1/8 per frame.
+    plan = plan_windows(24, 16, 8)
+    wins = np.stack([np.zeros((64, 1)), np.ones((64, 1))])
+    out = blend_windows(wins, plan)[:, 0]
+    o0 = plan.starts[1] * 4
+    step = np.diff(out[o0 - 1:o0 + 33])
+    assert step[0] < 0.2 * step.max() and step[-1] < 0.2 * step.max()
+    assert abs(step.sum() - 1.0) < 0.01 and np.all(step >= 0)
