@@ -58,7 +58,8 @@ def apply_overrides(cfg, overrides: dict[str, str]):
         current = getattr(cfg, key)
         try:
             if isinstance(current, tuple):
-                values[key] = tuple(type(current[0])(v) for v in text.split(","))
+                kind = type(current[0]) if current else str  # an empty tuple default holds names
+                values[key] = tuple(kind(v) for v in text.split(",") if v != "")
             elif isinstance(current, bool):
                 values[key] = text.lower() in ("1", "true", "yes")
             else:

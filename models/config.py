@@ -44,6 +44,8 @@ class PriorConfig:
     frames: int = 64              # F: condition frames per window (20 fps)
     sample_rate: int = 16000      # audio sample rate fed to the waveform encoder
     audio_features: int = 32      # per-frame output of the raw-waveform encoder
+    prosody: tuple[str, ...] = ()  # prosody tracks beside it (models/prosody.py: "rms", "onset"); () = paper
+    prosody_features: int = 16    # per-frame output of the prosody projection (when prosody is set)
     vocab_size: int = 4040        # rows of the word embedding (set from the vocabulary at training)
     word_dim: int = 300           # FastText vector size
     tcn_channels: int = 300       # width of the TCN temporal blocks
@@ -55,10 +57,12 @@ class PriorConfig:
     temporal_layers: int = 8      # self-attention blocks of the temporal (spatial) transformer
     depth_layers: int = 4         # self-attention blocks of the depth transformer
     dropout: float = 0.1          # attention / residual / TCN dropout
+    cond_dropout: float = 0.0     # training: share of windows whose condition is replaced by a learned
+                                  # "no speech" one, so sampling can use classifier-free guidance (> 0)
 
     @property
     def condition_features(self) -> int:
-        return self.audio_features + self.text_features
+        return self.audio_features + (self.prosody_features if self.prosody else 0) + self.text_features
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from ..errors import InputError
 from .attention import KVCache, SelfAttentionBlock, run_blocks
 from .config import PriorConfig
 from .encoders import AudioEncoder, TextEncoder
+from .prosody import ProsodyFeatures
 
 
 class RQTransformer(nn.Module):
@@ -33,7 +34,12 @@ class RQTransformer(nn.Module):
         w, n = cfg.width, cfg.codebook_size
         # Condition encoders.
         self.audio_encoder = AudioEncoder(cfg)
+        # Prosody tracks beside the waveform encoder (models/prosody.py); none in the paper's model.
+        self.prosody = ProsodyFeatures(cfg) if cfg.prosody else None
         self.text_encoder = TextEncoder(cfg)
+        # The learned "no speech" condition that condition dropout trains and guidance contrasts with.
+        self.null_cond = nn.Parameter(torch.zeros(1, cfg.frames, cfg.condition_features)) \
+            if cfg.cond_dropout > 0 else None
         # Prefix: condition features -> width, plus a learned position per frame.
         self.cond_proj = nn.Linear(cfg.condition_features, w)
         self.cond_pos = nn.Parameter(torch.zeros(1, cfg.frames, w))
@@ -74,8 +80,32 @@ class RQTransformer(nn.Module):
     # Condition and the pieces of one pass
 
     def condition(self, wav: Tensor, word_ids: Tensor) -> Tensor:
-        """wav (B, S), word_ids (B, F) long -> condition (B, F, audio_features + text_features)."""
-        return torch.cat((self.audio_encoder(wav), self.text_encoder(word_ids)), dim=-1)
+        """wav (B, S), word_ids (B, F) long -> condition (B, F, cfg.condition_features)."""
+        parts = [self.audio_encoder(wav)]
+        if self.prosody is not None:
+            parts.append(self.prosody(wav))
+        parts.append(self.text_encoder(word_ids))
+        return torch.cat(parts, dim=-1)
+
+    @property
+    def guidable(self) -> bool:
+        """Whether classifier-free guidance is possible (the model learned a "no speech" condition)."""
+        return self.null_cond is not None
+
+    def unconditional(self, batch: int) -> Tensor:
+        """The learned "no speech" condition for ``batch`` windows: (batch, F, C)."""
+        if self.null_cond is None:
+            raise InputError("This model was trained without condition dropout, so it has no unconditional "
+                             "branch for guidance.", "Use guidance 1 (none), or retrain the prior with "
+                             "--set cond_dropout=0.1.")
+        return self.null_cond.expand(batch, -1, -1)
+
+    def drop_condition(self, cond: Tensor) -> Tensor:
+        """Training only: replace each window's condition by the null one with p = cfg.cond_dropout."""
+        if not self.training or self.null_cond is None:
+            return cond
+        keep = torch.rand(cond.shape[0], 1, 1, device=cond.device) >= self.cfg.cond_dropout  # (B, 1, 1)
+        return torch.where(keep, cond, self.null_cond.to(cond.dtype))
 
     def prefix_embeddings(self, cond: Tensor) -> Tensor:
         """cond (B, F, C) -> temporal prefix (B, F, W)."""
@@ -126,7 +156,7 @@ class RQTransformer(nn.Module):
         if t > self.cfg.slots or d != self.cfg.depth:
             raise InputError(f"codes must be (B, <= {self.cfg.slots}, {self.cfg.depth}), "
                              f"got {tuple(codes.shape)}", "encode windows with the matching RQ-VAE")
-        prefix = self.prefix_embeddings(cond)  # (B, F, W)
+        prefix = self.prefix_embeddings(self.drop_condition(cond))  # (B, F, W)
         u = self.temporal_inputs(codes, 0, t)  # (B, T, W)
         x, _ = self.temporal(torch.cat((prefix, u), dim=1))  # (B, F + T, W)
         h = x[:, prefix.shape[1]:].reshape(b * t, -1)  # (B * T, W)
