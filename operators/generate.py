@@ -29,7 +29,7 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
-from .rig import find_armature
+from .rig import find_armature, relaxed_finger_keys
 from .properties import sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
@@ -93,6 +93,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                           "The extension and engine versions differ; restart Blender.")
     frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
+    finger_names, finger_rest = relaxed_finger_keys(arm)  # (F,), (F, 4)
     made = []
     protect = False
     try:
@@ -103,6 +104,10 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             # zero-user data-blocks on save (checked on 5.0.1), so every take keeps a fake user.
             act.use_fake_user = True
             write_bone_quaternions(act, arm, bones, frames, bone_quats[c])
+            if finger_names:  # a relaxed hand held over the take (the model makes no finger motion yet)
+                ends = frames[[0, -1]] if n > 1 else frames[:1]
+                write_bone_quaternions(act, arm, finger_names, ends,
+                                       np.broadcast_to(finger_rest, (len(ends), *finger_rest.shape)))
             tk.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
                 tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..core.rotations import matrix_to_quat, quat_conjugate, quat_mul
+from ..core.hands import FINGER_JOINT_NAMES, finger_quats
 from ..core.skeleton import BODY_JOINT_NAMES, REST_JOINTS, SMPLX_JOINT_NAMES, SMPLX_PARENTS
 
 log = logging.getLogger(__name__)
@@ -101,6 +102,9 @@ def build_smplx_armature(context_or_collection: Any = None, name: str = "SMPLX",
         bpy.ops.object.mode_set(mode="OBJECT")
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
+    # The rest hand is SMPL-X's flat one; pose it relaxed (core/hands.py), as every take keys it.
+    for joint, q in zip(FINGER_JOINT_NAMES, finger_quats()[0]):
+        obj.pose.bones[joint].rotation_quaternion = tuple(q)
     arm.display_type = "STICK"
 
     if mannequin:
@@ -275,3 +279,20 @@ def find_armature(context: bpy.types.Context) -> tuple[Any, list[str]]:
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
     bones = find_smplx_bones(obj)  # InputError naming missing joints, suggesting the same operator
     return obj, [bones[j].name for j in BODY_JOINT_NAMES]
+
+
+def finger_bones(armature_obj: Any) -> list[tuple[int, str]]:
+    """(index among SMPL-X joints 25-54, pose bone name) of the finger bones ``armature_obj`` has."""
+    found = find_smplx_bones(armature_obj, required=())
+    return [(i, found[j].name) for i, j in enumerate(FINGER_JOINT_NAMES) if j in found]
+
+
+def relaxed_finger_keys(armature_obj: Any) -> tuple[list[str], np.ndarray]:
+    """(finger bone names, their rotation_quaternion (B, 4)) for a relaxed hand on this rig, so a
+    take never shows the flat straight rest hand (core/hands.py). Empty for rigs without fingers."""
+    bones = finger_bones(armature_obj)
+    if not bones:
+        return [], np.zeros((0, 4))
+    q = finger_quats()[0][[i for i, _ in bones]]  # (B, 4) SMPL-X local
+    names = [name for _, name in bones]
+    return names, smplx_to_bone_quats(armature_obj, names, q[None])[0]

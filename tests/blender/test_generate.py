@@ -167,8 +167,16 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
         assert len(co) == 84
         for (name, i), c in co.items():
             assert np.array_equal(c[:, 0], np.arange(first, end, dtype=np.float32)), (name, i, c[[0, -1], 0])
+        # Fingers: a relaxed hand held over the take, never SMPL-X's flat straight rest hand.
+        fingers = fcurve_co(ext, act, arm, ["left_index2", "right_pinky3"])
+        assert len(fingers) == 8 and all(c[0, 0] == first and c[-1, 0] == end - 1 for c in fingers.values())
     assert len(gens) == 1
     assert artist_keys(cube) == cube_before and cube.animation_data.action == cube_action
+    scene.frame_set(first + 5)
+    for finger in ("left_index3", "right_middle3", "left_pinky3"):
+        # Armature space is the SMPL-X frame (y up, palms down at rest): a curled finger's tip sinks.
+        drop = arm.data.bones[finger].head_local.y - arm.pose.bones[finger].head.y
+        assert drop > 0.002, (finger, drop)
 
     # The keys are the engine's motion: same request rebuilt from the tags -> the same quaternions,
     # and the baked wrists land where core FK puts them.

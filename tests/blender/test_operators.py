@@ -61,6 +61,12 @@ def test_add_armature(ext) -> None:
     assert tuple(round(v, 6) for v in arm.location) == (1.0, 2.0, 0.5), tuple(arm.location)
     assert len(arm.data.bones) == 56
     assert all(pb.rotation_mode == "QUATERNION" for pb in arm.pose.bones)
+    # The hands are posed relaxed (rest stays SMPL-X's flat hand): every finger joint bends, the
+    # body joints do not.
+    bent = {pb.name: pb.rotation_quaternion.angle for pb in arm.pose.bones}
+    fingers = list(ext.skeleton.SMPLX_JOINT_NAMES[25:55])
+    assert len(fingers) == 30 and all(0.05 < bent[n] < 0.6 for n in fingers), {n: bent[n] for n in fingers}
+    assert all(bent[n] == 0 for n in ext.skeleton.BODY_JOINT_NAMES)
     # Not in edit mode: poll says why.
     bpy.ops.object.mode_set(mode="EDIT")
     assert not bpy.ops.speech_gestures.add_armature.poll()
