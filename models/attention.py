@@ -4,7 +4,9 @@ One implementation for training and for cached sampling: ``forward(x, past)`` ta
 values of the positions already seen (a ``KVCache``) and returns them extended by the new positions.
 Nothing is cached inside the module, so the caller owns (and can drop, copy or batch) the cache.
 The cache's buffers are preallocated for the whole sequence, so a sampling step writes its one new
-position in place instead of copying the whole cache with ``torch.cat``.
+position in place instead of copying the whole cache with ``torch.cat``; a cache may also carry a
+prefix shared by groups of rows (a window's condition, the same for its K candidates), stored and
+read once per group: at sampling, reading the keys / values is what a step's attention costs.
 
 Layout (supplementary "SelfAttnBlock"): pre-LayerNorm, causal multi-head attention, attention and
 residual dropout, then a 4x GELU MLP. The paper's separate query / key / value Linear layers are one
@@ -20,19 +22,26 @@ from torch import Tensor, nn
 
 from ..errors import ModelError
 
+
 class KVCache:
-    """Keys and values of one block's attention for the P positions seen so far.
+    """Keys and values of one block's attention for the positions seen so far.
 
     k, v: (B, H, capacity, C/H) buffers; positions 0..length-1 are filled. ``append`` writes new
     positions after ``length`` and returns a longer cache on the same buffers, so a cache object
     never changes once made (appending twice to the same cache overwrites the first append).
+
+    prefix: optional keys and values (Wp, H, F, C/H) that precede every row's own positions and are
+    shared by groups of rows: with B = K * Wp, row k * Wp + j sees prefix row j (the condition of
+    window j, the same for its K candidates). It is stored and read once per window, not per row.
     """
 
-    __slots__ = ("k", "v", "length")
+    __slots__ = ("k", "v", "length", "prefix")
 
-    def __init__(self, k: Tensor, v: Tensor, length: int | None = None) -> None:
+    def __init__(self, k: Tensor, v: Tensor, length: int | None = None,
+                 prefix: tuple[Tensor, Tensor] | None = None) -> None:
         self.k, self.v = k, v
         self.length = k.shape[2] if length is None else length
+        self.prefix = prefix
 
     @classmethod
     def empty(cls, batch: int, heads: int, head_dim: int, capacity: int, like: Tensor) -> "KVCache":
@@ -46,7 +55,7 @@ class KVCache:
 
     @property
     def keys(self) -> Tensor:
-        return self.k[:, :, : self.length]  # (B, H, P, C/H)
+        return self.k[:, :, : self.length]  # (B, H, P, C/H) own positions, after the prefix
 
     @property
     def values(self) -> Tensor:
@@ -60,23 +69,53 @@ class KVCache:
                              "preallocate the cache for the whole sequence")
         self.k[:, :, self.length: end] = k
         self.v[:, :, self.length: end] = v
-        return KVCache(self.k, self.v, end)
+        return KVCache(self.k, self.v, end, self.prefix)
 
     def cleared(self) -> "KVCache":
         """An empty cache on the same buffers (for the next sequence of the same batch)."""
-        return KVCache(self.k, self.v, 0)
+        return KVCache(self.k, self.v, 0, self.prefix)
 
-    def repeat(self, times: int, capacity: int) -> "KVCache":
-        """This cache's positions for ``times`` copies of the batch, in new buffers of ``capacity``.
+    def shared(self, candidates: int, capacity: int) -> "KVCache":
+        """An empty cache for ``candidates`` rows per row of this one, which becomes their prefix.
 
-        Row r * B + j of the result holds row j: one window's keys/values for each of its candidates.
+        This cache (Wp, H, F, C/H) holds each window's condition; the result has K * Wp rows (row
+        k * Wp + j sees prefix row j) and room for ``capacity`` own positions of each row.
         """
-        b, h, p, c = self.keys.shape
-        out = KVCache.empty(times * b, h, c, capacity, self.k)
-        out.k.view(times, b, h, capacity, c)[:, :, :, :p] = self.keys  # broadcast over the copies
-        out.v.view(times, b, h, capacity, c)[:, :, :, :p] = self.values
-        out.length = p
+        wp, h, _, c = self.keys.shape
+        out = KVCache.empty(candidates * wp, h, c, capacity, self.k)
+        out.prefix = (self.keys.contiguous(), self.values.contiguous())
         return out
+
+
+def _attend_with_prefix(q: Tensor, k: Tensor, v: Tensor, prefix: tuple[Tensor, Tensor]) -> Tensor:
+    """Causal attention of q over [shared prefix, own keys], one softmax over both.
+
+    q (B, H, L, C/H) the last L of the P own positions k, v (B, H, P, C/H); prefix keys / values
+    (Wp, H, F, C/H), row j shared by rows k * Wp + j. Returns y (B, H, L, C/H). Sampling only (no
+    attention dropout).
+    """
+    pk, pv = prefix
+    b, h, length, c = q.shape
+    wp, f, p = pk.shape[0], pk.shape[2], k.shape[2]
+    kc = b // wp  # candidates per window
+    scale = c ** -0.5
+
+    def by_window(x: Tensor) -> Tensor:  # (K * Wp, H, L, X) -> (Wp, H, K * L, X)
+        return x.view(kc, wp, h, length, -1).permute(1, 2, 0, 3, 4).reshape(wp, h, kc * length, -1)
+
+    def by_row(x: Tensor) -> Tensor:  # (Wp, H, K * L, X) -> (K * Wp, H, L, X)
+        return x.view(wp, h, kc, length, -1).permute(2, 0, 1, 3, 4).reshape(b, h, length, -1)
+
+    # Scores against the prefix: the K candidates of a window share its prefix keys, so they are
+    # the query rows of one matmul per (window, head).
+    s_prefix = by_window(q) @ pk.transpose(-1, -2) * scale  # (Wp, H, K * L, F)
+    s_own = q @ k.transpose(-1, -2) * scale  # (B, H, L, P)
+    if length > 1:  # new position i (absolute P - L + i) sees own keys 0..P - L + i
+        mask = torch.ones(length, p, dtype=torch.bool, device=q.device).tril(diagonal=p - length)
+        s_own = s_own.masked_fill(~mask, float("-inf"))
+    att = torch.softmax(torch.cat((s_prefix, by_window(s_own)), dim=-1), dim=-1)  # (Wp, H, K*L, F+P)
+    y_prefix = by_row(att[..., :f] @ pv)  # (B, H, L, C/H)
+    return y_prefix + by_row(att[..., f:].contiguous()) @ v  # (B, H, L, C/H)
 
 
 def _fuse_qkv_weights(state_dict: dict, prefix: str, *args) -> None:
@@ -120,7 +159,9 @@ class CausalSelfAttention(nn.Module):
             k, v = present.keys, present.values  # (B, H, P + L, C/H)
         past_len = k.shape[2] - length
         drop = self.attn_drop_p if self.training else 0.0
-        if past_len == 0:
+        if present.prefix is not None:
+            y = _attend_with_prefix(q, k, v, present.prefix)
+        elif past_len == 0:
             y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop, is_causal=True)
         elif length == 1:
             # One new position may see every cached one: no mask needed.

@@ -90,17 +90,16 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         if not any(sampled):
             return codes
         t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
-        # 1. The speech prefix, once per window: with the cache, run it once and copy its keys /
-        #    values to each of the K candidates, at the start of temporal caches preallocated for
-        #    the prefix and every slot; without, expand the prefix itself (the reference
-        #    recomputes it at every step).
+        # 1. The speech prefix, once per window: with the cache, run it once; its keys / values
+        #    become the shared prefix of the K candidates' temporal caches, which are preallocated
+        #    for the T slots. Without, expand the prefix itself (the reference recomputes it at
+        #    every step).
         prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
         temporal_past: list[KVCache] | None = None
         depth_caches: list[KVCache] = []
         if use_cache:
             _, window_kv = model.temporal(prefix)  # per block (Wp, H, F, W/H) keys and values
-            capacity = prefix.shape[1] + t_slots
-            temporal_past = [kv.repeat(candidates, capacity) for kv in window_kv]  # (B, H, F, W/H)
+            temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]  # (B, H, T, W/H)
             depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
         else:
             prefix = _repeat(prefix, candidates)  # (B, F, W)

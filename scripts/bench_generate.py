@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils.flop_counter import FlopCounterMode, register_flop_formula, sdpa_flop_count
 
 from speech_gestures.core.audio import load_audio
 from speech_gestures.core.engine import EngineClient
@@ -40,6 +40,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEECH = ROOT.parent / "shared" / "data" / "beat2" / "2_scott_0_2_2"
 MATMUL_N = 1024
 MATMUL_GFLOP = 100.0
+
+
+@register_flop_formula(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu)
+def _cpu_sdpa_flops(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
+    # The flop counter knows the CUDA attention kernels only; count the CPU one the same way.
+    return sdpa_flop_count(query_shape, key_shape, value_shape)
 
 
 def matmul_seconds(gflop: float = MATMUL_GFLOP, n: int = MATMUL_N) -> float:

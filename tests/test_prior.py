@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from speech_gestures.errors import InputError, ModelError
-from speech_gestures.models.attention import KVCache, SelfAttentionBlock
+from speech_gestures.models.attention import KVCache, SelfAttentionBlock, run_blocks
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.encoders import AudioEncoder, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
@@ -118,12 +119,21 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
         block(x[:, :3], present)  # 13 positions do not fit in 12
 
 
-def test_kv_cache_repeat_orders_rows_candidate_major():
-    k = torch.arange(2 * 1 * 3 * 2, dtype=torch.float32).view(2, 1, 3, 2)  # (Wp=2, H, P, C/H)
-    rep = KVCache(k, -k).repeat(3, capacity=5)
-    assert rep.k.shape == (6, 1, 5, 2) and rep.length == 3
-    for i in range(6):
-        assert torch.equal(rep.keys[i], k[i % 2]) and torch.equal(rep.values[i], -k[i % 2])
+@pytest.mark.parametrize("new", [1, 3])
+def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new):
+    # K = 3 candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
+    torch.manual_seed(0)
+    block = SelfAttentionBlock(32, 2, 0.0).eval()
+    k, wp, f = 3, 2, 5
+    prefix = torch.randn(wp, f, 32)
+    own = torch.randn(k * wp, 4, 32)  # 4 own positions per row, fed 4 - new then new
+    _, (window_cache,) = run_blocks(nn.ModuleList([block]), prefix)
+    first, past = block(own[:, :4 - new], window_cache.shared(k, capacity=4))
+    rest, present = block(own[:, 4 - new:], past)
+    assert present.prefix[0].shape == (wp, 2, f, 16) and present.keys.shape == (k * wp, 2, 4, 16)
+    for row in range(k * wp):
+        full, _ = block(torch.cat((prefix[row % wp], own[row]))[None])  # (1, F + 4, 32)
+        assert torch.allclose(torch.cat((first[row], rest[row])), full[0, f:], atol=1e-5)
 
 
 @pytest.mark.parametrize("t", [0, 1, 2])
