@@ -161,6 +161,8 @@ class CausalSelfAttention(nn.Module):
         drop = self.attn_drop_p if self.training else 0.0
         if present.prefix is not None:
             y = _attend_with_prefix(q, k, v, present.prefix)
+        elif past_len == 0 and length == 1:
+            y = v  # a lone position attends only to itself (softmax over one key = 1)
         elif past_len == 0:
             y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop, is_causal=True)
         elif length == 1:

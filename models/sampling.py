@@ -33,12 +33,19 @@ def top_k_filter(logits: Tensor, k: int | None) -> Tensor:
 def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
           generator: torch.Generator | None) -> Tensor:
     """One step for every row: logits (B, N), locked (B,) -> codes (B,) long."""
-    # Scale by the temperature, then keep only the top k candidates.
-    logits = top_k_filter(logits / temperature, top_k)
-    probs = torch.softmax(logits, dim=-1)  # (B, N)
+    # Scale by the temperature.
+    logits = logits / temperature
+    n = logits.shape[-1]
+    if top_k is not None and 0 < top_k < n:
+        # Keep only the top k candidates and draw among them: (B, k) instead of (B, N).
+        logits, index = torch.topk(logits, top_k, dim=-1)  # (B, k) each, largest first
+    else:
+        index = None
+    probs = torch.softmax(logits, dim=-1)  # (B, k or N)
     # Draw for every row, locked or not: within a sampled slot the random stream does not depend
     # on which rows are locked (slots locked in every row draw nothing).
-    code = torch.multinomial(probs, 1, generator=generator).squeeze(1)  # (B,)
+    code = torch.multinomial(probs, 1, generator=generator)  # (B, 1)
+    code = (code if index is None else index.gather(1, code)).squeeze(1)  # (B,) code ids
     # A locked code overrides the sample and is what the next steps see.
     return torch.where(locked >= 0, locked, code)
 
