@@ -51,15 +51,22 @@ class AudioEncoder(nn.Module):
         return x.transpose(1, 2)  # (B, F, 32)
 
 
-class Chomp1d(nn.Module):
-    """Drop the last ``chomp`` steps, turning a symmetrically padded conv into a causal one."""
+class CausalConv1d(nn.Conv1d):
+    """A dilated conv whose output at step i sees inputs <= i only: ``(B, C_in, L) -> (B, C_out, L)``.
 
-    def __init__(self, chomp: int) -> None:
-        super().__init__()
-        self.chomp = chomp
+    Bai et al. pad both sides and drop ("chomp") the last outputs; padding on the left alone gives
+    the same values without computing the dropped ones, and taps that reach back past the start of
+    the sequence (only padding there) are left out.
+    """
+
+    def __init__(self, n_in: int, n_out: int, kernel: int, dilation: int) -> None:
+        super().__init__(n_in, n_out, kernel, dilation=dilation)
 
     def forward(self, x: Tensor) -> Tensor:
-        return x[..., : -self.chomp].contiguous() if self.chomp > 0 else x
+        k, d, length = self.kernel_size[0], self.dilation[0], x.shape[-1]
+        first = max(0, k - 1 - (length - 1) // d)  # tap i looks (k - 1 - i) * d steps back
+        pad = (k - 1 - first) * d
+        return F.conv1d(F.pad(x, (pad, 0)), self.weight[..., first:], self.bias, dilation=d)
 
 
 class TemporalBlock(nn.Module):
@@ -67,14 +74,14 @@ class TemporalBlock(nn.Module):
 
     def __init__(self, n_in: int, n_out: int, kernel: int, dilation: int, dropout: float) -> None:
         super().__init__()
-        pad = (kernel - 1) * dilation
+        # Identity at 1 and 5 (once Bai's Chomp1d) keeps the parameter names of saved checkpoints.
         self.net = nn.Sequential(
-            nn.Conv1d(n_in, n_out, kernel, padding=pad, dilation=dilation),
-            Chomp1d(pad),
+            CausalConv1d(n_in, n_out, kernel, dilation),
+            nn.Identity(),
             nn.ReLU(),
             nn.Dropout(dropout),
-            nn.Conv1d(n_out, n_out, kernel, padding=pad, dilation=dilation),
-            Chomp1d(pad),
+            CausalConv1d(n_out, n_out, kernel, dilation),
+            nn.Identity(),
             nn.ReLU(),
             nn.Dropout(dropout),
         )

@@ -10,7 +10,7 @@ from torch import nn
 from speech_gestures.errors import InputError, ModelError
 from speech_gestures.models.attention import KVCache, SelfAttentionBlock, run_blocks
 from speech_gestures.models.config import PriorConfig
-from speech_gestures.models.encoders import AudioEncoder, TextEncoder
+from speech_gestures.models.encoders import AudioEncoder, CausalConv1d, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
 from speech_gestures.models.sampling import sample_codes, top_k_filter
 
@@ -78,6 +78,19 @@ def test_text_encoder_is_causal_and_word_vectors_load():
     assert torch.count_nonzero(enc.embedding.weight[0]) == 0  # padding stays silent
     with pytest.raises(ModelError):
         enc.set_word_vectors(vectors[:-1])
+
+
+@pytest.mark.parametrize("kernel,dilation,length", [(2, 1, 16), (2, 8, 16), (2, 16, 16), (2, 32, 16),
+                                                     (3, 4, 10), (3, 9, 10)])
+def test_causal_conv_equals_the_padded_and_chomped_conv(kernel, dilation, length):
+    # Bai et al.'s form: pad both sides by (k - 1) * d, keep the first L outputs.
+    torch.manual_seed(0)
+    conv = CausalConv1d(6, 5, kernel, dilation)
+    padded = torch.nn.Conv1d(6, 5, kernel, padding=(kernel - 1) * dilation, dilation=dilation)
+    padded.load_state_dict(conv.state_dict())
+    x = torch.randn(2, 6, length)
+    with torch.no_grad():
+        assert torch.allclose(conv(x), padded(x)[..., :length], atol=1e-6)
 
 
 # -------------------------------------------------------------------------------------------------
