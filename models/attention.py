@@ -24,98 +24,113 @@ from ..errors import ModelError
 
 
 class KVCache:
-    """Keys and values of one block's attention for the positions seen so far.
+    """Keys and values of one block's attention for the positions seen so far, preallocated.
 
-    k, v: (B, H, capacity, C/H) buffers; positions 0..length-1 are filled. ``append`` writes new
-    positions after ``length`` and returns a longer cache on the same buffers, so a cache object
-    never changes once made (appending twice to the same cache overwrites the first append).
+    The B rows of the batch form G groups of ``group`` rows: row r * G + j is member r of group j
+    (for sampling: candidate r of window j). A group's members share its first ``prefix``
+    positions (the window's condition), stored once; after the prefix the members' own positions
+    interleave, own position s of member r at ``prefix + s * group + r``, so the filled positions
+    ``prefix + length * group`` stay one contiguous run. A plain cache has G = B, group 1, prefix 0.
 
-    prefix: optional keys and values (Wp, H, F, C/H) that precede every row's own positions and are
-    shared by groups of rows: with B = K * Wp, row k * Wp + j sees prefix row j (the condition of
-    window j, the same for its K candidates). It is stored and read once per window, not per row.
+    k, v: (G, H, N, C/H) buffers. ``append`` writes new positions after the filled ones and returns
+    a longer cache on the same buffers, so a cache object never changes once made (appending twice
+    to the same cache overwrites the first append).
     """
 
-    __slots__ = ("k", "v", "length", "prefix")
+    __slots__ = ("k", "v", "length", "group", "prefix", "member_mask")
 
-    def __init__(self, k: Tensor, v: Tensor, length: int | None = None,
-                 prefix: tuple[Tensor, Tensor] | None = None) -> None:
+    def __init__(self, k: Tensor, v: Tensor, length: int | None = None, group: int = 1,
+                 prefix: int = 0, member_mask: Tensor | None = None) -> None:
         self.k, self.v = k, v
-        self.length = k.shape[2] if length is None else length
-        self.prefix = prefix
+        self.group, self.prefix = group, prefix
+        self.length = (k.shape[2] - prefix) // group if length is None else length
+        # (group, N) bool: member r's query may see key n (the prefix and r's own positions).
+        self.member_mask = member_mask
 
     @classmethod
     def empty(cls, batch: int, heads: int, head_dim: int, capacity: int, like: Tensor) -> "KVCache":
-        """Room for ``capacity`` positions of ``batch`` rows, dtype and device of ``like``."""
+        """A plain cache with room for ``capacity`` positions of ``batch`` rows, dtype / device of ``like``."""
         shape = (batch, heads, capacity, head_dim)
         return cls(like.new_empty(shape), like.new_empty(shape), 0)
 
     @property
     def capacity(self) -> int:
-        return self.k.shape[2]
+        """Own positions per row that fit."""
+        return (self.k.shape[2] - self.prefix) // self.group
+
+    @property
+    def filled(self) -> int:
+        return self.prefix + self.length * self.group
 
     @property
     def keys(self) -> Tensor:
-        return self.k[:, :, : self.length]  # (B, H, P, C/H) own positions, after the prefix
+        return self.k[:, :, : self.filled]  # (G, H, prefix + length * group, C/H)
 
     @property
     def values(self) -> Tensor:
-        return self.v[:, :, : self.length]  # (B, H, P, C/H)
+        return self.v[:, :, : self.filled]
+
+    def to_groups(self, x: Tensor) -> Tensor:
+        """Rows (B, H, L, X) -> groups (G, H, L * group, X), member r of step i at i * group + r."""
+        b, h, length, c = x.shape
+        g = self.group
+        return x.view(g, b // g, h, length, c).permute(1, 2, 3, 0, 4).reshape(b // g, h, length * g, c)
+
+    def to_rows(self, x: Tensor) -> Tensor:
+        """Groups (G, H, L * group, X) -> rows (B, H, L, X); the inverse of ``to_groups``."""
+        n, h, lg, c = x.shape
+        g = self.group
+        return x.view(n, h, lg // g, g, c).permute(3, 0, 1, 2, 4).reshape(g * n, h, lg // g, c)
 
     def append(self, k: Tensor, v: Tensor) -> "KVCache":
-        """k, v (B, H, L, C/H) of L new positions -> the cache of P + L positions (same buffers)."""
-        end = self.length + k.shape[2]
-        if end > self.capacity:
-            raise ModelError(f"KV cache of {self.capacity} positions cannot take {end}",
+        """k, v (B, H, L, C/H) of L new positions per row -> the cache L positions longer."""
+        start, length = self.filled, self.length + k.shape[2]
+        if length > self.capacity:
+            raise ModelError(f"KV cache of {self.capacity} positions cannot take {length}",
                              "preallocate the cache for the whole sequence")
-        self.k[:, :, self.length: end] = k
-        self.v[:, :, self.length: end] = v
-        return KVCache(self.k, self.v, end, self.prefix)
+        end = self.prefix + length * self.group
+        self.k[:, :, start:end] = self.to_groups(k)
+        self.v[:, :, start:end] = self.to_groups(v)
+        return KVCache(self.k, self.v, length, self.group, self.prefix, self.member_mask)
 
     def cleared(self) -> "KVCache":
-        """An empty cache on the same buffers (for the next sequence of the same batch)."""
-        return KVCache(self.k, self.v, 0, self.prefix)
+        """The cache without own positions, on the same buffers (the next sequence of the batch)."""
+        return KVCache(self.k, self.v, 0, self.group, self.prefix, self.member_mask)
 
-    def shared(self, candidates: int, capacity: int) -> "KVCache":
-        """An empty cache for ``candidates`` rows per row of this one, which becomes their prefix.
+    def shared(self, group: int, capacity: int) -> "KVCache":
+        """A cache for ``group`` members of each row of this plain one, whose keys become their prefix.
 
-        This cache (Wp, H, F, C/H) holds each window's condition; the result has K * Wp rows (row
-        k * Wp + j sees prefix row j) and room for ``capacity`` own positions of each row.
+        This cache (G, H, F, C/H) holds each window's condition; the result has B = group * G rows
+        (row r * G + j is member r of window j) and room for ``capacity`` own positions per row.
         """
-        wp, h, _, c = self.keys.shape
-        out = KVCache.empty(candidates * wp, h, c, capacity, self.k)
-        out.prefix = (self.keys.contiguous(), self.values.contiguous())
+        g, h, f, c = self.keys.shape
+        size = f + capacity * group
+        out = KVCache(self.k.new_empty(g, h, size, c), self.v.new_empty(g, h, size, c), 0, group, f)
+        out.k[:, :, :f] = self.keys
+        out.v[:, :, :f] = self.values
+        device = self.k.device
+        member = torch.arange(group, device=device)
+        own = torch.arange(size - f, device=device) % group  # the member of each own position
+        out.member_mask = torch.cat((torch.ones(group, f, dtype=torch.bool, device=device),
+                                     own[None, :] == member[:, None]), dim=1)  # (group, size)
         return out
 
+    def attention_mask(self, length: int) -> Tensor | None:
+        """Which filled keys each of the L * group newest queries sees: (L * group, filled) or None.
 
-def _attend_with_prefix(q: Tensor, k: Tensor, v: Tensor, prefix: tuple[Tensor, Tensor]) -> Tensor:
-    """Causal attention of q over [shared prefix, own keys], one softmax over both.
-
-    q (B, H, L, C/H) the last L of the P own positions k, v (B, H, P, C/H); prefix keys / values
-    (Wp, H, F, C/H), row j shared by rows k * Wp + j. Returns y (B, H, L, C/H). Sampling only (no
-    attention dropout).
-    """
-    pk, pv = prefix
-    b, h, length, c = q.shape
-    wp, f, p = pk.shape[0], pk.shape[2], k.shape[2]
-    kc = b // wp  # candidates per window
-    scale = c ** -0.5
-
-    def by_window(x: Tensor) -> Tensor:  # (K * Wp, H, L, X) -> (Wp, H, K * L, X)
-        return x.view(kc, wp, h, length, -1).permute(1, 2, 0, 3, 4).reshape(wp, h, kc * length, -1)
-
-    def by_row(x: Tensor) -> Tensor:  # (Wp, H, K * L, X) -> (K * Wp, H, L, X)
-        return x.view(wp, h, kc, length, -1).permute(2, 0, 1, 3, 4).reshape(b, h, length, -1)
-
-    # Scores against the prefix: the K candidates of a window share its prefix keys, so they are
-    # the query rows of one matmul per (window, head).
-    s_prefix = by_window(q) @ pk.transpose(-1, -2) * scale  # (Wp, H, K * L, F)
-    s_own = q @ k.transpose(-1, -2) * scale  # (B, H, L, P)
-    if length > 1:  # new position i (absolute P - L + i) sees own keys 0..P - L + i
-        mask = torch.ones(length, p, dtype=torch.bool, device=q.device).tril(diagonal=p - length)
-        s_own = s_own.masked_fill(~mask, float("-inf"))
-    att = torch.softmax(torch.cat((s_prefix, by_window(s_own)), dim=-1), dim=-1)  # (Wp, H, K*L, F+P)
-    y_prefix = by_row(att[..., :f] @ pv)  # (B, H, L, C/H)
-    return y_prefix + by_row(att[..., f:].contiguous()) @ v  # (B, H, L, C/H)
+        None when every query sees every filled key (one new position per row, plain cache).
+        """
+        if length == 1:
+            return None if self.member_mask is None else self.member_mask[:, : self.filled]
+        # Query of step i (own position length - L + i) sees the prefix and own positions <= its own.
+        g, device = self.group, self.k.device
+        step = torch.arange(self.filled - self.prefix, device=device) // g  # own position of each key
+        query = self.length - length + torch.arange(length * g, device=device) // g
+        mask = torch.cat((torch.ones(length * g, self.prefix, dtype=torch.bool, device=device),
+                          step[None, :] <= query[:, None]), dim=1)  # (L * group, filled)
+        if self.member_mask is not None:  # and only its own member's positions
+            mask &= self.member_mask[:, : self.filled].repeat(length, 1)
+        return mask
 
 
 def _fuse_qkv_weights(state_dict: dict, prefix: str, *args) -> None:
@@ -144,36 +159,31 @@ class CausalSelfAttention(nn.Module):
         self._register_load_state_dict_pre_hook(_fuse_qkv_weights)
 
     def forward(self, x: Tensor, past: KVCache | None = None) -> tuple[Tensor, KVCache]:
-        """x (B, L, C) new positions; past the keys/values (B, H, P, C/H) of the P earlier ones.
+        """x (B, L, C) new positions; past the keys/values of the P earlier ones (or None).
 
         Returns y (B, L, C) and the present cache of P + L positions (past's buffers, or for no
-        past a cache holding just the L new ones).
+        past a plain cache holding just the L new ones, (B, H, L, C/H) each).
         """
         b, length, c = x.shape
         qkv = self.qkv(x).view(b, length, 3, self.heads, c // self.heads)  # (B, L, 3, H, C/H)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, H, L, C/H)
+        drop = self.attn_drop_p if self.training else 0.0
         if past is None:
             present = KVCache(k, v)
+            if length == 1:
+                y = v  # a lone position attends only to itself (softmax over one key = 1)
+            else:
+                y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop, is_causal=True)
         else:
-            present = past.append(k, v)  # written in place after the P cached positions
-            k, v = present.keys, present.values  # (B, H, P + L, C/H)
-        past_len = k.shape[2] - length
-        drop = self.attn_drop_p if self.training else 0.0
-        if present.prefix is not None:
-            y = _attend_with_prefix(q, k, v, present.prefix)
-        elif past_len == 0 and length == 1:
-            y = v  # a lone position attends only to itself (softmax over one key = 1)
-        elif past_len == 0:
-            y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop, is_causal=True)
-        elif length == 1:
-            # One new position may see every cached one: no mask needed.
-            y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop)
-        else:
-            # is_causal aligns the triangle top-left, which is wrong once keys outnumber queries:
-            # new query i sits at absolute position past_len + i and sees keys 0..past_len + i.
-            mask = torch.ones(length, past_len + length, dtype=torch.bool, device=x.device)
-            mask = mask.tril(diagonal=past_len)  # (L, P + L)
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop)
+            present = past.append(k, v)  # written in place after the cached positions
+            if present.filled == 1:
+                y = v
+            else:
+                # The L * group new queries of a group against its filled keys, in one call.
+                y = F.scaled_dot_product_attention(present.to_groups(q), present.keys, present.values,
+                                                   attn_mask=present.attention_mask(length),
+                                                   dropout_p=drop)  # (G, H, L * group, C/H)
+                y = present.to_rows(y)  # (B, H, L, C/H)
         y = y.transpose(1, 2).contiguous().view(b, length, c)  # (B, L, C)
         return self.resid_drop(self.proj(y)), present
 

@@ -132,7 +132,7 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
         block(x[:, :3], present)  # 13 positions do not fit in 12
 
 
-@pytest.mark.parametrize("new", [1, 3])
+@pytest.mark.parametrize("new", [1, 2, 3])
 def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new):
     # K = 3 candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
     torch.manual_seed(0)
@@ -143,7 +143,8 @@ def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new):
     _, (window_cache,) = run_blocks(nn.ModuleList([block]), prefix)
     first, past = block(own[:, :4 - new], window_cache.shared(k, capacity=4))
     rest, present = block(own[:, 4 - new:], past)
-    assert present.prefix[0].shape == (wp, 2, f, 16) and present.keys.shape == (k * wp, 2, 4, 16)
+    # One group per window: its prefix once, then the 3 candidates' 4 positions interleaved.
+    assert present.keys.shape == (wp, 2, f + 4 * k, 16) and (present.group, present.prefix) == (k, f)
     for row in range(k * wp):
         full, _ = block(torch.cat((prefix[row % wp], own[row]))[None])  # (1, F + 4, 32)
         assert torch.allclose(torch.cat((first[row], rest[row])), full[0, f:], atol=1e-5)
