@@ -55,7 +55,7 @@ def _repeat(x: Tensor, k: int) -> Tensor:
     return x.unsqueeze(0).expand(k, *x.shape).reshape(k * x.shape[0], *x.shape[1:])
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
                  generator: torch.Generator | None = None, use_cache: bool = True,
