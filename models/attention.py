@@ -158,6 +158,13 @@ class CausalSelfAttention(nn.Module):
         self.resid_drop = nn.Dropout(dropout)
         self._register_load_state_dict_pre_hook(_fuse_qkv_weights)
 
+    def keys_values(self, x: Tensor) -> KVCache:
+        """Only the keys / values of positions x (B, L, C), as a plain cache (B, H, L, C/H) each."""
+        b, length, c = x.shape
+        kv = F.linear(x, self.qkv.weight[c:], self.qkv.bias[c:])  # (B, L, 2C) the key, value rows
+        k, v = kv.view(b, length, 2, self.heads, c // self.heads).permute(2, 0, 3, 1, 4).unbind(0)
+        return KVCache(k, v)
+
     def forward(self, x: Tensor, past: KVCache | None = None) -> tuple[Tensor, KVCache]:
         """x (B, L, C) new positions; past the keys/values of the P earlier ones (or None).
 
@@ -219,6 +226,20 @@ def run_blocks(blocks: nn.ModuleList, x: Tensor,
         x, kv = block(x, None if past is None else past[i])
         present.append(kv)
     return x, present
+
+
+def prefix_caches(blocks: nn.ModuleList, x: Tensor) -> list[KVCache]:
+    """The caches of a stack of blocks after positions x (B, L, C), without their outputs.
+
+    The same keys / values as ``run_blocks``, but the last block computes only its keys and values:
+    nothing reads its output at these positions.
+    """
+    caches = []
+    for block in blocks[:-1]:
+        x, kv = block(x)
+        caches.append(kv)
+    caches.append(blocks[-1].attn.keys_values(blocks[-1].ln1(x)))
+    return caches
 
 
 def empty_caches(blocks: nn.ModuleList, batch: int, capacity: int, like: Tensor) -> list[KVCache]:

@@ -9,8 +9,8 @@ Two levels, as kakaobrain's RQ-Transformer (Lee et al. 2022) and the paper's Met
   v_{t,1} = PE_D(1) + h_t; v_{t,d} = PE_D(d) + sum_{d'<d} e_D(S_{t,d'}); logits from a classifier.
 
 ``forward`` is teacher forced (one pass, the depth transformer batched over B * T). The pieces
-``prefix_embeddings`` / ``temporal_inputs`` / ``temporal`` / ``depth_inputs`` / ``depth`` are what
-``sampling.sample_codes`` runs step by step, with or without a KV cache.
+``prefix_embeddings`` / ``temporal_prefix`` / ``temporal_inputs`` / ``temporal`` / ``depth_inputs`` /
+``depth`` are what ``sampling.sample_codes`` runs step by step, with or without a KV cache.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import InputError
-from .attention import KVCache, SelfAttentionBlock, run_blocks
+from .attention import KVCache, SelfAttentionBlock, prefix_caches, run_blocks
 from .config import PriorConfig
 from .encoders import AudioEncoder, TextEncoder
 
@@ -101,6 +101,10 @@ class RQTransformer(nn.Module):
         """Temporal transformer on new positions x (B, L, W) after ``past`` -> (B, L, W), present."""
         x, present = run_blocks(self.temporal_blocks, self.drop(x), past)
         return self.temporal_ln(x), present
+
+    def temporal_prefix(self, prefix: Tensor) -> list[KVCache]:
+        """The temporal caches after the prefix (B, F, W), for sampling: its outputs are not needed."""
+        return prefix_caches(self.temporal_blocks, self.drop(prefix))
 
     def depth_inputs(self, h: Tensor, slot_codes: Tensor, start: int, stop: int) -> Tensor:
         """v for depths start..stop-1 (0-based) of one slot.

@@ -105,7 +105,7 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         temporal_past: list[KVCache] | None = None
         depth_caches: list[KVCache] = []
         if use_cache:
-            _, window_kv = model.temporal(prefix)  # per block (Wp, H, F, W/H) keys and values
+            window_kv = model.temporal_prefix(prefix)  # per block (Wp, H, F, W/H) keys and values
             temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]  # (B, H, T, W/H)
             depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
         else:

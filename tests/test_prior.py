@@ -132,6 +132,16 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
         block(x[:, :3], present)  # 13 positions do not fit in 12
 
 
+def test_prefix_caches_equal_the_full_pass_keys_and_values(model_cond):
+    model, cond = model_cond
+    prefix = model.prefix_embeddings(cond)
+    with torch.no_grad():
+        _, full = model.temporal(prefix)
+        only = model.temporal_prefix(prefix)
+    for a, b in zip(full, only, strict=True):
+        assert torch.allclose(a.keys, b.keys, atol=1e-6) and torch.allclose(a.values, b.values, atol=1e-6)
+
+
 @pytest.mark.parametrize("new", [1, 2, 3])
 def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new):
     # K = 3 candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
