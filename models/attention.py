@@ -177,14 +177,14 @@ class CausalSelfAttention(nn.Module):
         drop = self.attn_drop_p if self.training else 0.0
         if past is None:
             present = KVCache(k, v)
-            if length == 1:
+            if length == 1 and not drop:
                 y = v  # a lone position attends only to itself (softmax over one key = 1)
             else:
                 y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop, is_causal=True)
         else:
             present = past.append(k, v)  # written in place after the cached positions
-            if present.filled == 1:
-                y = v
+            if present.filled == 1 and not drop:
+                y = v  # the first position of a plain cache, likewise
             else:
                 # The L * group new queries of a group against its filled keys, in one call.
                 y = F.scaled_dot_product_attention(present.to_groups(q), present.keys, present.values,

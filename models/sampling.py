@@ -1,12 +1,16 @@
 """Autoregressive sampling of gesture tokens (B, T, D) from an RQTransformer.
 
-The batch is K candidates x windows, drawn with one ``torch.Generator`` so a seed reproduces the
-whole batch. Locked tokens (>= 0 in ``locked``) are teacher forced: the locked code, not the sample,
-feeds the following steps, so a reroll keeps everything but the free slots.
+The batch is K candidates x Wp windows (row k * Wp + j: candidate k of window j), drawn with one
+``torch.Generator`` so a seed reproduces the whole batch. Locked tokens (>= 0 in ``locked``) are
+teacher forced: the locked code, not the sample, feeds the following steps, so a reroll keeps
+everything but the free slots. A slot locked in every row is not sampled at all (no depth steps, no
+random draws), and the temporal steps end at the last slot with a free token.
 
-With ``use_cache`` the speech prefix runs once and every later step feeds only its new position,
-reusing the keys/values returned by the attention blocks; ``use_cache=False`` recomputes the whole
-sequence at every step and is the reference the cached path is tested against.
+With ``use_cache`` the speech prefix runs once per window (not per candidate) and every later step
+feeds only its new position, reusing the keys/values returned by the attention blocks in caches
+preallocated for the whole window (``attention.KVCache``: a window's prefix is stored once for its K
+candidates). ``use_cache=False`` recomputes the whole sequence of every row at every step and is the
+reference the cached path is tested against, token for token.
 """
 
 from __future__ import annotations
@@ -106,7 +110,8 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         depth_caches: list[KVCache] = []
         if use_cache:
             window_kv = model.temporal_prefix(prefix)  # per block (Wp, H, F, W/H) keys and values
-            temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]  # (B, H, T, W/H)
+            # Per block (Wp, H, F + T * K, W/H): each window's prefix, then its K candidates' slots.
+            temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]
             depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
         else:
             prefix = _repeat(prefix, candidates)  # (B, F, W)
