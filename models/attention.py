@@ -93,9 +93,16 @@ class KVCache:
         self.v[:, :, start:end] = self.to_groups(v)
         return KVCache(self.k, self.v, length, self.group, self.prefix, self.member_mask)
 
-    def cleared(self) -> "KVCache":
-        """The cache without own positions, on the same buffers (the next sequence of the batch)."""
-        return KVCache(self.k, self.v, 0, self.group, self.prefix, self.member_mask)
+    def cleared(self, rows: int | None = None) -> "KVCache":
+        """The cache without own positions, on the same buffers (the next sequence of the batch).
+
+        ``rows``: a plain cache for only the first ``rows`` rows of the buffers (a smaller batch).
+        """
+        if rows is None:
+            return KVCache(self.k, self.v, 0, self.group, self.prefix, self.member_mask)
+        if self.group != 1 or self.prefix:
+            raise ModelError("only a plain KV cache can be cut to fewer rows", "clear it whole")
+        return KVCache(self.k[:rows], self.v[:rows], 0)
 
     def shared(self, group: int, capacity: int) -> "KVCache":
         """A cache for ``group`` members of each row of this plain one, whose keys become their prefix.

@@ -3,8 +3,9 @@
 The batch is K candidates x Wp windows (row k * Wp + j: candidate k of window j), drawn with one
 ``torch.Generator`` so a seed reproduces the whole batch. Locked tokens (>= 0 in ``locked``) are
 teacher forced: the locked code, not the sample, feeds the following steps, so a reroll keeps
-everything but the free slots. A slot locked in every row is not sampled at all (no depth steps, no
-random draws), and the temporal steps end at the last slot with a free token.
+everything but the free slots. The depth steps of a slot run only for the rows with a free token in
+it (a slot locked in every row is not sampled at all: no depth steps, no random draws), and the
+temporal steps end at the last slot with a free token.
 
 With ``use_cache`` the speech prefix runs once per window (not per candidate) and every later step
 feeds only its new position, reusing the keys/values returned by the attention blocks in caches
@@ -46,8 +47,8 @@ def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
     else:
         index = None
     probs = torch.softmax(logits, dim=-1)  # (B, k or N)
-    # Draw for every row, locked or not: within a sampled slot the random stream does not depend
-    # on which rows are locked (slots locked in every row draw nothing).
+    # Draw for every row given, locked or not (a row with a free token in the slot may have locked
+    # ones too); rows whose slot is wholly locked are not given and draw nothing.
     code = torch.multinomial(probs, 1, generator=generator)  # (B, 1)
     code = (code if index is None else index.gather(1, code)).squeeze(1)  # (B,) code ids
     # A locked code overrides the sample and is what the next steps see.
@@ -126,18 +127,25 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
             h = out[:, -1]  # (B, W)
             if not sampled[t]:
                 continue  # every row keeps its locked codes of slot t
-            # 3. Depth steps within slot t; each slot starts its depth caches empty.
-            depth_past = [c.cleared() for c in depth_caches]
+            # 3. Depth steps within slot t, for the B' rows with a free token in it (the others keep
+            #    their locked codes); each slot starts its depth caches empty.
+            free = (locked[:, t] < 0).any(1)  # (B,)
+            rows = None if bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
+            slot = codes[:, t] if rows is None else codes[rows, t]  # (B', D) view, or a copy
+            slot_locked = locked[:, t] if rows is None else locked[rows, t]  # (B', D)
+            h_free = h if rows is None else h[rows]  # (B', W)
+            depth_past = [c.cleared(len(h_free)) for c in depth_caches]
             for d in range(depth):
                 if use_cache:
-                    v = model.depth_inputs(h, codes[:, t], d, d + 1)  # (B, 1, W)
+                    v = model.depth_inputs(h_free, slot, d, d + 1)  # (B', 1, W)
                     logits, depth_past = model.depth(v, depth_past)
                 else:
-                    v = model.depth_inputs(h, codes[:, t], 0, d + 1)  # (B, d + 1, W)
+                    v = model.depth_inputs(h_free, slot, 0, d + 1)  # (B', d + 1, W)
                     logits, _ = model.depth(v)
                 # 4. Temperature, top-k, draw; a locked token replaces the draw.
-                codes[:, t, d] = _draw(logits[:, -1], locked[:, t, d], top_k, temperature,
-                                       generator)
+                slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
+            if rows is not None:
+                codes[rows, t] = slot
         return codes
     finally:
         model.train(was_training)

@@ -234,6 +234,25 @@ def test_cached_sampling_equals_uncached(model_cond, seed, top_k, temperature, w
     assert torch.equal(out[0], out[1])
 
 
+@pytest.mark.parametrize("use_cache", [True, False])
+def test_wholly_locked_slots_and_rows_are_kept_and_cached_equals_uncached(model_cond, use_cache):
+    # Like the odd windows of a clip: the first slots locked in every row, the last ones in some rows.
+    model, cond = model_cond
+    b = 2 * cond.shape[0]
+    g = torch.Generator().manual_seed(11)
+    locked = torch.full((b, TINY.slots, TINY.depth), -1, dtype=torch.long)
+    locked[:, 0] = torch.randint(0, TINY.codebook_size, (b, TINY.depth), generator=g)
+    locked[: b - 2, -1] = torch.randint(0, TINY.codebook_size, (b - 2, TINY.depth), generator=g)
+    locked[1, 2, 1] = 7  # one locked token in a sampled row
+    out = [sample_codes(model, cond, locked, 5, 1.0, torch.Generator().manual_seed(2), use_cache=c,
+                        candidates=2) for c in (use_cache, False)]
+    assert torch.equal(out[0], out[1])
+    keep = locked >= 0
+    assert torch.equal(out[0][keep], locked[keep]) and bool((out[0] >= 0).all())
+    everything = torch.randint(0, TINY.codebook_size, (b, TINY.slots, TINY.depth), generator=g)
+    assert torch.equal(sample_codes(model, cond, everything, candidates=2), everything)
+
+
 @pytest.mark.parametrize("seed,with_locked", [(0, False), (1, True)])
 def test_candidates_share_one_window_condition(model_cond, seed, with_locked):
     # K candidates of Wp windows (row k * Wp + j) from the (Wp, F, C) condition: the same tokens as
