@@ -198,7 +198,7 @@ class CausalSelfAttention(nn.Module):
                                                    attn_mask=present.attention_mask(length),
                                                    dropout_p=drop)  # (G, H, L * group, C/H)
                 y = present.to_rows(y)  # (B, H, L, C/H)
-        y = y.transpose(1, 2).contiguous().view(b, length, c)  # (B, L, C)
+        y = y.transpose(1, 2).reshape(b, length, c)  # (B, L, C)
         return self.resid_drop(self.proj(y)), present
 
 
