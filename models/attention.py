@@ -60,6 +60,7 @@ class KVCache:
 
     @property
     def filled(self) -> int:
+        """Positions of the buffers in use: the prefix and every member's own positions."""
         return self.prefix + self.length * self.group
 
     @property
@@ -110,22 +111,25 @@ class KVCache:
         This cache (G, H, F, C/H) holds each window's condition; the result has B = group * G rows
         (row r * G + j is member r of window j) and room for ``capacity`` own positions per row.
         """
+        if self.group != 1 or self.prefix:
+            raise ModelError("a shared prefix must come from a plain KV cache", "run the prefix alone")
         g, h, f, c = self.keys.shape
         size = f + capacity * group
         out = KVCache(self.k.new_empty(g, h, size, c), self.v.new_empty(g, h, size, c), 0, group, f)
         out.k[:, :, :f] = self.keys
         out.v[:, :, :f] = self.values
-        device = self.k.device
-        member = torch.arange(group, device=device)
-        own = torch.arange(size - f, device=device) % group  # the member of each own position
-        out.member_mask = torch.cat((torch.ones(group, f, dtype=torch.bool, device=device),
-                                     own[None, :] == member[:, None]), dim=1)  # (group, size)
+        if group > 1:  # with one member, every query sees every filled key: no mask
+            device = self.k.device
+            member = torch.arange(group, device=device)
+            own = torch.arange(size - f, device=device) % group  # the member of each own position
+            out.member_mask = torch.cat((torch.ones(group, f, dtype=torch.bool, device=device),
+                                         own[None, :] == member[:, None]), dim=1)  # (group, size)
         return out
 
     def attention_mask(self, length: int) -> Tensor | None:
         """Which filled keys each of the L * group newest queries sees: (L * group, filled) or None.
 
-        None when every query sees every filled key (one new position per row, plain cache).
+        None when every query sees every filled key (one new position per row, one member).
         """
         if length == 1:
             return None if self.member_mask is None else self.member_mask[:, : self.filled]

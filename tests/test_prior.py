@@ -142,12 +142,12 @@ def test_prefix_caches_equal_the_full_pass_keys_and_values(model_cond):
         assert torch.allclose(a.keys, b.keys, atol=1e-6) and torch.allclose(a.values, b.values, atol=1e-6)
 
 
-@pytest.mark.parametrize("new", [1, 2, 3])
-def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new):
-    # K = 3 candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
+@pytest.mark.parametrize("new,k", [(1, 3), (2, 3), (3, 3), (1, 1), (2, 1)])
+def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new, k):
+    # K candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
     torch.manual_seed(0)
     block = SelfAttentionBlock(32, 2, 0.0).eval()
-    k, wp, f = 3, 2, 5
+    wp, f = 2, 5
     prefix = torch.randn(wp, f, 32)
     own = torch.randn(k * wp, 4, 32)  # 4 own positions per row, fed 4 - new then new
     _, (window_cache,) = run_blocks(nn.ModuleList([block]), prefix)
