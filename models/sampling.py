@@ -60,7 +60,7 @@ def _repeat(x: Tensor, k: int) -> Tensor:
     return x.unsqueeze(0).expand(k, *x.shape).reshape(k * x.shape[0], *x.shape[1:])
 
 
-@torch.inference_mode()
+@torch.no_grad()
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
                  generator: torch.Generator | None = None, use_cache: bool = True,
@@ -89,63 +89,72 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         raise InputError(f"temperature must be > 0, got {temperature}",
                          "use a small value such as 0.1 for near-greedy sampling")
     locked = locked.to(device=cond.device, dtype=torch.long)
-    _, t_slots, depth = locked.shape
 
     # Dropout would make the cached and uncached paths differ; sample in eval mode, then restore.
     was_training = model.training
     model.eval()
     try:
-        # Slots with a free token in some row; a slot locked in every row needs no depth steps,
-        # and the temporal steps stop after the last free slot (nothing later reads them).
-        codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
-        sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
-        if not any(sampled):
-            return codes
-        t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
-        # 1. The speech prefix, once per window: with the cache, run it once; its keys / values
-        #    become the shared prefix of the K candidates' temporal caches, which are preallocated
-        #    for the T slots. Without, expand the prefix itself (the reference recomputes it at
-        #    every step).
-        prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
-        temporal_past: list[KVCache] | None = None
-        depth_caches: list[KVCache] = []
-        if use_cache:
-            window_kv = model.temporal_prefix(prefix)  # per block (Wp, H, F, W/H) keys and values
-            # Per block (Wp, H, F + T * K, W/H): each window's prefix, then its K candidates' slots.
-            temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]
-            depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
-        else:
-            prefix = _repeat(prefix, candidates)  # (B, F, W)
-        for t in range(t_stop):
-            # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
-            if use_cache:
-                u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
-                out, temporal_past = model.temporal(u, temporal_past)
-            else:
-                u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
-                out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
-            h = out[:, -1]  # (B, W)
-            if not sampled[t]:
-                continue  # every row keeps its locked codes of slot t
-            # 3. Depth steps within slot t, for the B' rows with a free token in it (the others keep
-            #    their locked codes); each slot starts its depth caches empty.
-            free = (locked[:, t] < 0).any(1)  # (B,)
-            rows = None if bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
-            slot = codes[:, t] if rows is None else codes[rows, t]  # (B', D) view, or a copy
-            slot_locked = locked[:, t] if rows is None else locked[rows, t]  # (B', D)
-            h_free = h if rows is None else h[rows]  # (B', W)
-            depth_past = [c.cleared(len(h_free)) for c in depth_caches]
-            for d in range(depth):
-                if use_cache:
-                    v = model.depth_inputs(h_free, slot, d, d + 1)  # (B', 1, W)
-                    logits, depth_past = model.depth(v, depth_past)
-                else:
-                    v = model.depth_inputs(h_free, slot, 0, d + 1)  # (B', d + 1, W)
-                    logits, _ = model.depth(v)
-                # 4. Temperature, top-k, draw; a locked token replaces the draw.
-                slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
-            if rows is not None:
-                codes[rows, t] = slot
-        return codes
+        with torch.inference_mode():  # less per-op bookkeeping than no_grad (measured: 4%)
+            codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates)
+        return codes.clone()  # an ordinary tensor again, which callers may change in place
     finally:
         model.train(was_training)
+
+
+def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | None,
+            temperature: float, generator: torch.Generator | None, use_cache: bool,
+            candidates: int) -> Tensor:
+    """The sampling loop of ``sample_codes`` (arguments checked there, model in eval mode)."""
+    b, t_slots, depth = locked.shape
+    # Slots with a free token in some row; a slot locked in every row needs no depth steps,
+    # and the temporal steps stop after the last free slot (nothing later reads them).
+    codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
+    sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
+    if not any(sampled):
+        return codes
+    t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
+    # 1. The speech prefix, once per window: with the cache, run it once; its keys / values
+    #    become the shared prefix of the K candidates' temporal caches, which are preallocated
+    #    for the T slots. Without, expand the prefix itself (the reference recomputes it at
+    #    every step).
+    prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
+    temporal_past: list[KVCache] | None = None
+    depth_caches: list[KVCache] = []
+    if use_cache:
+        window_kv = model.temporal_prefix(prefix)  # per block (Wp, H, F, W/H) keys and values
+        # Per block (Wp, H, F + T * K, W/H): each window's prefix, then its K candidates' slots.
+        temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]
+        depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
+    else:
+        prefix = _repeat(prefix, candidates)  # (B, F, W)
+    for t in range(t_stop):
+        # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
+        if use_cache:
+            u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
+            out, temporal_past = model.temporal(u, temporal_past)
+        else:
+            u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
+            out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
+        h = out[:, -1]  # (B, W)
+        if not sampled[t]:
+            continue  # every row keeps its locked codes of slot t
+        # 3. Depth steps within slot t, for the B' rows with a free token in it (the others keep
+        #    their locked codes); each slot starts its depth caches empty.
+        free = (locked[:, t] < 0).any(1)  # (B,)
+        rows = None if bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
+        slot = codes[:, t] if rows is None else codes[rows, t]  # (B', D) view, or a copy
+        slot_locked = locked[:, t] if rows is None else locked[rows, t]  # (B', D)
+        h_free = h if rows is None else h[rows]  # (B', W)
+        depth_past = [c.cleared(len(h_free)) for c in depth_caches]
+        for d in range(depth):
+            if use_cache:
+                v = model.depth_inputs(h_free, slot, d, d + 1)  # (B', 1, W)
+                logits, depth_past = model.depth(v, depth_past)
+            else:
+                v = model.depth_inputs(h_free, slot, 0, d + 1)  # (B', d + 1, W)
+                logits, _ = model.depth(v)
+            # 4. Temperature, top-k, draw; a locked token replaces the draw.
+            slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
+        if rows is not None:
+            codes[rows, t] = slot
+    return codes

@@ -300,6 +300,7 @@ def test_seed_reproducibility_and_training_mode_restored(model_cond):
         model.eval()
     assert torch.equal(a, b)
     assert not torch.equal(a, c)
+    assert not a.is_inference()  # sampled under inference_mode, returned as an ordinary tensor
 
 
 def test_sampling_rejects_bad_arguments(model_cond):
