@@ -1,12 +1,17 @@
 """Autoregressive sampling of gesture tokens (B, T, D) from an RQTransformer.
 
-The batch is K candidates x windows, drawn with one ``torch.Generator`` so a seed reproduces the
-whole batch. Locked tokens (>= 0 in ``locked``) are teacher forced: the locked code, not the sample,
-feeds the following steps, so a reroll keeps everything but the free slots.
+The batch is K candidates x Wp windows (row k * Wp + j: candidate k of window j), drawn with one
+``torch.Generator`` so a seed reproduces the whole batch. Locked tokens (>= 0 in ``locked``) are
+teacher forced: the locked code, not the sample, feeds the following steps, so a reroll keeps
+everything but the free slots. The depth steps of a slot run only for the rows with a free token in
+it (a slot locked in every row is not sampled at all: no depth steps, no random draws), and the
+temporal steps end at the last slot with a free token.
 
-With ``use_cache`` the speech prefix runs once and every later step feeds only its new position,
-reusing the keys/values returned by the attention blocks; ``use_cache=False`` recomputes the whole
-sequence at every step and is the reference the cached path is tested against.
+With ``use_cache`` the speech prefix runs once per window (not per candidate) and every later step
+feeds only its new position, reusing the keys/values returned by the attention blocks in caches
+preallocated for the whole window (``attention.KVCache``: a window's prefix is stored once for its K
+candidates). ``use_cache=False`` recomputes the whole sequence of every row at every step and is the
+reference the cached path is tested against, token for token.
 """
 
 from __future__ import annotations
@@ -33,12 +38,19 @@ def top_k_filter(logits: Tensor, k: int | None) -> Tensor:
 def _draw(logits: Tensor, locked: Tensor, top_k: int | None, temperature: float,
           generator: torch.Generator | None) -> Tensor:
     """One step for every row: logits (B, N), locked (B,) -> codes (B,) long."""
-    # Scale by the temperature, then keep only the top k candidates.
-    logits = top_k_filter(logits / temperature, top_k)
-    probs = torch.softmax(logits, dim=-1)  # (B, N)
-    # Draw for every row, locked or not: within a sampled slot the random stream does not depend
-    # on which rows are locked (slots locked in every row draw nothing).
-    code = torch.multinomial(probs, 1, generator=generator).squeeze(1)  # (B,)
+    # Scale by the temperature.
+    logits = logits / temperature
+    n = logits.shape[-1]
+    if top_k is not None and 0 < top_k < n:
+        # Keep only the top k candidates and draw among them: (B, k) instead of (B, N).
+        logits, index = torch.topk(logits, top_k, dim=-1)  # (B, k) each, largest first
+    else:
+        index = None
+    probs = torch.softmax(logits, dim=-1)  # (B, k or N)
+    # Draw for every row given, locked or not (a row with a free token in the slot may have locked
+    # ones too); rows whose slot is wholly locked are not given and draw nothing.
+    code = torch.multinomial(probs, 1, generator=generator)  # (B, 1)
+    code = (code if index is None else index.gather(1, code)).squeeze(1)  # (B,) code ids
     # A locked code overrides the sample and is what the next steps see.
     return torch.where(locked >= 0, locked, code)
 
@@ -77,56 +89,72 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         raise InputError(f"temperature must be > 0, got {temperature}",
                          "use a small value such as 0.1 for near-greedy sampling")
     locked = locked.to(device=cond.device, dtype=torch.long)
-    _, t_slots, depth = locked.shape
 
     # Dropout would make the cached and uncached paths differ; sample in eval mode, then restore.
     was_training = model.training
     model.eval()
     try:
-        # Slots with a free token in some row; a slot locked in every row needs no depth steps,
-        # and the temporal steps stop after the last free slot (nothing later reads them).
-        codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
-        sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
-        if not any(sampled):
-            return codes
-        t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
-        # 1. The speech prefix, once per window: with the cache, run it once and copy its keys /
-        #    values to each of the K candidates, at the start of temporal caches preallocated for
-        #    the prefix and every slot; without, expand the prefix itself (the reference
-        #    recomputes it at every step).
-        prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
-        temporal_past: list[KVCache] | None = None
-        depth_caches: list[KVCache] = []
-        if use_cache:
-            _, window_kv = model.temporal(prefix)  # per block (Wp, H, F, W/H) keys and values
-            capacity = prefix.shape[1] + t_slots
-            temporal_past = [kv.repeat(candidates, capacity) for kv in window_kv]  # (B, H, F, W/H)
-            depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
-        else:
-            prefix = _repeat(prefix, candidates)  # (B, F, W)
-        for t in range(t_stop):
-            # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
-            if use_cache:
-                u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
-                out, temporal_past = model.temporal(u, temporal_past)
-            else:
-                u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
-                out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
-            h = out[:, -1]  # (B, W)
-            if not sampled[t]:
-                continue  # every row keeps its locked codes of slot t
-            # 3. Depth steps within slot t; each slot starts its depth caches empty.
-            depth_past = [c.cleared() for c in depth_caches]
-            for d in range(depth):
-                if use_cache:
-                    v = model.depth_inputs(h, codes[:, t], d, d + 1)  # (B, 1, W)
-                    logits, depth_past = model.depth(v, depth_past)
-                else:
-                    v = model.depth_inputs(h, codes[:, t], 0, d + 1)  # (B, d + 1, W)
-                    logits, _ = model.depth(v)
-                # 4. Temperature, top-k, draw; a locked token replaces the draw.
-                codes[:, t, d] = _draw(logits[:, -1], locked[:, t, d], top_k, temperature,
-                                       generator)
-        return codes
+        with torch.inference_mode():  # less per-op bookkeeping than no_grad (measured: 4%)
+            codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates)
+        return codes.clone()  # an ordinary tensor again, which callers may change in place
     finally:
         model.train(was_training)
+
+
+def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | None,
+            temperature: float, generator: torch.Generator | None, use_cache: bool,
+            candidates: int) -> Tensor:
+    """The sampling loop of ``sample_codes`` (arguments checked there, model in eval mode)."""
+    b, t_slots, depth = locked.shape
+    # Slots with a free token in some row; a slot locked in every row needs no depth steps,
+    # and the temporal steps stop after the last free slot (nothing later reads them).
+    codes = locked.clone()  # (B, T, D): the locked codes; free ones are filled slot by slot
+    sampled = (locked < 0).any(2).any(0).tolist()  # (T,) bools
+    if not any(sampled):
+        return codes
+    t_stop = max(t for t in range(t_slots) if sampled[t]) + 1
+    # 1. The speech prefix, once per window: with the cache, run it once; its keys / values
+    #    become the shared prefix of the K candidates' temporal caches, which are preallocated
+    #    for the T slots. Without, expand the prefix itself (the reference recomputes it at
+    #    every step).
+    prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
+    temporal_past: list[KVCache] | None = None
+    depth_caches: list[KVCache] = []
+    if use_cache:
+        window_kv = model.temporal_prefix(prefix)  # per block (Wp, H, F, W/H) keys and values
+        # Per block (Wp, H, F + T * K, W/H): each window's prefix, then its K candidates' slots.
+        temporal_past = [kv.shared(candidates, t_slots) for kv in window_kv]
+        depth_caches = empty_caches(model.depth_blocks, b, depth, prefix)  # reused every slot
+    else:
+        prefix = _repeat(prefix, candidates)  # (B, F, W)
+    for t in range(t_stop):
+        # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
+        if use_cache:
+            u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
+            out, temporal_past = model.temporal(u, temporal_past)
+        else:
+            u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
+            out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
+        h = out[:, -1]  # (B, W)
+        if not sampled[t]:
+            continue  # every row keeps its locked codes of slot t
+        # 3. Depth steps within slot t, for the B' rows with a free token in it (the others keep
+        #    their locked codes); each slot starts its depth caches empty.
+        free = (locked[:, t] < 0).any(1)  # (B,)
+        rows = None if bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
+        slot = codes[:, t] if rows is None else codes[rows, t]  # (B', D) view, or a copy
+        slot_locked = locked[:, t] if rows is None else locked[rows, t]  # (B', D)
+        h_free = h if rows is None else h[rows]  # (B', W)
+        depth_past = [c.cleared(len(h_free)) for c in depth_caches]
+        for d in range(depth):
+            if use_cache:
+                v = model.depth_inputs(h_free, slot, d, d + 1)  # (B', 1, W)
+                logits, depth_past = model.depth(v, depth_past)
+            else:
+                v = model.depth_inputs(h_free, slot, 0, d + 1)  # (B', d + 1, W)
+                logits, _ = model.depth(v)
+            # 4. Temperature, top-k, draw; a locked token replaces the draw.
+            slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
+        if rows is not None:
+            codes[rows, t] = slot
+    return codes

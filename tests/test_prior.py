@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from speech_gestures.errors import InputError, ModelError
-from speech_gestures.models.attention import KVCache, SelfAttentionBlock
+from speech_gestures.models.attention import KVCache, SelfAttentionBlock, run_blocks
 from speech_gestures.models.config import PriorConfig
-from speech_gestures.models.encoders import AudioEncoder, TextEncoder
+from speech_gestures.models.encoders import AudioEncoder, CausalConv1d, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
 from speech_gestures.models.sampling import sample_codes, top_k_filter
 
@@ -79,6 +80,19 @@ def test_text_encoder_is_causal_and_word_vectors_load():
         enc.set_word_vectors(vectors[:-1])
 
 
+@pytest.mark.parametrize("kernel,dilation,length", [(2, 1, 16), (2, 8, 16), (2, 16, 16), (2, 32, 16),
+                                                     (3, 4, 10), (3, 9, 10)])
+def test_causal_conv_equals_the_padded_and_chomped_conv(kernel, dilation, length):
+    # Bai et al.'s form: pad both sides by (k - 1) * d, keep the first L outputs.
+    torch.manual_seed(0)
+    conv = CausalConv1d(6, 5, kernel, dilation)
+    padded = torch.nn.Conv1d(6, 5, kernel, padding=(kernel - 1) * dilation, dilation=dilation)
+    padded.load_state_dict(conv.state_dict())
+    x = torch.randn(2, 6, length)
+    with torch.no_grad():
+        assert torch.allclose(conv(x), padded(x)[..., :length], atol=1e-6)
+
+
 # -------------------------------------------------------------------------------------------------
 # Teacher-forced model
 
@@ -118,12 +132,32 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
         block(x[:, :3], present)  # 13 positions do not fit in 12
 
 
-def test_kv_cache_repeat_orders_rows_candidate_major():
-    k = torch.arange(2 * 1 * 3 * 2, dtype=torch.float32).view(2, 1, 3, 2)  # (Wp=2, H, P, C/H)
-    rep = KVCache(k, -k).repeat(3, capacity=5)
-    assert rep.k.shape == (6, 1, 5, 2) and rep.length == 3
-    for i in range(6):
-        assert torch.equal(rep.keys[i], k[i % 2]) and torch.equal(rep.values[i], -k[i % 2])
+def test_prefix_caches_equal_the_full_pass_keys_and_values(model_cond):
+    model, cond = model_cond
+    prefix = model.prefix_embeddings(cond)
+    with torch.no_grad():
+        _, full = model.temporal(prefix)
+        only = model.temporal_prefix(prefix)
+    for a, b in zip(full, only, strict=True):
+        assert torch.allclose(a.keys, b.keys, atol=1e-6) and torch.allclose(a.values, b.values, atol=1e-6)
+
+
+@pytest.mark.parametrize("new,k", [(1, 3), (2, 3), (3, 3), (1, 1), (2, 1)])
+def test_attention_over_a_shared_prefix_matches_each_row_with_its_own_copy(new, k):
+    # K candidates of Wp = 2 windows: row k * Wp + j continues window j's prefix.
+    torch.manual_seed(0)
+    block = SelfAttentionBlock(32, 2, 0.0).eval()
+    wp, f = 2, 5
+    prefix = torch.randn(wp, f, 32)
+    own = torch.randn(k * wp, 4, 32)  # 4 own positions per row, fed 4 - new then new
+    _, (window_cache,) = run_blocks(nn.ModuleList([block]), prefix)
+    first, past = block(own[:, :4 - new], window_cache.shared(k, capacity=4))
+    rest, present = block(own[:, 4 - new:], past)
+    # One group per window: its prefix once, then the 3 candidates' 4 positions interleaved.
+    assert present.keys.shape == (wp, 2, f + 4 * k, 16) and (present.group, present.prefix) == (k, f)
+    for row in range(k * wp):
+        full, _ = block(torch.cat((prefix[row % wp], own[row]))[None])  # (1, F + 4, 32)
+        assert torch.allclose(torch.cat((first[row], rest[row])), full[0, f:], atol=1e-5)
 
 
 @pytest.mark.parametrize("t", [0, 1, 2])
@@ -200,6 +234,25 @@ def test_cached_sampling_equals_uncached(model_cond, seed, top_k, temperature, w
     assert torch.equal(out[0], out[1])
 
 
+@pytest.mark.parametrize("use_cache", [True, False])
+def test_wholly_locked_slots_and_rows_are_kept_and_cached_equals_uncached(model_cond, use_cache):
+    # Like the odd windows of a clip: the first slots locked in every row, the last ones in some rows.
+    model, cond = model_cond
+    b = 2 * cond.shape[0]
+    g = torch.Generator().manual_seed(11)
+    locked = torch.full((b, TINY.slots, TINY.depth), -1, dtype=torch.long)
+    locked[:, 0] = torch.randint(0, TINY.codebook_size, (b, TINY.depth), generator=g)
+    locked[: b - 2, -1] = torch.randint(0, TINY.codebook_size, (b - 2, TINY.depth), generator=g)
+    locked[1, 2, 1] = 7  # one locked token in a sampled row
+    out = [sample_codes(model, cond, locked, 5, 1.0, torch.Generator().manual_seed(2), use_cache=c,
+                        candidates=2) for c in (use_cache, False)]
+    assert torch.equal(out[0], out[1])
+    keep = locked >= 0
+    assert torch.equal(out[0][keep], locked[keep]) and bool((out[0] >= 0).all())
+    everything = torch.randint(0, TINY.codebook_size, (b, TINY.slots, TINY.depth), generator=g)
+    assert torch.equal(sample_codes(model, cond, everything, candidates=2), everything)
+
+
 @pytest.mark.parametrize("seed,with_locked", [(0, False), (1, True)])
 def test_candidates_share_one_window_condition(model_cond, seed, with_locked):
     # K candidates of Wp windows (row k * Wp + j) from the (Wp, F, C) condition: the same tokens as
@@ -247,6 +300,7 @@ def test_seed_reproducibility_and_training_mode_restored(model_cond):
         model.eval()
     assert torch.equal(a, b)
     assert not torch.equal(a, c)
+    assert not a.is_inference()  # sampled under inference_mode, returned as an ordinary tensor
 
 
 def test_sampling_rejects_bad_arguments(model_cond):
