@@ -21,6 +21,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "top_k": (0, 1024),
     "temperature": (0.05, 5.0),
     "seed": (0, 2**31 - 1),
+    "guidance": (0.0, 5.0),
 }
 
 _HINTS = {
@@ -28,6 +29,7 @@ _HINTS = {
     "top_k": "Use 0 for no filter, 10 as in the paper, or up to the model's codebook size.",
     "temperature": "1.0 samples as trained; lower is calmer, higher livelier.",
     "seed": "Use any whole number in the range; the same seed gives the same takes.",
+    "guidance": "1 samples as trained, higher follows the speech more closely, 0 ignores it.",
 }
 
 
@@ -39,6 +41,7 @@ class SamplingSettings:
     top_k: int = 10             # sample among the k most likely codes; 0 = no filter (paper: 10)
     temperature: float = 1.0    # logits are divided by this before top-k and softmax
     seed: int = 0               # seeds one torch.Generator for the whole request
+    guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
 
     def __post_init__(self) -> None:
         for f in fields(self):

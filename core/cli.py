@@ -47,7 +47,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
     words = load_transcript(a.transcript, wav=wav) if a.transcript else []
     if not a.transcript:
         log.warning("no transcript given: generating from the audio alone")
-    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
+    settings = _settings(a)
     gen = Generator(a.model, a.device, threads=a.threads)
     t_load = time.monotonic()
     takes = gen.generate(wav, words, settings, fps=a.fps)
@@ -57,7 +57,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
         save_motion(out / f"candidate_{k + 1}.npz", takes.motion(k))
     tokens = {
         "model": takes.model_id, "seed": takes.seed, "candidates": a.candidates, "top_k": a.top_k,
-        "temperature": a.temperature, "fps": takes.fps, "num_frames": takes.num_frames,
+        "temperature": a.temperature, "guidance": takes.guidance, "fps": takes.fps, "num_frames": takes.num_frames,
         "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
         "audio": str(Path(a.audio).resolve()),
         "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(a.candidates)},
@@ -105,7 +105,7 @@ def cmd_evaluate_listening(a: argparse.Namespace) -> int:
                          "Give one --transcript per --audio, in the same order, or none (a TextGrid beside each "
                          "audio file is used when there is one).")
     clips = [load_clip(audio, transcripts[i] if transcripts else None) for i, audio in enumerate(a.audio)]
-    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
+    settings = _settings(a)
     result = evaluate_listening(a.model, clips, a.real, settings)
     print(format_listening(result))
     out = Path(a.json) if a.json else (Path(a.model) if a.model else Path.cwd()) / "listening.json"
@@ -116,7 +116,7 @@ def cmd_evaluate_listening(a: argparse.Namespace) -> int:
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
-    settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
+    settings = _settings(a)
     result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd, train_fraction=a.train_fraction)
     print(format_table(result))
     out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
@@ -128,6 +128,12 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
 def cmd_engine(a: argparse.Namespace) -> int:
     from .engine_server import serve
     return serve()
+
+
+def _settings(a: argparse.Namespace) -> SamplingSettings:
+    """The SamplingSettings of the command line."""
+    return SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed,
+                            guidance=a.guidance)
 
 
 def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
@@ -143,6 +149,9 @@ def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None 
     parser.add_argument("--temperature", type=float, default=d.temperature,
                         help=f"sampling temperature ({rng('temperature')}, default {d.temperature:g})")
     parser.add_argument("--seed", type=int, default=d.seed, help=f"random seed ({rng('seed')}, default {d.seed})")
+    parser.add_argument("--guidance", type=float, default=d.guidance,
+                        help=f"follow speech: classifier-free guidance strength ({rng('guidance')}; 1 = as "
+                             f"trained; default {d.guidance:g}; models trained without condition dropout use 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,7 +16,8 @@ Bulk arrays travel through ``.npz`` files named by the request (``out``), and on
 generate / reroll params: model (folder, "" = bundled default), device ("cpu" | "gpu" | "auto"),
 audio (path), start / end (seconds in the file; end null = to the end), words ([[text, start, end],
 ...] in file time) or transcript (path) or transcript_text (string), the sampling settings
-(candidates, top_k, temperature, seed: ``sampling_settings.SamplingSettings``, whose limits apply),
+(candidates, top_k, temperature, seed, guidance: ``sampling_settings.SamplingSettings``, whose limits
+apply),
 fps, num_frames (optional), out (.npz path). reroll also takes tokens (num_slots x D), slots, and
 optionally frames ([first, end) output frames to return, e.g. the slot and its cross-fade; default
 the whole take): only the windows holding the slots are sampled and only those covering ``frames``
@@ -24,7 +25,8 @@ decoded, so a reroll costs the same on any clip length.
 
 The result event: npz, model_id, audio_hash (SHA-1 of the audio file, so the client need not read
 it), num_slots, depth, fps, num_frames (the take's length), first_frame and frames (the output
-frames in the npz: [first_frame, first_frame + frames)), seed, duration, words (file time).
+frames in the npz: [first_frame, first_frame + frames)), seed, guidance (what sampling used: 1 for a
+model without an unconditional branch), duration, words (file time).
 The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D).
 
 Compatibility: version 1 clients (no ``frames``; tokens read from the npz) work unchanged: without

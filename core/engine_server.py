@@ -172,7 +172,7 @@ class _Server:
         return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
                 "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,
-                "frames": takes.num_frames, "seed": takes.seed, "duration": takes.duration,
+                "frames": takes.num_frames, "seed": takes.seed, "guidance": takes.guidance, "duration": takes.duration,
                 "words": [[w.text, w.start + start, w.end + start] for w in local]}
 
 

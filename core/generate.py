@@ -58,6 +58,7 @@ class GeneratedMotion:
     duration: float            # seconds of audio covered
     words: list[Word] = field(default_factory=list)
     first_frame: int = 0       # output frame index of quats[:, 0] (a local reroll returns a span)
+    guidance: float = 1.0      # the guidance sampling used (Generator.effective_guidance)
 
     @property
     def num_frames(self) -> int:
@@ -112,6 +113,15 @@ class Generator:
         ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
         return self.prior.condition(wav_t, ids_t)
 
+    def effective_guidance(self, settings: SamplingSettings) -> float:
+        """The guidance sampling uses: the asked one, or 1 (none) for a model trained without
+        condition dropout, which has no unconditional branch (logged, and reported in the result)."""
+        if self.prior.guidable or settings.guidance == 1.0:
+            return settings.guidance
+        log.info("model %s has no unconditional branch: sampling without guidance (asked %g)", self.id,
+                 settings.guidance)
+        return 1.0
+
     # -- 2. tokens ------------------------------------------------------------------------------
     @torch.no_grad()
     def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
@@ -122,6 +132,7 @@ class Generator:
         slot (everything after it is locked): a reroll of one slot costs one window, not the clip.
         """
         k, t, d = settings.candidates, self.window_slots, self.depth
+        guidance = self.effective_guidance(settings)
         tokens = torch.full((k, plan.padded_slots, d), -1, dtype=torch.long)
         if locked is not None:
             tokens[:, : plan.num_slots] = torch.from_numpy(np.asarray(locked, dtype=np.int64))
@@ -145,7 +156,7 @@ class Generator:
             # cond (Wp, F, C): one condition per window, its prefix run once and shared by the k candidates.
             codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
                                  temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
-                                 candidates=k).cpu().reshape(k, len(wins), run, d)
+                                 candidates=k, guidance=guidance).cpu().reshape(k, len(wins), run, d)
             for j, s in enumerate(starts):
                 tokens[:, s:s + run] = codes[:, j]
         return tokens[:, : plan.num_slots].numpy()
@@ -196,7 +207,8 @@ class Generator:
         q20 = self.decode(tokens, plan, (m0, m1))  # (K, m1 - m0, 21, 4)
         quats = output_quats(q20, pos)
         _report(progress, 1.0, "done")
-        return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first)
+        return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first,
+                               guidance=self.effective_guidance(settings))
 
     def generate(self, wav: np.ndarray, words: list[Word], settings: SamplingSettings = SamplingSettings(),
                  fps: float = 30.0, num_frames: int | None = None,

@@ -180,14 +180,15 @@ def _real_reference(real: str | Path) -> dict:
 def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSettings,
                   guidance: float | None = None) -> dict:
     """The listening measures of one clip (mean over ``settings.candidates`` takes)."""
-    extra = {} if guidance is None else {"guidance": guidance}
-    takes = gen.generate(clip.wav, clip.words, settings, fps=MODEL_FPS, **extra)
+    if guidance is not None:
+        settings = settings.replace(guidance=guidance)
+    takes = gen.generate(clip.wav, clip.words, settings, fps=MODEL_FPS)
     stretches = silence_stretches(clip.duration)
     silenced_wav = clip.wav.copy()
     for a, b in stretches:
         silenced_wav[int(a * SAMPLE_RATE):int(b * SAMPLE_RATE)] = 0.0
     silenced_words = [w for w in clip.words if not any(w.end > a and w.start < b for a, b in stretches)]
-    quiet = gen.generate(silenced_wav, silenced_words, settings, fps=MODEL_FPS, **extra)
+    quiet = gen.generate(silenced_wav, silenced_words, settings, fps=MODEL_FPS)
     other_wav = np.resize(other.wav, len(clip.wav))  # another clip's speech, repeated to this length
     joins = window_joins(clip.duration, gen.window_slots)
     rows = []

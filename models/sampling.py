@@ -64,8 +64,12 @@ def _repeat(x: Tensor, k: int) -> Tensor:
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
                  generator: torch.Generator | None = None, use_cache: bool = True,
-                 candidates: int = 1) -> Tensor:
+                 candidates: int = 1, guidance: float = 1.0) -> Tensor:
     """Sample ``candidates`` (K) takes of each of the Wp windows of ``cond``.
+
+    ``guidance`` s != 1: classifier-free guidance, logits = uncond + s * (cond - uncond), with the
+    model's learned "no speech" condition as uncond (a model trained with condition dropout);
+    s > 1 follows the speech more than as trained, 0 ignores it. Costs a second batch.
 
     cond (Wp, F, C) condition of each window (``model.condition``), shared by its K candidates;
     the batch is B = K * Wp rows, row k * Wp + j being candidate k of window j. locked (B, T, D)
@@ -89,13 +93,24 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
         raise InputError(f"temperature must be > 0, got {temperature}",
                          "use a small value such as 0.1 for near-greedy sampling")
     locked = locked.to(device=cond.device, dtype=torch.long)
+    wp = cond.shape[0]
+    guided = guidance != 1.0
+    if guided:
+        # Windows 0..Wp-1 with their speech, Wp..2Wp-1 the same windows without: rows
+        # k * 2Wp + j, every candidate's guided twin Wp rows after it, with the same locks.
+        cond = torch.cat((cond, model.unconditional(wp).to(cond.dtype)), 0)  # (2Wp, F, C)
+        locked = locked.view(candidates, 1, wp, *locked.shape[1:]).expand(-1, 2, -1, -1, -1) \
+            .reshape(2 * b, *locked.shape[1:])  # (2B, T, D)
 
     # Dropout would make the cached and uncached paths differ; sample in eval mode, then restore.
     was_training = model.training
     model.eval()
     try:
         with torch.inference_mode():  # less per-op bookkeeping than no_grad (measured: 4%)
-            codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates)
+            codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates,
+                            guidance if guided else None)
+        if guided:
+            codes = codes.view(candidates, 2, wp, *codes.shape[1:])[:, 0].reshape(b, *codes.shape[1:])
         return codes.clone()  # an ordinary tensor again, which callers may change in place
     finally:
         model.train(was_training)
@@ -103,8 +118,12 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
 
 def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | None,
             temperature: float, generator: torch.Generator | None, use_cache: bool,
-            candidates: int) -> Tensor:
-    """The sampling loop of ``sample_codes`` (arguments checked there, model in eval mode)."""
+            candidates: int, guidance: float | None = None) -> Tensor:
+    """The sampling loop of ``sample_codes`` (arguments checked there, model in eval mode).
+
+    With ``guidance`` the windows of ``cond`` are Wp speech windows then the same Wp without speech
+    (rows k * 2Wp + j); each draw combines a row's logits with its twin's and both keep the code.
+    """
     b, t_slots, depth = locked.shape
     # Slots with a free token in some row; a slot locked in every row needs no depth steps,
     # and the temporal steps stop after the last free slot (nothing later reads them).
@@ -141,7 +160,8 @@ def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | Non
         # 3. Depth steps within slot t, for the B' rows with a free token in it (the others keep
         #    their locked codes); each slot starts its depth caches empty.
         free = (locked[:, t] < 0).any(1)  # (B,)
-        rows = None if bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
+        # Guided rows draw in twins, so they all step (the twins share their free pattern anyway).
+        rows = None if guidance is not None or bool(free.all()) else free.nonzero().squeeze(1)  # (B',) or all
         slot = codes[:, t] if rows is None else codes[rows, t]  # (B', D) view, or a copy
         slot_locked = locked[:, t] if rows is None else locked[rows, t]  # (B', D)
         h_free = h if rows is None else h[rows]  # (B', W)
@@ -153,8 +173,15 @@ def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | Non
             else:
                 v = model.depth_inputs(h_free, slot, 0, d + 1)  # (B', d + 1, W)
                 logits, _ = model.depth(v)
-            # 4. Temperature, top-k, draw; a locked token replaces the draw.
-            slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
+            # 4. (Guidance,) temperature, top-k, draw; a locked token replaces the draw.
+            if guidance is None:
+                slot[:, d] = _draw(logits[:, -1], slot_locked[:, d], top_k, temperature, generator)
+            else:
+                lg = logits[:, -1].view(candidates, 2, -1, logits.shape[-1])  # (K, 2, Wp, N)
+                lg = lg[:, 1] + guidance * (lg[:, 0] - lg[:, 1])  # uncond + s (cond - uncond)
+                lock = slot_locked[:, d].view(candidates, 2, -1)[:, 0].reshape(-1)  # (K * Wp,)
+                drawn = _draw(lg.reshape(-1, lg.shape[-1]), lock, top_k, temperature, generator)
+                slot[:, d] = drawn.view(candidates, 1, -1).expand(-1, 2, -1).reshape(-1)
         if rows is not None:
             codes[rows, t] = slot
     return codes

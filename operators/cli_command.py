@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--candidates", type=int, default=None, help="number of takes (default: the scene's setting)")
     p.add_argument("--top-k", type=int, default=None, help="top-k sampling filter, 0 = off")
     p.add_argument("--temperature", type=float, default=None, help="sampling temperature")
+    p.add_argument("--guidance", type=float, default=None, help="follow speech: guidance strength (1 = as trained)")
     p.add_argument("--seed", type=int, default=None, help="seed of the first take")
     p.add_argument("--model", default=None,
                    help="model folder for this run (default: the preferences' folder, else the bundled model)")
@@ -168,7 +169,7 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
         settings.transcript = _transcript_setting(a.transcript)
     # Values outside the properties' limits would be clamped silently; refuse them instead.
     for arg, prop in (("candidates", "candidates"), ("top_k", "top_k"), ("temperature", "temperature"),
-                      ("seed", "seed")):
+                      ("seed", "seed"), ("guidance", "guidance")):
         value = getattr(a, arg)
         if value is None:
             continue

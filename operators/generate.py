@@ -48,10 +48,12 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 # ==== generate ====================================================================================
 
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
-                     top_k: int = 10, temperature: float = 1.0, seed: int = 0) -> EngineJob:
+                     top_k: int = 10, temperature: float = 1.0, seed: int = 0,
+                     guidance: float = SamplingSettings.guidance) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene."""
     scene = context.scene
-    settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed)
+    settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
+                                guidance=guidance)
     arm, bone_names = find_armature(context)
     strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
@@ -113,7 +115,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
-                top_k=params["top_k"], temperature=params["temperature"], words=result.get("words", [])).write(act)
+                top_k=params["top_k"], temperature=params["temperature"],
+                guidance=float(result.get("guidance", 1.0)), words=result.get("words", [])).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user)
         if protect:
@@ -154,6 +157,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     top_k: sampling_property("top_k")
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
+    guidance: sampling_property("guidance")
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -164,4 +168,5 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
         return prepare_generate(context, **{n: _setting(self, context, n) for n in
-                                            ("strip", "transcript", "candidates", "top_k", "temperature", "seed")})
+                                            ("strip", "transcript", "candidates", "top_k", "temperature", "seed",
+                                             "guidance")})

@@ -22,6 +22,8 @@ _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings fiel
     "temperature": ("Temperature", "Sampling temperature: below 1 is calmer and more repetitive, "
                                    "above 1 is livelier and noisier"),
     "seed": ("Seed", "Random seed of the request; the same seed gives the same takes"),
+    "guidance": ("Follow Speech", "How closely the gestures follow the speech (classifier-free guidance): "
+                                  "1 = as trained, higher follows pauses and beats more, 0 ignores the speech"),
 }
 
 
@@ -31,8 +33,8 @@ def sampling_property(field: str, **overrides) -> Any:
     name, description = _SAMPLING_UI[field]
     lo, hi = LIMITS[field]
     kw = dict(name=name, description=description, default=getattr(_DEFAULTS, field), min=lo, max=hi, options=set())
-    if field == "temperature":
-        kw.update(soft_max=2.0, step=5, precision=2)
+    if field in ("temperature", "guidance"):
+        kw.update(soft_max=min(hi, 3.0), step=5, precision=2)
         return FloatProperty(**{**kw, **overrides})
     return IntProperty(**{**kw, **overrides})
 
@@ -60,3 +62,4 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     top_k: sampling_property("top_k")
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
+    guidance: sampling_property("guidance")

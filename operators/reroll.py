@@ -96,7 +96,8 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     fade = float(min(max(fade, 0.0), MAX_FADE_S))
     seed = reroll_seed(tags) if seed < 0 else int(seed)
     span = splice_span(tags, int(slot), fade)
-    settings = SamplingSettings(candidates=1, top_k=tags.top_k, temperature=tags.temperature, seed=seed)
+    settings = SamplingSettings(candidates=1, top_k=tags.top_k, temperature=tags.temperature, seed=seed,
+                                guidance=tags.guidance)
     params = request_params(context, audio=audio, start=tags.sound_start, end=tags.sound_end,
                             words={"words": tags.word_list()}, settings=settings, fps=tags.fps,
                             num_frames=tags.num_frames, tokens=tags.token_array().tolist(), slots=[int(slot)],

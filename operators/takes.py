@@ -57,6 +57,7 @@ class TakeTags:
     words: tuple[tuple[str, float, float], ...]  # (text, start, end) in file seconds
     rerolls: int = 0
     created: float = 0.0         # seconds since the epoch: orders generations
+    guidance: float = 1.0        # "Follow speech" the take was sampled with (takes made before it existed: 1)
 
     @classmethod
     def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,

@@ -285,6 +285,7 @@ class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):
         col.prop(settings, "top_k")
         col.prop(settings, "temperature")
         col.prop(settings, "seed")
+        layout.prop(settings, "guidance", slider=True)
 
 
 class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):

@@ -68,3 +68,34 @@ def test_condition_dropout_only_while_training_and_only_with_a_null_condition(wi
     assert not plain.guidable and torch.equal(plain.train().drop_condition(cond), cond)
     with pytest.raises(InputError, match="condition dropout"):
         plain.unconditional(1)
+
+
+def _guided_model():
+    torch.manual_seed(1)
+    m = RQTransformer(PriorConfig(cond_dropout=0.1, codebook_size=32, **TINY)).eval()
+    with torch.no_grad():
+        m.null_cond.normal_()  # a "no speech" condition unlike the speech ones
+    return m
+
+
+def test_guidance_is_seeded_cached_like_uncached_and_keeps_locks():
+    from speech_gestures.models.sampling import sample_codes
+
+    m = _guided_model()
+    cond = torch.randn(3, 64, 64)  # 3 windows
+    locked = torch.full((6, 16, 4), -1, dtype=torch.long)  # 2 candidates x 3 windows
+    locked[:, 0] = 5
+    locked[1, 7, 2] = 9
+
+    def run(s, cache=True, seed=0):
+        gen = torch.Generator().manual_seed(seed)
+        return sample_codes(m, cond, locked, top_k=8, generator=gen, use_cache=cache, candidates=2, guidance=s)
+
+    a = run(3.0)
+    assert torch.equal(a, run(3.0)) and torch.equal(a, run(3.0, cache=False))
+    assert (a[:, 0] == 5).all() and a[1, 7, 2] == 9
+    assert not torch.equal(a, run(1.0))  # guidance changes what is drawn
+    assert torch.equal(run(1.0), sample_codes(m, cond, locked, top_k=8, generator=torch.Generator().manual_seed(0),
+                                              candidates=2))  # 1 is no guidance at all
+    # Strong guidance towards the speech condition differs from guidance towards "no speech" (s = 0).
+    assert not torch.equal(run(0.0), a)
