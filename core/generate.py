@@ -31,6 +31,7 @@ from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
 from ..errors import InputError, ModelError
 from ..sampling_settings import SamplingSettings
+from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity
 from .motion import Motion, continuous_quats, output_positions, quats_at
 from .rotations import matrix_to_quat, sixd_to_matrix
 from .model_folder import load_vae
@@ -96,6 +97,9 @@ class Generator:
         cfg = self.prior.cfg
         self.window_slots = cfg.slots
         self.decode_overlap = cfg.slots // 2  # see decode()
+        # The model's mean pose (its feature normalisation) for core/dynamics.py, (21, 4) wxyz.
+        self.mean_pose = matrix_to_quat(sixd_to_matrix(self.norm.mean.reshape(21, 6).astype(np.float64)))
+        self.quiet_gain = QUIET_GAIN
         self.depth = cfg.depth
         self.window_samples = int(round(cfg.frames / MODEL_FPS * SAMPLE_RATE))
 
@@ -180,12 +184,17 @@ class Generator:
         full[:, : plan.num_slots] = tokens
         # Padding slots beyond the audio repeat the last real slot, so the decoder sees no jump.
         full[:, plan.num_slots:] = tokens[:, -1:]
-        windows = dplan.windows_covering(m0 // SLOT_FRAMES, -(-m1 // SLOT_FRAMES))
+        # Decode SMOOTH_FRAMES beyond the frames wanted, so their smoothing sees real neighbours
+        # (a local reroll then gives exactly the whole take's frames).
+        total = plan.num_slots * SLOT_FRAMES
+        e0, e1 = max(0, m0 - SMOOTH_FRAMES), min(total, m1 + SMOOTH_FRAMES)
+        windows = dplan.windows_covering(e0 // SLOT_FRAMES, -(-e1 // SLOT_FRAMES))
         wins = np.stack([full[:, dplan.starts[w]:dplan.starts[w] + t] for w in windows], 1)  # (K, W', T, D)
         x = self.vae.decode(torch.from_numpy(wins.reshape(-1, t, self.depth)).to(self.device))
         x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(windows), t * SLOT_FRAMES, -1)
         span0 = dplan.starts[windows[0]] * SLOT_FRAMES
-        feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, m0 - span0: m1 - span0]
+        feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, e0 - span0: e1 - span0]
+        feats = smooth_frames(feats, SMOOTH_SIGMA)[:, m0 - e0: m1 - e0]  # (K, m1 - m0, 126)
         mats = sixd_to_matrix(feats.reshape(k, m1 - m0, 21, 6).astype(np.float64))   # (K, M, 21, 3, 3)
         return matrix_to_quat(mats).astype(np.float32)
 
@@ -205,6 +214,8 @@ class Generator:
         first, end = span
         m0, m1, pos = output_positions(first, end, fps, plan.num_slots * SLOT_FRAMES)
         q20 = self.decode(tokens, plan, (m0, m1))  # (K, m1 - m0, 21, 4)
+        activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS)[m0:m1]  # (m1 - m0,)
+        q20 = apply_speech_dynamics(q20, self.mean_pose, activity, self.quiet_gain)
         quats = output_quats(q20, pos)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first,
@@ -249,6 +260,25 @@ class Generator:
         locked = tokens.copy()
         locked[list(slots)] = -1
         return self._takes(wav, words, plan, duration, settings, fps, num_frames, span, locked[None], progress)
+
+
+SMOOTH_SIGMA = 1.0   # frames at 20 fps: the decoder's frame-to-frame noise, not gestures (0.05 s)
+SMOOTH_FRAMES = 3    # the smoothing kernel's half width
+
+
+def smooth_frames(x: np.ndarray, sigma: float, half: int = SMOOTH_FRAMES) -> np.ndarray:
+    """Gaussian smoothing along time of (K, M, C) features (edges held); sigma 0 returns x.
+
+    Decoded 6D features carry frame-level noise (jerk about 2.7x that of mocap on held-out speech);
+    a one-frame Gaussian removes it and leaves the 0.2 s-and-longer gesture strokes alone.
+    """
+    if sigma <= 0 or x.shape[1] < 2:
+        return x
+    k = np.arange(-half, half + 1)
+    w = np.exp(-0.5 * (k / sigma) ** 2)
+    w /= w.sum()
+    padded = np.pad(x, ((0, 0), (half, half), (0, 0)), mode="edge")
+    return sum(w[i] * padded[:, i: i + x.shape[1]] for i in range(len(k))).astype(x.dtype)
 
 
 def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:

@@ -11,8 +11,9 @@ For each clip and model it generates K takes at 20 fps and measures:
   the word timings; BEAT2 scott 1.21, talk-show speakers 1.5-3);
 - ``beat_gain``: beat consistency (sigma 0.1 s) with the take's own audio minus with another clip's
   audio (about +0.02 for real motion);
-- ``seam_ratio``: arm angular acceleration within 0.15 s of the window joins (the centres of the
-  overlaps of core/windows.py) over the rest (a hitch every 2.8 s shows as > 1; real motion about 1);
+- ``seam_ratio``: a stride-free periodic hitch score: the worst stride (1.6-4 s) and phase of arm
+  angular acceleration within 0.15 s of phase + k * stride, over the same for block-shuffled
+  surrogates (a hitch every 2.8 s shows as > 1; real motion about 1);
 - ``arm_speed_ratio``, ``jitter_ratio``, ``finger_speed_ratio``: against a real motion file
   (jitter = mean arm jerk; fingers = mean angular speed of SMPL-X joints 25-54);
 - ``diversity``: mean distance between the joint positions of different takes (metres).
@@ -37,7 +38,7 @@ from .motion import Motion, load_motion, resample_motion
 from .rotations import aa_to_quat, quat_conjugate, quat_mul
 from .skeleton import joint_positions
 from .transcript import load_transcript
-from .windows import MODEL_FPS, SLOT_SECONDS, plan_windows, num_slots_for
+from .windows import MODEL_FPS
 from .words import Word
 
 log = logging.getLogger(__name__)
@@ -135,20 +136,39 @@ def silence_stretches(duration: float, count: int = 3, length: float = SILENCE_S
     return [(1.0 + i * step + (step - length) / 2, 1.0 + i * step + (step + length) / 2) for i in range(count)]
 
 
-def window_joins(duration: float, window_slots: int = 16, overlap_slots: int = 2) -> np.ndarray:
-    """Times (s) of the centres of the overlaps between consecutive generation windows."""
-    plan = plan_windows(num_slots_for(duration), window_slots, overlap_slots)
-    return np.array([(s + plan.overlap_slots / 2) * SLOT_SECONDS for s in plan.starts[1:]])
+def seam_ratio(poses_aa: np.ndarray, fps: float, half_width: float = SEAM_HALF_WIDTH_S,
+               strides: Sequence[float] = tuple(np.arange(1.6, 4.01, 0.2)), surrogates: int = 24,
+               block_s: float = 1.0, seed: int = 0) -> float:
+    """Stride-free periodic hitch score of the arm angular acceleration (1 = none).
 
-
-def seam_ratio(poses_aa: np.ndarray, fps: float, joins: np.ndarray, half_width: float = SEAM_HALF_WIDTH_S) -> float:
-    """Arm angular acceleration within ``half_width`` of the ``joins`` over that elsewhere."""
-    acc = arm_angular_acceleration(poses_aa, fps)  # (N-2,), centred on frames 1..N-2
+    For every stride P (default 1.6-4 s, which holds any window stride) and phase, the mean
+    acceleration within ``half_width`` of the times phase + k P over the clip's mean; the worst
+    (largest) of these, divided by the same worst score of surrogates whose 1 s blocks are shuffled
+    (same local statistics, no long-range period). A hitch every 2.8 s gives > 1 whatever the
+    window plan; real motion about 1.
+    """
+    acc = arm_angular_acceleration(poses_aa, fps)  # (N-2,)
     t = (np.arange(len(acc)) + 1) / fps
-    near = _mask(t, [(j - half_width, j + half_width) for j in joins])
-    if not near.any() or near.all():
+
+    def worst(a: np.ndarray) -> float:
+        best = 0.0
+        for period in strides:
+            if period * 2 > t[-1]:
+                continue
+            for phase in np.arange(0.0, period, 0.1):
+                d = np.abs(((t - phase + period / 2) % period) - period / 2)
+                near = d <= half_width
+                best = max(best, float(a[near].mean()))
+        return best / max(float(a.mean()), 1e-9)
+
+    score = worst(acc)
+    if score == 0.0:
         return float("nan")
-    return float(acc[near].mean() / max(acc[~near].mean(), 1e-9))
+    rng = np.random.default_rng(seed)
+    block = max(1, int(round(block_s * fps)))
+    blocks = [acc[i:i + block] for i in range(0, len(acc), block)]
+    sur = [worst(np.concatenate([blocks[j] for j in rng.permutation(len(blocks))])) for _ in range(surrogates)]
+    return float(score / np.mean(sur))
 
 
 def speech_pause_ratio(joints: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
@@ -190,7 +210,6 @@ def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSe
     silenced_words = [w for w in clip.words if not any(w.end > a and w.start < b for a, b in stretches)]
     quiet = gen.generate(silenced_wav, silenced_words, settings, fps=MODEL_FPS)
     other_wav = np.resize(other.wav, len(clip.wav))  # another clip's speech, repeated to this length
-    joins = window_joins(clip.duration, gen.window_slots)
     rows = []
     all_joints = []
     for k in range(settings.candidates):
@@ -205,7 +224,7 @@ def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSe
             "speech_pause_ratio": speech_pause_ratio(joints, MODEL_FPS, clip.words, clip.duration),
             "beat_gain": beat_consistency(joints, clip.wav, MODEL_FPS, sigma=BEAT_SIGMA_S)
             - beat_consistency(joints, other_wav, MODEL_FPS, sigma=BEAT_SIGMA_S),
-            "seam_ratio": seam_ratio(poses, MODEL_FPS, joins),
+            "seam_ratio": seam_ratio(poses, MODEL_FPS),
             "arm_speed_ratio": float(speed.mean() / real["arm_speed"]),
             "jitter_ratio": arm_jitter(joints, MODEL_FPS) / real["jitter"],
             "finger_speed_ratio": float(angular_speed(poses, MODEL_FPS, FINGER_JOINTS).mean() / real["finger_speed"]),
@@ -237,8 +256,7 @@ def evaluate_listening(model_dir: str | Path | None, clips: Sequence[Clip], real
     mean = {k: float(np.nanmean([c[k] for c in per_clip.values()])) for k in keys}
     # The same measures on the real motion itself, as a reference row (its own audio is not known
     # here, so only the motion-only measures).
-    reference = {"seam_ratio": seam_ratio(real["poses"], MODEL_FPS,
-                                          window_joins(len(real["poses"]) / MODEL_FPS, gen.window_slots)),
+    reference = {"seam_ratio": seam_ratio(real["poses"], MODEL_FPS),
                  "arm_speed_ratio": 1.0, "jitter_ratio": 1.0, "finger_speed_ratio": 1.0,
                  "arm_speed_m_s": real["arm_speed"], "real_frames": int(len(real_joints))}
     return {"model": gen.id, "settings": settings.to_dict(), "guidance": guidance, "clips": per_clip,

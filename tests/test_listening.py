@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.cli import main
-from speech_gestures.core.listening import (arm_speed, pauses, seam_ratio, silence_stretches, speech_pause_ratio,
-                                             window_joins)
+from speech_gestures.core.listening import arm_speed, pauses, seam_ratio, silence_stretches, speech_pause_ratio
 from speech_gestures.core.skeleton import joint_positions
 from speech_gestures.core.words import Word
 from speech_gestures.errors import InputError
@@ -39,12 +38,13 @@ def test_seam_ratio_finds_a_hitch_at_every_window_join():
     duration = 30.0
     n = int(duration * FPS)
     t = np.arange(n) / FPS
-    joins = window_joins(duration)
-    assert np.allclose(np.diff(joins), 2.8) and abs(joins[0] - 3.0) < 1e-9  # 14-slot stride, 2-slot overlap
-    smooth = 0.6 * np.sin(2 * np.pi * 0.7 * t)
-    hitch = smooth + sum(0.08 * np.exp(-((t - j) / 0.05) ** 2) for j in joins)
-    assert seam_ratio(_poses(n, hitch), FPS, joins) > 1.5
-    assert 0.8 < seam_ratio(_poses(n, smooth), FPS, joins) < 1.25
+    rng = np.random.default_rng(0)
+    # Gesture-like motion: smoothed noise (no period), and the same with a small bump every 2.8 s.
+    smooth = np.convolve(rng.normal(0, 1, n + 40), np.hanning(40) / 20, mode="same")[20:20 + n]
+    joins = np.arange(3.0, duration, 2.8)
+    hitch = smooth + sum(0.05 * np.exp(-((t - j) / 0.05) ** 2) for j in joins)
+    assert seam_ratio(_poses(n, hitch), FPS) > 1.3  # found without being told the stride
+    assert 0.8 < seam_ratio(_poses(n, smooth), FPS) < 1.15
 
 
 def test_silence_stretches_fit_the_clip_and_short_clips_are_refused():
@@ -78,7 +78,7 @@ def test_evaluate_listening_on_real_speech(tiny_model, shared_data, tmp_path, ca
     assert abs(r["mean"]["beat_gain"]) < 1
     # The model generates no finger motion yet; the real reference moves its fingers.
     assert r["mean"]["finger_speed_ratio"] == 0.0
-    # Real motion scored against itself, with the generator's window joins: no seam.
+    # Real motion has no periodic hitch.
     assert 0.8 < r["real_reference"]["seam_ratio"] < 1.25
 
 

@@ -1,0 +1,49 @@
+"""Speech dynamics (core/dynamics.py) and the decoder-noise smoothing, on real speech."""
+
+import numpy as np
+
+from speech_gestures.core.audio import load_audio
+from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity
+from speech_gestures.core.generate import smooth_frames
+from speech_gestures.core.rotations import aa_to_quat, quat_to_aa
+from speech_gestures.core.transcript import load_transcript
+
+
+def test_speech_activity_follows_the_words_and_ignores_the_recording_level(shared_data):
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")
+    words = load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid")
+    wav = wav.copy()
+    wav[20 * 16000:23 * 16000] = 0.0  # the speaker stops for 3 s (scott hardly pauses: his gaps are < 0.7 s)
+    n = int(len(wav) / 16000 * 20)
+    act = speech_activity(wav, n)
+    t = np.arange(n) / 20
+    spoken = np.zeros(n, bool)
+    for w in words:
+        spoken |= (t >= w.start) & (t < w.end) & ((t < 20) | (t >= 23))
+    quiet = (t >= 20.5) & (t < 22.5)
+    assert act[spoken].mean() > 0.85 and act[quiet].max() < 0.1, (act[spoken].mean(), act[quiet].max())
+    np.testing.assert_allclose(speech_activity(0.1 * wav, n), act, atol=1e-3)  # level-independent
+    assert np.all(speech_activity(np.zeros_like(wav), n) == 0)
+
+
+def test_dynamics_calm_silence_and_keep_speech():
+    rng = np.random.default_rng(0)
+    aa = np.cumsum(rng.normal(0, 0.03, (1, 200, 21, 3)), axis=1)
+    q = aa_to_quat(aa)
+    base = aa_to_quat(np.zeros((21, 3)))
+    activity = np.r_[np.ones(100), np.zeros(100)]
+    out = apply_speech_dynamics(q, base, activity, quiet=0.3)
+    np.testing.assert_allclose(np.abs(np.sum(out[:, :100] * q[:, :100], -1)), 1.0, atol=1e-9)  # speech: as is
+    np.testing.assert_allclose(quat_to_aa(out[:, 100:]), 0.3 * aa[:, 100:], atol=1e-6)  # silence: 30 %
+    assert apply_speech_dynamics(q, base, activity, quiet=1.0) is q
+
+
+def test_smoothing_removes_frame_noise_and_keeps_strokes():
+    t = np.arange(200) / 20
+    stroke = np.sin(2 * np.pi * 0.8 * t)  # a gesture-like 1.25 s cycle
+    noise = np.random.default_rng(1).normal(0, 0.05, 200)
+    x = (stroke + noise)[None, :, None]
+    y = smooth_frames(x, 1.0)[0, :, 0]
+    assert np.abs(np.diff(y, 3)).mean() < 0.3 * np.abs(np.diff(x[0, :, 0], 3)).mean()
+    assert np.abs(y - stroke)[5:-5].max() < 0.2
+    assert smooth_frames(x, 0.0) is x
