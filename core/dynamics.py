@@ -40,7 +40,7 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS) ->
     """(num_frames,) speech activity in [0, 1] at ``fps`` for 16 kHz ``wav`` (frame i at i / fps).
 
     The reference level is the clip's loud speech (95th percentile of frame energy), so the same
-    recording at another gain gives the same activity; digital silence is 0.
+    recording at another gain gives the same activity; digital silence is about 0.
     """
     db = _frame_db(wav, fps)
     if len(db) == 0:

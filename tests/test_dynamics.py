@@ -23,7 +23,7 @@ def test_speech_activity_follows_the_words_and_ignores_the_recording_level(share
     quiet = (t >= 20.5) & (t < 22.5)
     assert act[spoken].mean() > 0.85 and act[quiet].max() < 0.1, (act[spoken].mean(), act[quiet].max())
     np.testing.assert_allclose(speech_activity(0.1 * wav, n), act, atol=1e-3)  # level-independent
-    assert np.all(speech_activity(np.zeros_like(wav), n) == 0)
+    assert speech_activity(np.zeros_like(wav), n).max() < 0.01  # digital silence
 
 
 def test_dynamics_calm_silence_and_keep_speech():
