@@ -136,7 +136,7 @@ def silence_stretches(duration: float, count: int = 3, length: float = SILENCE_S
     return [(1.0 + i * step + (step - length) / 2, 1.0 + i * step + (step + length) / 2) for i in range(count)]
 
 
-def seam_ratio(poses_aa: np.ndarray, fps: float, half_width: float = SEAM_HALF_WIDTH_S,
+def seam_ratio(poses_aa: np.ndarray | Sequence[np.ndarray], fps: float, half_width: float = SEAM_HALF_WIDTH_S,
                strides: Sequence[float] = tuple(np.arange(1.6, 4.01, 0.2)), surrogates: int = 24,
                block_s: float = 1.0, seed: int = 0) -> float:
     """Stride-free periodic hitch score of the arm angular acceleration (1 = none).
@@ -145,9 +145,11 @@ def seam_ratio(poses_aa: np.ndarray, fps: float, half_width: float = SEAM_HALF_W
     acceleration within ``half_width`` of the times phase + k P over the clip's mean; the worst
     (largest) of these, divided by the same worst score of surrogates whose 1 s blocks are shuffled
     (same local statistics, no long-range period). A hitch every 2.8 s gives > 1 whatever the
-    window plan; real motion about 1.
+    window plan; real motion about 1. ``poses_aa`` may be several takes of one clip (a list of
+    (N, 55, 3)): their accelerations are averaged first, as the takes share their window plan.
     """
-    acc = arm_angular_acceleration(poses_aa, fps)  # (N-2,)
+    takes = [poses_aa] if isinstance(poses_aa, np.ndarray) else list(poses_aa)
+    acc = np.mean([arm_angular_acceleration(p, fps) for p in takes], axis=0)  # (N-2,)
     t = (np.arange(len(acc)) + 1) / fps
 
     def worst(a: np.ndarray) -> float:
@@ -211,11 +213,12 @@ def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSe
     quiet = gen.generate(silenced_wav, silenced_words, settings, fps=MODEL_FPS)
     other_wav = np.resize(other.wav, len(clip.wav))  # another clip's speech, repeated to this length
     rows = []
-    all_joints = []
+    all_joints, all_poses = [], []
     for k in range(settings.candidates):
         poses, joints = _take_motion(takes.quats[k])
         _qp, quiet_joints = _take_motion(quiet.quats[k])
         all_joints.append(joints)
+        all_poses.append(poses)
         speed, quiet_speed = arm_speed(joints, MODEL_FPS), arm_speed(quiet_joints, MODEL_FPS)
         t = (np.arange(len(speed)) + 0.5) / MODEL_FPS
         inside = _mask(t, stretches)
@@ -224,12 +227,12 @@ def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSe
             "speech_pause_ratio": speech_pause_ratio(joints, MODEL_FPS, clip.words, clip.duration),
             "beat_gain": beat_consistency(joints, clip.wav, MODEL_FPS, sigma=BEAT_SIGMA_S)
             - beat_consistency(joints, other_wav, MODEL_FPS, sigma=BEAT_SIGMA_S),
-            "seam_ratio": seam_ratio(poses, MODEL_FPS),
             "arm_speed_ratio": float(speed.mean() / real["arm_speed"]),
             "jitter_ratio": arm_jitter(joints, MODEL_FPS) / real["jitter"],
             "finger_speed_ratio": float(angular_speed(poses, MODEL_FPS, FINGER_JOINTS).mean() / real["finger_speed"]),
         })
     result = {key: float(np.nanmean([r[key] for r in rows])) for key in rows[0]}
+    result["seam_ratio"] = seam_ratio(all_poses, MODEL_FPS)
     pairs = [(a, b) for a in range(len(all_joints)) for b in range(a + 1, len(all_joints))]
     result["diversity"] = float(np.mean([np.abs(all_joints[a] - all_joints[b]).mean() for a, b in pairs])) \
         if pairs else 0.0
