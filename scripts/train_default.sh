@@ -18,6 +18,8 @@ VAE_EPOCHS=307
 PRIOR_EPOCHS=57
 VAE_SIZES="--set hidden=64,96,128"
 PRIOR_SIZES="--set width=192 --set heads=4 --set temporal_layers=4 --set depth_layers=2 --set tcn_blocks=4 --set tcn_channels=128"
+# Listening (issue 6): prosody tracks beside the waveform encoder, condition dropout for guidance.
+PRIOR_LISTENING="--set prosody=rms,onset --set cond_dropout=0.1"
 
 done_epochs() { python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('epoch', 0))" "$1" 2>/dev/null || echo 0; }
 
@@ -27,7 +29,7 @@ for D in 4 1; do
     /usr/bin/time -f "train-vae D=$D: %e s" $SG train-vae --data "$DATA" --out "$OUT" --epochs $VAE_EPOCHS --seed 0 $VAE_SIZES --set depth=$D --quiet
   fi
   if [ "$(done_epochs "$OUT/prior.json")" != "$PRIOR_EPOCHS" ]; then
-    /usr/bin/time -f "train-prior D=$D: %e s" $SG train-prior --data "$DATA" --model "$OUT" --epochs $PRIOR_EPOCHS --seed 0 $PRIOR_SIZES --quiet
+    /usr/bin/time -f "train-prior D=$D: %e s" $SG train-prior --data "$DATA" --model "$OUT" --epochs $PRIOR_EPOCHS --seed 0 $PRIOR_SIZES $PRIOR_LISTENING --quiet
   fi
 done
 [ -f "$RUNS/fgd/fgd.json" ] || /usr/bin/time -f "train-fgd: %e s" $SG train-fgd --data "$DATA" --out "$RUNS/fgd" --seed 0
