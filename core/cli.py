@@ -96,6 +96,17 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_hands(a: argparse.Namespace) -> int:
+    from . import hand_model
+
+    if not (Path(a.model) / "prior.json").is_file() and not (Path(a.model) / "rqvae.json").is_file():
+        raise InputError(f"{a.model} is not a model folder.", "Give --model the folder train-vae wrote.")
+    model, stats = hand_model.fit(a.motion, components=a.components, ridge=a.ridge)
+    path = hand_model.save(a.model, model)
+    print(f"finger model: {json.dumps(stats)} -> {path}")
+    return 0
+
+
 def cmd_evaluate_listening(a: argparse.Namespace) -> int:
     from .listening import evaluate_listening, format_listening, load_clip
 
@@ -210,6 +221,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--train-fraction", type=float, default=0.85)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
     e.set_defaults(func=cmd_evaluate)
+
+    h = sub.add_parser("train-hands", help="fit the finger model (fingers from arm motion) on mocap with fingers")
+    h.add_argument("--model", required=True, help="model folder to add hands.json to")
+    h.add_argument("--motion", required=True, action="append", help="SMPL-X .npz with finger mocap; repeat for more")
+    h.add_argument("--components", type=int, default=8, help="principal finger poses (default 8)")
+    h.add_argument("--ridge", type=float, default=1.0, help="ridge penalty (default 1)")
+    h.set_defaults(func=cmd_train_hands)
 
     li = sub.add_parser("evaluate-listening",
                         help="measure how the motion follows the speech (silences, pauses, beats, seams) on any speech")

@@ -27,7 +27,10 @@ The result event: npz, model_id, audio_hash (SHA-1 of the audio file, so the cli
 it), num_slots, depth, fps, num_frames (the take's length), first_frame and frames (the output
 frames in the npz: [first_frame, first_frame + frames)), seed, guidance (what sampling used: 1 for a
 model without an unconditional branch), duration, words (file time).
-The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D).
+The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z), ``tokens`` (K, num_slots, D) and,
+for a model with a finger model, ``hands`` (K, frames, 30, 3) float32: finger offsets from the
+relaxed hand (SMPL-X joints 25-54, axis-angle, BEAT2's convention); a client without it keys a
+relaxed hand.
 
 Compatibility: version 1 clients (no ``frames``; tokens read from the npz) work unchanged: without
 ``frames`` a reroll returns the whole take, first_frame 0. The JSON ``tokens`` field of version 1

@@ -167,7 +167,10 @@ class _Server:
             takes = g.generate(wav, local, SamplingSettings.from_mapping(req), **common)
         out = Path(req.get("out") or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
         out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, quats=takes.quats, tokens=takes.tokens)
+        arrays = {"quats": takes.quats, "tokens": takes.tokens}
+        if takes.hands is not None:
+            arrays["hands"] = takes.hands
+        np.savez(out, **arrays)
         total = int(req.get("num_frames") or 0) or (takes.first_frame + takes.num_frames)
         return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),

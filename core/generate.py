@@ -33,7 +33,8 @@ from ..errors import InputError, ModelError
 from ..sampling_settings import SamplingSettings
 from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity
 from .motion import Motion, continuous_quats, output_positions, quats_at
-from .rotations import matrix_to_quat, sixd_to_matrix
+from . import hand_model
+from .rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
 from .model_folder import load_vae
 from .words import Word, words_to_frames
 from .vocab import Vocabulary
@@ -60,6 +61,8 @@ class GeneratedMotion:
     words: list[Word] = field(default_factory=list)
     first_frame: int = 0       # output frame index of quats[:, 0] (a local reroll returns a span)
     guidance: float = 1.0      # the guidance sampling used (Generator.effective_guidance)
+    hands: np.ndarray | None = None  # (K, N, 30, 3) float32 finger offsets from the relaxed hand
+                                     # (SMPL-X joints 25-54, axis-angle), None for a model without hands.json
 
     @property
     def num_frames(self) -> int:
@@ -67,7 +70,10 @@ class GeneratedMotion:
 
     def motion(self, k: int) -> Motion:
         """Candidate ``k`` (0-based) as SMPL-X motion: body joints from the model, the rest at rest."""
-        return Motion.from_body_quats(self.quats[k], self.fps)
+        motion = Motion.from_body_quats(self.quats[k], self.fps)
+        if self.hands is not None:
+            motion.poses[:, 25:55] = self.hands[k]
+        return motion
 
 
 class Generator:
@@ -93,6 +99,7 @@ class Generator:
         self.vae.to(self.device)
         self.prior.to(self.device)
         self.vocab = Vocabulary.from_json(load_json(self.model_dir, "vocab.json"))
+        self.hands = hand_model.load(self.model_dir)  # finger motion from the arms, or None
         self.id = model_id(self.model_dir)
         cfg = self.prior.cfg
         self.window_slots = cfg.slots
@@ -217,9 +224,13 @@ class Generator:
         activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS)[m0:m1]  # (m1 - m0,)
         q20 = apply_speech_dynamics(q20, self.mean_pose, activity, self.quiet_gain)
         quats = output_quats(q20, pos)
+        hands = None
+        if self.hands is not None:  # fingers follow the (final) arm motion, at the model rate
+            h20 = np.stack([aa_to_quat(self.hands.predict(q)) for q in q20])  # (K, m1 - m0, 30, 4)
+            hands = np.stack([quat_to_aa(quats_at(continuous_quats(h), pos)) for h in h20]).astype(np.float32)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first,
-                               guidance=self.effective_guidance(settings))
+                               guidance=self.effective_guidance(settings), hands=hands)
 
     def generate(self, wav: np.ndarray, words: list[Word], settings: SamplingSettings = SamplingSettings(),
                  fps: float = 30.0, num_frames: int | None = None,

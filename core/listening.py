@@ -34,7 +34,7 @@ from ..errors import InputError
 from ..sampling_settings import SamplingSettings
 from .audio import SAMPLE_RATE, load_audio
 from .metrics import ARM_JOINTS, beat_consistency
-from .motion import Motion, load_motion, resample_motion
+from .motion import load_motion, resample_motion
 from .rotations import aa_to_quat, quat_conjugate, quat_mul
 from .skeleton import joint_positions
 from .transcript import load_transcript
@@ -185,9 +185,9 @@ def speech_pause_ratio(joints: np.ndarray, fps: float, words: Sequence[Word], du
 
 # ==== generation and the table ====================================================================
 
-def _take_motion(quats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 21, 4) body rotations -> (poses (N, 55, 3), joints (N, 55, 3))."""
-    poses = Motion.from_body_quats(quats, MODEL_FPS).poses
+def _take_motion(takes, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Take ``k`` of a GeneratedMotion -> (poses (N, 55, 3) with its fingers, joints (N, 55, 3))."""
+    poses = takes.motion(k).poses
     return poses, joint_positions(poses)
 
 
@@ -215,8 +215,8 @@ def evaluate_clip(gen, clip: Clip, other: Clip, real: dict, settings: SamplingSe
     rows = []
     all_joints, all_poses = [], []
     for k in range(settings.candidates):
-        poses, joints = _take_motion(takes.quats[k])
-        _qp, quiet_joints = _take_motion(quiet.quats[k])
+        poses, joints = _take_motion(takes, k)
+        _qp, quiet_joints = _take_motion(quiet, k)
         all_joints.append(joints)
         all_poses.append(poses)
         speed, quiet_speed = arm_speed(joints, MODEL_FPS), arm_speed(quiet_joints, MODEL_FPS)

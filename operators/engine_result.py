@@ -25,6 +25,19 @@ def load_result_npz(result: dict) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(data["quats"], dtype=np.float64), np.asarray(data["tokens"], dtype=np.int64)
 
 
+def result_finger_offsets(result: dict, candidates: int, num_frames: int) -> np.ndarray | None:
+    """The engine's finger offsets (K, N, 30, 3) from the relaxed hand, or None when its model makes
+    no finger motion (then the rig gets the relaxed hand)."""
+    with np.load(result["npz"]) as data:
+        if "hands" not in data.files:
+            return None
+        hands = np.asarray(data["hands"], dtype=np.float64)
+    if hands.shape != (candidates, num_frames, 30, 3):
+        raise MotionError(f"The engine returned finger motion of shape {hands.shape}, expected "
+                          f"({candidates}, {num_frames}, 30, 3).", "The extension and engine versions may differ.")
+    return hands
+
+
 def result_bone_quats(result: dict, arm: Any, bones: list[str], candidates: int, num_frames: int,
                       tokens_shape: tuple[int, int] | None, hint: str) -> tuple[np.ndarray, np.ndarray]:
     """The engine's motion as the armature's bone quaternions (K, N, B, 4), and its tokens (K, S, D).

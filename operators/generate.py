@@ -26,10 +26,10 @@ from ..sampling_settings import SamplingSettings
 from . import takes as tk
 from .actions import assign_action, new_action, write_bone_quaternions
 from .engine_jobs import EngineJob
-from .engine_result import result_bone_quats
+from .engine_result import result_bone_quats, result_finger_offsets
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
-from .rig import find_armature, relaxed_finger_keys
+from .rig import find_armature, finger_bone_quats
 from .properties import sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
@@ -95,7 +95,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                           "The extension and engine versions differ; restart Blender.")
     frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
-    finger_names, finger_rest = relaxed_finger_keys(arm)  # (F,), (F, 4)
+    # Fingers: the engine's finger motion on the relaxed hand, or the relaxed hand held (core/hands.py).
+    finger_names, finger_q = finger_bone_quats(arm, result_finger_offsets(result, k, n))  # (F,), (K|1, N|1, F, 4)
     made = []
     protect = False
     try:
@@ -106,10 +107,12 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             # zero-user data-blocks on save (checked on 5.0.1), so every take keeps a fake user.
             act.use_fake_user = True
             write_bone_quaternions(act, arm, bones, frames, bone_quats[c])
-            if finger_names:  # a relaxed hand held over the take (the model makes no finger motion yet)
+            if finger_names and finger_q.shape[1] == n:
+                write_bone_quaternions(act, arm, finger_names, frames, finger_q[c])
+            elif finger_names:  # no finger motion: the relaxed hand, held over the take
                 ends = frames[[0, -1]] if n > 1 else frames[:1]
                 write_bone_quaternions(act, arm, finger_names, ends,
-                                       np.broadcast_to(finger_rest, (len(ends), *finger_rest.shape)))
+                                       np.broadcast_to(finger_q[0, 0], (len(ends), *finger_q.shape[2:])))
             tk.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
                 tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,

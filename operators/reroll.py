@@ -27,10 +27,10 @@ from ..sampling_settings import LIMITS, SamplingSettings
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob
-from .engine_result import result_bone_quats
+from .engine_result import result_bone_quats, result_finger_offsets
 from .generate import request_params
 from .job_operator import EngineJobOperator
-from .rig import find_armature
+from .rig import find_armature, finger_bone_quats
 from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)
@@ -167,7 +167,13 @@ def apply_reroll(state: dict, result: dict) -> str:
     bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
                                        (tags.num_slots, tags.depth),
                                        "The take's audio range or model changed; generate new takes.")
-    first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q[0], state["fade"])
+    bones, new_q = state["bones"], bone_q[0]  # (M, 21, 4)
+    offsets = result_finger_offsets(result, 1, end - first)
+    if offsets is not None:  # the fingers follow the new arm motion too
+        finger_names, finger_q = finger_bone_quats(arm, offsets)  # (1, M, F, 4)
+        if finger_names:
+            bones, new_q = bones + finger_names, np.concatenate([new_q, finger_q[0]], axis=1)
+    first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"])
     tags.rerolled(tokens[0]).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "
             f"frames {first}-{last} rewritten")

@@ -287,12 +287,16 @@ def finger_bones(armature_obj: Any) -> list[tuple[int, str]]:
     return [(i, found[j].name) for i, j in enumerate(FINGER_JOINT_NAMES) if j in found]
 
 
-def relaxed_finger_keys(armature_obj: Any) -> tuple[list[str], np.ndarray]:
-    """(finger bone names, their rotation_quaternion (B, 4)) for a relaxed hand on this rig, so a
-    take never shows the flat straight rest hand (core/hands.py). Empty for rigs without fingers."""
+def finger_bone_quats(armature_obj: Any, offsets_aa: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
+    """(finger bone names, their rotation_quaternion (K, N, B, 4)) for this rig's finger bones: the
+    relaxed hand plus the engine's finger offsets ``offsets_aa`` (K, N, 30, 3) (core/hands.py); None
+    gives the relaxed hand alone, (1, 1, B, 4). Empty names for rigs without fingers."""
     bones = finger_bones(armature_obj)
     if not bones:
-        return [], np.zeros((0, 4))
-    q = finger_quats()[0][[i for i, _ in bones]]  # (B, 4) SMPL-X local
+        return [], np.zeros((1, 1, 0, 4))
+    idx = [i for i, _ in bones]
     names = [name for _, name in bones]
-    return names, smplx_to_bone_quats(armature_obj, names, q[None])[0]
+    offsets = np.zeros((1, 1, 30, 3)) if offsets_aa is None else np.asarray(offsets_aa, np.float64)
+    k, n = offsets.shape[:2]
+    q = finger_quats(offsets.reshape(k * n, 30, 3))[:, idx]  # (K * N, B, 4) SMPL-X local
+    return names, smplx_to_bone_quats(armature_obj, names, q).reshape(k, n, len(names), 4)

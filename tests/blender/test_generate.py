@@ -167,9 +167,12 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
         assert len(co) == 84
         for (name, i), c in co.items():
             assert np.array_equal(c[:, 0], np.arange(first, end, dtype=np.float32)), (name, i, c[[0, -1], 0])
-        # Fingers: a relaxed hand held over the take, never SMPL-X's flat straight rest hand.
+        # Fingers: the model's finger motion on a relaxed hand (never SMPL-X's flat straight rest
+        # hand), keyed on every frame of the take.
         fingers = fcurve_co(ext, act, arm, ["left_index2", "right_pinky3"])
-        assert len(fingers) == 8 and all(c[0, 0] == first and c[-1, 0] == end - 1 for c in fingers.values())
+        assert len(fingers) == 8 and all(np.array_equal(c[:, 0], np.arange(first, end, dtype=np.float32))
+                                         for c in fingers.values())
+        assert max(float(np.ptp(c[:, 1])) for c in fingers.values()) > 0.01, "the fingers do not move"
     assert len(gens) == 1
     assert artist_keys(cube) == cube_before and cube.animation_data.action == cube_action
     scene.frame_set(first + 5)
