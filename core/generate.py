@@ -25,17 +25,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..models.checkpoint import load_json, load_module, model_id
-from ..models.rq_transformer import RQTransformer
+from ..models.checkpoint import model_id
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
 from ..errors import InputError, ModelError
 from ..sampling_settings import SamplingSettings
 from .motion import Motion, continuous_quats, output_positions, quats_at
 from .rotations import matrix_to_quat, sixd_to_matrix
-from .model_folder import load_vae
+from .model_folder import load_prior, load_vae
 from .words import Word, words_to_frames
-from .vocab import Vocabulary
 from .windows import (MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, blend_windows, num_slots_for,
                       plan_windows)
 
@@ -85,12 +83,12 @@ class Generator:
             raise ModelError(f"No trained model in {self.model_dir}.",
                              "Give --model a folder written by 'speech-gestures train-prior', or omit it for the bundled default.")
         self.device = torch.device(_pick_device(device))
+        # Both load functions validate the folder (finite weights and statistics, shapes that fit
+        # together, a prior trained on this VAE) and raise ModelErrors naming the file.
         self.vae, self.norm = load_vae(self.model_dir)
-        self.prior, _ = load_module(self.model_dir, "prior", RQTransformer)
-        self.prior.eval()
+        self.prior, self.vocab = load_prior(self.model_dir, self.vae)
         self.vae.to(self.device)
         self.prior.to(self.device)
-        self.vocab = Vocabulary.from_json(load_json(self.model_dir, "vocab.json"))
         self.id = model_id(self.model_dir)
         cfg = self.prior.cfg
         self.window_slots = cfg.slots
@@ -188,7 +186,7 @@ class Generator:
         _report(progress, 0.85, "decoding motion")
         first, end = span
         m0, m1, pos = output_positions(first, end, fps, plan.num_slots * SLOT_FRAMES)
-        q20 = self.decode(tokens, plan, (m0, m1))  # (K, m1 - m0, 21, 4)
+        q20 = _finite(self.decode(tokens, plan, (m0, m1)))  # (K, m1 - m0, 21, 4)
         quats = output_quats(q20, pos)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first)
@@ -239,6 +237,15 @@ def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:
     (core.motion.output_positions), sign-continuous along time so keys never interpolate through a
     spurious turn (decoded quaternions come from matrices, w >= 0 per frame)."""
     return np.stack([quats_at(continuous_quats(q), pos) for q in q20]).astype(np.float32)
+
+
+def _finite(q: np.ndarray) -> np.ndarray:
+    """``q`` unchanged if every value is finite; a take with NaN or infinity is never returned."""
+    if not np.isfinite(q).all():
+        raise ModelError(f"The model produced motion that is not finite ({int((~np.isfinite(q)).sum())} values "
+                         "are NaN or infinite).",
+                         "The model folder is damaged or was trained badly: retrain it or reinstall / re-download it.")
+    return q
 
 
 def _report(progress: Progress | None, frac: float, msg: str) -> None:

@@ -17,17 +17,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models.checkpoint import (load_json, load_part_meta, load_state, load_train_state,
-                                 save_json, save_module, save_train_state)
+from ..models.checkpoint import RESUME_HINT, load_part_meta, load_state, load_train_state, save_stage
 from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
 from .dataset import Clip, Normalizer, WindowSet, load_split, make_windows
-from .model_folder import load_vae
-from ..errors import InputError
+from .model_folder import load_normalizer, load_vae, load_vocab, vae_fingerprint
+from ..errors import InputError, ModelError
 from .plot import plot_curves
 from .progress import ProgressBar
-from .vocab import Vocabulary, build_vocabulary, word_vectors
+from .vocab import build_vocabulary, word_vectors
 from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)
@@ -45,6 +44,16 @@ class TrainOptions:
     window_step: int = 10         # frames between window starts (paper: 10 at 20 fps)
     resume: bool = False          # continue from the checkpoint in the output folder
     progress: bool = True         # draw a progress bar on stderr
+
+    def __post_init__(self) -> None:
+        check_epochs(self.epochs)
+
+
+def check_epochs(epochs: int) -> None:
+    # Zero epochs would write a stage's statistics without weights trained on them.
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise InputError(f"--epochs must be a whole number of at least 1, not {epochs!r}.",
+                         "To continue a trained stage, pass --resume with a larger --epochs.")
 
 
 def apply_overrides(cfg, overrides: dict[str, str]):
@@ -102,7 +111,7 @@ class _Run:
         return {k: float(v) for k, v in self.rows[-1].items() if v not in ("", None)} if self.rows else {}
 
     def end_epoch(self, row: dict, model: torch.nn.Module, optim: torch.optim.Optimizer, cfg,
-                  extra: dict, summary: str) -> None:
+                  extra: dict, companions: dict, summary: str) -> None:
         epoch = int(row["epoch"])
         self.rows.append(row)
         with self.csv.open("w", newline="") as f:
@@ -113,8 +122,10 @@ class _Run:
         if last or epoch % 10 == 0:  # the plot is for people: every 10 epochs is plenty
             curves = {k: [float(r[k]) for r in self.rows] for k in row if k.endswith("loss")}
             plot_curves(self.png, curves)
-        save_module(self.folder, self.part, model, cfg, {"epoch": epoch, **extra})
-        save_train_state(self.folder, self.part, optim, {"epoch": epoch, "seed": self.opts.seed})
+        # Weights, config, companion files (normalization.json / vocab.json) and training state as
+        # one set: an interrupted save leaves the previous epoch's set (models/checkpoint.py).
+        save_stage(self.folder, self.part, model, cfg, {"epoch": epoch, **extra}, companions,
+                   optim, {"epoch": epoch, "seed": self.opts.seed})
         if self.bar:
             self.bar.update(1, summary)
             if last:
@@ -136,10 +147,15 @@ def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimi
     return torch.optim.AdamW(model.parameters(), lr=opts.lr, betas=(0.9, 0.95), weight_decay=opts.weight_decay)
 
 
+def _resuming(folder: Path, part: str, opts: TrainOptions) -> bool:
+    """Whether this run continues a saved stage (``--resume`` and a training state to resume)."""
+    return opts.resume and (folder / f"{part}.train.json").is_file()
+
+
 def _start_epoch(folder: Path, part: str, model: torch.nn.Module, optim, opts: TrainOptions, cfg) -> int:
     if not opts.resume:
         return 0
-    if not (folder / f"{part}.train.json").is_file():
+    if not _resuming(folder, part, opts):
         log.info("no %s training state in %s: starting from scratch", part, folder)
         return 0
     # Weights and optimizer moments only fit the config they were trained with; say which fields
@@ -168,8 +184,13 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
     out.mkdir(parents=True, exist_ok=True)
     gen = _seed_all(opts.seed)
     train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
-    norm = Normalizer.fit(train_clips)
-    save_json(out, "normalization.json", norm.to_json())
+    # A resumed VAE keeps the statistics its weights were trained with; a fresh one fits them and
+    # writes them with its first epoch's weights, never before.
+    resuming = _resuming(out, "rqvae", opts)
+    norm = load_normalizer(out, cfg.pose_dim) if resuming else Normalizer.fit(train_clips)
+    if not resuming and (out / "prior.json").is_file():
+        log.warning("%s holds a prior trained on the RQ-VAE this run replaces; it will refuse to load "
+                    "until you run train-prior again", out)
     train = make_windows(train_clips, norm, cfg.window_frames, opts.window_step)
     val = _validation_windows(val_clips, norm, cfg.window_frames, opts.window_step)
     log.info("RQ-VAE: %d training windows, %d validation windows", len(train), len(val) if val else 0)
@@ -197,7 +218,7 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
             row.update(_vae_validation(model, x_val))
         row["seconds"] = time.monotonic() - t0
         run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json"},
-                      f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
+                      {"normalization.json": norm.to_json()}, f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
     return row
 
 
@@ -234,13 +255,20 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     sentences = [[w.text for w in c.words] for c in train_clips]
     # Reuse the saved vocabulary only when there is a prior state to resume: a run stopped in its
     # first epoch left vocab.json but no weights, and a fresh model needs the word vectors.
-    if opts.resume and (model_dir / "vocab.json").is_file() and (model_dir / "prior.train.json").is_file():
-        vocab = Vocabulary.from_json(load_json(model_dir, "vocab.json"))
+    # The prior records which VAE it learnt the tokens of; a resumed prior must still see that one.
+    fingerprint = vae_fingerprint(model_dir)
+    resuming = _resuming(model_dir, "prior", opts) and (model_dir / "vocab.json").is_file()
+    if resuming:
+        recorded = load_part_meta(model_dir, "prior").get("vae")
+        if recorded is not None and recorded != fingerprint:
+            raise ModelError(f"Cannot resume the prior in {model_dir}: it was trained on another RQ-VAE "
+                             "(the VAE was retrained since).", RESUME_HINT)
+        vocab = load_vocab(model_dir)
         vectors = None
     else:
+        # vocab.json is written with the prior's weights (end of each epoch), not now.
         vocab = build_vocabulary(sentences)
         vectors = word_vectors(vocab, fasttext_path=fasttext, sentences=sentences, seed=opts.seed)
-        save_json(model_dir, "vocab.json", vocab.to_json())
     base = cfg or PriorConfig()
     cfg = dataclasses.replace(base, vocab_size=len(vocab), codebook_size=vcfg.codebook_size, depth=vcfg.depth,
                               slots=vcfg.window_frames // vcfg.downsample, frames=vcfg.window_frames)
@@ -275,7 +303,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         if val_t is not None:
             row.update(_prior_validation(model, *val_t))
         row["seconds"] = time.monotonic() - t0
-        run.end_epoch(row, model, optim, cfg, {},
+        run.end_epoch(row, model, optim, cfg, {"vae": fingerprint}, {"vocab.json": vocab.to_json()},
                       f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}")
     return row
 

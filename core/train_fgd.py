@@ -18,6 +18,7 @@ from ..models.checkpoint import save_module
 from ..models.config import FGDConfig
 from ..models.fgd import FGDAutoencoder, as_windows
 from .dataset import load_split
+from .train import check_epochs
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,7 @@ def windows_of(features: np.ndarray, frames: int = 64, step: int = 10) -> np.nda
 def train_fgd(data: str | Path, out: str | Path, epochs: int = 300, seed: int = 0,
               train_fraction: float = 0.85) -> Path:
     """Train the FGD feature autoencoder on the training part of ``data`` (mirrored too)."""
+    check_epochs(epochs)
     train, _ = load_split(data, train_fraction, mirror=True)
     cfg = FGDConfig()
     windows = np.concatenate([windows_of(c.features, cfg.window_frames) for c in train]).astype(np.float32)

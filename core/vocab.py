@@ -116,6 +116,49 @@ def _stable_hash(s: str) -> int:
     return zlib.crc32(s.encode("utf-8"))
 
 
+_FASTTEXT_MAGIC = 793712314  # first int32 of a Facebook FastText .bin (format of 2017 onwards)
+_FASTTEXT_HINT = ("Use an unmodified FastText file from fasttext.cc (the download may be incomplete: fetch it "
+                  "again), or leave --fasttext out to train vectors on the transcripts.")
+
+
+def _check_fasttext_header(path: Path) -> None:
+    """Refuse files that cannot be FastText vectors before gensim reads them: its readers trust the
+    header, so random bytes or a wrong count make it allocate gigabytes or raise odd errors."""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(4096)
+    if path.suffix.lower() == ".bin":
+        if len(head) < 8 or int.from_bytes(head[:4], "little", signed=True) != _FASTTEXT_MAGIC:
+            raise InputError(f"{path.name} is not a FastText .bin model (its header is wrong).", _FASTTEXT_HINT)
+        return
+    first = head.split(b"\n", 1)[0].split()
+    if len(first) != 2 or not all(x.isdigit() for x in first):
+        raise InputError(f"{path.name} is not a word2vec/FastText .vec file: its first line must be "
+                         "'<words> <dimensions>'.", _FASTTEXT_HINT)
+    words, dim = int(first[0]), int(first[1])
+    # Every vector needs at least "w" + dim times " 0": 2 bytes per value.
+    if words < 1 or dim < 1 or words * (2 * dim + 2) > size:
+        raise InputError(f"{path.name} announces {words} vectors of {dim} values but holds only {size} bytes: "
+                         "it is truncated or damaged.", _FASTTEXT_HINT)
+
+
+def _load_fasttext(path: Path):
+    """gensim KeyedVectors of a .bin (Facebook) or .vec/.txt (word2vec text) file; InputError naming
+    the file when it is damaged."""
+    from gensim.models import KeyedVectors
+    from gensim.models.fasttext import load_facebook_vectors
+
+    _check_fasttext_header(path)
+    log.info("Loading FastText vectors from %s", path)
+    try:
+        if path.suffix.lower() == ".bin":
+            return load_facebook_vectors(str(path))
+        return KeyedVectors.load_word2vec_format(str(path), binary=False)
+    except Exception as e:  # gensim raises what its parser hits: ValueError, AssertionError, EOFError ...
+        raise InputError(f"{path.name} could not be read as FastText vectors "
+                         f"({type(e).__name__}: {str(e)[:120]}).", _FASTTEXT_HINT) from None
+
+
 def word_vectors(vocab: Vocabulary, fasttext_path: str | Path | None = None,
                  sentences: Iterable[Iterable[str]] | None = None, dim: int = 300, seed: int = 0,
                  epochs: int = 20) -> np.ndarray:
@@ -146,14 +189,7 @@ def word_vectors(vocab: Vocabulary, fasttext_path: str | Path | None = None,
             raise InputError(f"FastText vectors file not found: {path}",
                              "Download e.g. crawl-300d-2M-subword.bin from fasttext.cc, or train "
                              "vectors on your transcripts instead (leave the path empty).")
-        from gensim.models import KeyedVectors
-        from gensim.models.fasttext import load_facebook_vectors
-
-        log.info("Loading FastText vectors from %s", path)
-        if path.suffix.lower() == ".bin":
-            kv = load_facebook_vectors(str(path))
-        else:
-            kv = KeyedVectors.load_word2vec_format(str(path), binary=False)
+        kv = _load_fasttext(path)
         if kv.vector_size != dim:
             raise InputError(f"{path.name} has {kv.vector_size}-d vectors, the model needs {dim}-d.",
                              "Use 300-d FastText vectors (the fasttext.cc English models).")

@@ -3,96 +3,76 @@
 A model folder holds, for each part (``rqvae``, ``prior``, ``fgd``):
 
     <part>.safetensors   weights and buffers (torch state_dict, tensors only)
-    <part>.json          {"config": <dataclass as dict>, ...extra JSON the trainer wants to keep}
+    <part>.json          {"config": <dataclass as dict>, "files": {name: sha256}, ...extra JSON}
 
-plus ``vocab.json`` (words of the text encoder) and ``normalization.json`` (feature mean / std).
-Training state for resuming (optimizer moments, step counter) is kept the same way, in
-``<part>.train.safetensors`` + ``<part>.train.json``.
+plus the part's companion files: ``normalization.json`` (feature mean / std) with ``rqvae``,
+``vocab.json`` (words of the text encoder) with ``prior``. Training state for resuming (optimizer
+moments, step counter) is kept the same way, in ``<part>.train.safetensors`` + ``<part>.train.json``.
+
+A part's files are one set (:func:`save_stage`): every file is written to a temporary name first and
+then renamed into place, ``<part>.json`` last, and that JSON records the SHA-256 of the weights and
+companions it belongs to. So an interrupted save, or a file copied in from another training, is
+caught on load (:func:`load_module`) instead of silently pairing weights with the wrong statistics.
+
+Every reading function turns a missing, truncated or malformed file into a :class:`ModelError` that
+names the file and says what to do; weights must be finite.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from safetensors.torch import load_file, save_file
 
 from ..errors import ModelError
-from .config import config_from_dict, config_to_dict
+from .config import CONFIG_TYPES, config_from_dict, config_to_dict
+
+# The config class each part's JSON must declare (its "__type__").
+PART_CONFIG = {"rqvae": "RQVAEConfig", "prior": "PriorConfig", "fgd": "FGDConfig"}
+
+REINSTALL = ("Retrain it (speech-gestures train-vae / train-prior) or reinstall / re-download the "
+             "model folder; for the bundled default, reinstall the extension.")
+RESUME_HINT = "Train without --resume (starts that stage afresh), or restore the folder from a backup."
 
 
-def _atomic_write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+# ---- writing ------------------------------------------------------------------------------------
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(path.name + ".tmp")
 
 
-def _atomic_save_tensors(tensors: dict[str, torch.Tensor], path: Path) -> None:
-    # Write next to the target and rename, so an interrupted save never leaves a torn file.
-    tmp = path.with_suffix(".tmp")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
-    os.replace(tmp, path)
+def _json_bytes(obj: Any) -> bytes:
+    # allow_nan=False: a NaN statistic must fail here, at training, not produce NaN takes later.
+    return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False).encode()
 
 
-def save_module(folder: str | Path, part: str, module: torch.nn.Module, config, extra: dict | None = None) -> None:
-    """Save ``module`` (its state_dict) and its frozen dataclass ``config`` as ``folder/part.*``."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    _atomic_save_tensors(module.state_dict(), folder / f"{part}.safetensors")
-    _atomic_write_json(folder / f"{part}.json", {"config": config_to_dict(config), **(extra or {})})
+def _tensor_bytes(tensors: dict[str, torch.Tensor], path: Path) -> None:
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(path))
 
 
-def load_part_meta(folder: str | Path, part: str) -> dict:
-    """The JSON beside a part's weights; ``meta["config"]`` is the rebuilt dataclass."""
-    path = Path(folder) / f"{part}.json"
-    if not path.is_file():
-        raise ModelError(f"Model folder {folder} has no {part}.json.",
-                         "Point to a folder written by 'speech-gestures train-vae/train-prior'.")
-    meta = json.loads(path.read_text())
-    meta["config"] = config_from_dict(meta["config"])
-    return meta
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
-def load_state(folder: str | Path, part: str) -> dict[str, torch.Tensor]:
-    path = Path(folder) / f"{part}.safetensors"
-    if not path.is_file():
-        raise ModelError(f"Model folder {folder} has no {part}.safetensors.",
-                         "Train that part first, or point to a complete model folder.")
-    return load_file(str(path))  # safetensors: plain tensors, no pickle
+def _commit(pending: list[tuple[Path, Path]]) -> None:
+    """Rename temporary files into place in the given order (the part's JSON comes last)."""
+    for tmp, path in pending:
+        os.replace(tmp, path)
 
 
-def load_module(folder: str | Path, part: str, build) -> tuple[torch.nn.Module, dict]:
-    """Rebuild a module with ``build(config)`` and load its weights strictly."""
-    meta = load_part_meta(folder, part)
-    module = build(meta["config"])
-    try:
-        module.load_state_dict(load_state(folder, part), strict=True)
-    except RuntimeError as e:  # shape or key mismatch: config and weights disagree
-        raise ModelError(f"{part} weights in {folder} do not match its config: {e}",
-                         "The folder may be from another version; retrain or re-download it.") from e
-    return module, meta
-
-
-def save_json(folder: str | Path, name: str, obj: Any) -> None:
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    _atomic_write_json(Path(folder) / name, obj)
-
-
-def load_json(folder: str | Path, name: str) -> Any:
-    path = Path(folder) / name
-    if not path.is_file():
-        raise ModelError(f"Model folder {folder} has no {name}.", "Point to a complete model folder.")
-    return json.loads(path.read_text())
-
-
-# ---- resumable training state -------------------------------------------------------------------
-
-def save_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optimizer, info: dict) -> None:
-    """Optimizer moments as flat tensors ``state.<param index>.<name>``; the rest as JSON."""
+def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict, list]:
+    """Optimizer moments as flat tensors ``state.<param index>.<name>``, other scalars, param groups."""
     sd = optimizer.state_dict()
     tensors, scalars = {}, {}
     for idx, st in sd["state"].items():
@@ -101,34 +81,224 @@ def save_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optim
                 tensors[f"state.{idx}.{name}"] = value
             else:
                 scalars[f"{idx}.{name}"] = value
+    return tensors, scalars, sd["param_groups"]
+
+
+def save_stage(folder: str | Path, part: str, module: torch.nn.Module, config, extra: dict | None = None,
+               companions: dict[str, Any] | None = None, optimizer: torch.optim.Optimizer | None = None,
+               train_info: dict | None = None) -> None:
+    """Save ``module`` + its frozen dataclass ``config`` as ``folder/part.*``, with its companion
+    JSON files (``{"normalization.json": {...}}``) and optionally its resumable training state, as
+    one set of files (see the module docstring)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    _atomic_save_tensors(tensors, folder / f"{part}.train.safetensors")
-    _atomic_write_json(folder / f"{part}.train.json",
-                       {"param_groups": sd["param_groups"], "scalars": scalars, "info": info})
+    pending: list[tuple[Path, Path]] = []
+    try:
+        if optimizer is not None:
+            tensors, scalars, groups = _optimizer_tensors(optimizer)
+            path = folder / f"{part}.train.safetensors"
+            _tensor_bytes(tensors, _tmp(path))
+            pending.append((_tmp(path), path))
+        hashes = {}
+        for name, obj in (companions or {}).items():
+            path = folder / name
+            _tmp(path).write_bytes(_json_bytes(obj))
+            pending.append((_tmp(path), path))
+            hashes[name] = file_sha256(_tmp(path))
+        weights = folder / f"{part}.safetensors"
+        _tensor_bytes(module.state_dict(), _tmp(weights))
+        pending.append((_tmp(weights), weights))
+        hashes[weights.name] = file_sha256(_tmp(weights))
+        if optimizer is not None:
+            # The training state says which weights it belongs to (checked on --resume).
+            path = folder / f"{part}.train.json"
+            info = {**(train_info or {}), "weights_sha256": hashes[weights.name]}
+            _tmp(path).write_bytes(_json_bytes({"param_groups": groups, "scalars": scalars, "info": info}))
+            pending.insert(1, (_tmp(path), path))
+        meta = folder / f"{part}.json"
+        _tmp(meta).write_bytes(_json_bytes({"config": config_to_dict(config), **(extra or {}), "files": hashes}))
+        pending.append((_tmp(meta), meta))
+    except BaseException:
+        for tmp, _ in pending:  # nothing half-written: the previous set stays as it was
+            tmp.unlink(missing_ok=True)
+        raise
+    _commit(pending)
+
+
+def save_module(folder: str | Path, part: str, module: torch.nn.Module, config, extra: dict | None = None) -> None:
+    """Save ``module`` (its state_dict) and its frozen dataclass ``config`` as ``folder/part.*``."""
+    save_stage(folder, part, module, config, extra)
+
+
+def save_json(folder: str | Path, name: str, obj: Any) -> None:
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    path = Path(folder) / name
+    _tmp(path).write_bytes(_json_bytes(obj))
+    os.replace(_tmp(path), path)
+
+
+# ---- reading ------------------------------------------------------------------------------------
+
+def read_json(path: str | Path, hint: str = REINSTALL) -> Any:
+    """Parse a JSON file of a model folder; ModelError naming it when missing or damaged."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"Model folder {path.parent} has no {path.name}.", "Point to a complete model folder.")
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except (ValueError, RecursionError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ModelError(f"{path} is damaged: it is not valid JSON ({e}).", hint) from None
+
+
+def read_tensors(path: str | Path, hint: str = REINSTALL) -> dict[str, torch.Tensor]:
+    """Tensors of a safetensors file (no pickle); ModelError when missing, damaged or non-finite."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"Model folder {path.parent} has no {path.name}.",
+                         "Train that part first, or point to a complete model folder.")
+    try:
+        tensors = load_file(str(path))
+    except Exception as e:  # SafetensorError (truncated, random bytes), OSError; the library has no common base
+        raise ModelError(f"{path} is damaged: it cannot be read as safetensors "
+                         f"({type(e).__name__}: {str(e)[:120]}).", hint) from None
+    for name, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise ModelError(f"{path} is damaged: tensor '{name}' holds NaN or infinite values.", hint)
+    return tensors
+
+
+def _check_fields(cfg, path: Path) -> None:
+    """Each config field has its default's type (a hand-edited JSON can say ``"depth": "4"``)."""
+    for f in dataclasses.fields(cfg):
+        value, default = getattr(cfg, f.name), f.default
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        elif isinstance(default, tuple):
+            ok = isinstance(value, tuple) and len(value) > 0 and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value)
+        else:
+            ok = True
+        if not ok:
+            raise ModelError(f"{path} is damaged: config field '{f.name}' is {value!r}, "
+                             f"expected a {type(default).__name__}.", REINSTALL)
+
+
+def load_part_meta(folder: str | Path, part: str) -> dict:
+    """The JSON beside a part's weights; ``meta["config"]`` is the rebuilt dataclass."""
+    path = Path(folder) / f"{part}.json"
+    if not path.is_file():
+        raise ModelError(f"Model folder {folder} has no {part}.json.",
+                         "Point to a folder written by 'speech-gestures train-vae/train-prior'.")
+    meta = read_json(path)
+    cfg = meta.get("config") if isinstance(meta, dict) else None
+    if not isinstance(cfg, dict):
+        raise ModelError(f"{path} is damaged: it has no 'config' object.", REINSTALL)
+    want = PART_CONFIG.get(part)
+    kind = cfg.get("__type__")
+    if kind not in CONFIG_TYPES or (want and kind != want):
+        raise ModelError(f"{path} is damaged: its config has __type__ {kind!r}, expected {want or 'a config type'!r}.",
+                         REINSTALL)
+    try:
+        meta["config"] = config_from_dict(cfg)
+    except Exception as e:  # a field the dataclass refuses (wrong type or range)
+        raise ModelError(f"{path} is damaged: its config cannot be used ({type(e).__name__}: {e}).", REINSTALL) from None
+    _check_fields(meta["config"], path)
+    if not isinstance(meta.get("files", {}), dict):
+        raise ModelError(f"{path} is damaged: 'files' is not an object.", REINSTALL)
+    return meta
+
+
+def check_files(folder: str | Path, part: str, meta: dict) -> None:
+    """The weights and companion files are those ``part.json`` was saved with (folders written
+    before the hashes were recorded have none to check)."""
+    folder = Path(folder)
+    for name, digest in meta.get("files", {}).items():
+        path = folder / name
+        if not path.is_file():
+            raise ModelError(f"Model folder {folder} has no {name} (listed in {part}.json).", REINSTALL)
+        if file_sha256(path) != digest:
+            raise ModelError(f"{path} does not belong to {folder / (part + '.json')}: it was written by another "
+                             "training run, or a save was interrupted.", REINSTALL)
+
+
+def load_state(folder: str | Path, part: str) -> dict[str, torch.Tensor]:
+    return read_tensors(Path(folder) / f"{part}.safetensors")
+
+
+def load_module(folder: str | Path, part: str, build: Callable) -> tuple[torch.nn.Module, dict]:
+    """Rebuild a module with ``build(config)`` and load its weights strictly, after checking that
+    its files belong together."""
+    meta = load_part_meta(folder, part)
+    check_files(folder, part, meta)
+    state = load_state(folder, part)
+    try:
+        module = build(meta["config"])
+    except Exception as e:  # a config the module cannot be built from
+        raise ModelError(f"{Path(folder) / (part + '.json')} describes a model that cannot be built "
+                         f"({type(e).__name__}: {e}).", REINSTALL) from None
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:  # shape or key mismatch: config and weights disagree
+        raise ModelError(f"{part} weights in {folder} do not match its config: {e}",
+                         "The folder may be from another version; retrain or re-download it.") from e
+    return module, meta
+
+
+def load_json(folder: str | Path, name: str) -> Any:
+    return read_json(Path(folder) / name)
+
+
+# ---- resumable training state -------------------------------------------------------------------
+
+def save_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optimizer, info: dict) -> None:
+    """Optimizer moments as flat tensors ``state.<param index>.<name>``; the rest as JSON (written
+    alone; training saves it with the weights through :func:`save_stage`)."""
+    tensors, scalars, groups = _optimizer_tensors(optimizer)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{part}.train.safetensors"
+    _tensor_bytes(tensors, _tmp(path))
+    os.replace(_tmp(path), path)
+    save_json(folder, f"{part}.train.json", {"param_groups": groups, "scalars": scalars, "info": info})
 
 
 def load_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optimizer) -> dict | None:
-    """Restore optimizer state saved by ``save_train_state``; returns its ``info`` or None if absent."""
+    """Restore optimizer state saved with the weights; returns its ``info`` or None if absent."""
     folder = Path(folder)
     meta_path = folder / f"{part}.train.json"
     if not meta_path.is_file():
         return None
-    meta = json.loads(meta_path.read_text())
-    tensors = load_file(str(folder / f"{part}.train.safetensors"))
-    state: dict[int, dict] = {}
-    for key, value in tensors.items():
-        _, idx, name = key.split(".", 2)
-        state.setdefault(int(idx), {})[name] = value
-    for key, value in meta["scalars"].items():
-        idx, name = key.split(".", 1)
-        state.setdefault(int(idx), {})[name] = value
+    meta = read_json(meta_path, RESUME_HINT)
+    tensors = read_tensors(folder / f"{part}.train.safetensors", RESUME_HINT)
     try:
-        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-    except (ValueError, KeyError) as e:  # another parameter layout (e.g. before the q/k/v fusion)
+        info = meta["info"]
+        epoch = int(info["epoch"])
+        if epoch < 0:
+            raise ValueError(f"epoch {epoch}")
+        weights = info.get("weights_sha256")
+        state: dict[int, dict] = {}
+        for key, value in tensors.items():
+            _, idx, name = key.split(".", 2)
+            state.setdefault(int(idx), {})[name] = value
+        for key, value in meta["scalars"].items():
+            idx, name = key.split(".", 1)
+            state.setdefault(int(idx), {})[name] = value
+        groups = meta["param_groups"]
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise ModelError(f"{meta_path} is damaged ({type(e).__name__}: {e}).", RESUME_HINT) from None
+    if weights and file_sha256(folder / f"{part}.safetensors") != weights:
+        raise ModelError(f"The training state {meta_path.name} in {folder} belongs to other {part} weights "
+                         "(an interrupted save, or files copied from another run).", RESUME_HINT)
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": groups})
+    except (ValueError, KeyError, TypeError) as e:  # another parameter layout (e.g. before the q/k/v fusion)
         raise ModelError(f"The {part} training state in {folder} does not fit this model's parameters: {e}",
                          "It was saved by another version; train without --resume (the weights still load).") from e
-    return meta["info"]
+    return info
 
 
 def model_id(folder: str | Path) -> str:
