@@ -65,12 +65,6 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def _commit(pending: list[tuple[Path, Path]]) -> None:
-    """Rename temporary files into place in the given order (the part's JSON comes last)."""
-    for tmp, path in pending:
-        os.replace(tmp, path)
-
-
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict, list]:
     """Optimizer moments as flat tensors ``state.<param index>.<name>``, other scalars, param groups."""
     sd = optimizer.state_dict()
@@ -92,37 +86,35 @@ def save_stage(folder: str | Path, part: str, module: torch.nn.Module, config, e
     one set of files (see the module docstring)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    pending: list[tuple[Path, Path]] = []
+    written: list[Path] = []  # final paths whose temporary file is written, in rename order
+
+    def write(name: str, data: bytes | dict[str, torch.Tensor]) -> str:
+        path = folder / name
+        written.append(path)  # before writing: a failed write leaves a temporary file to remove
+        if isinstance(data, bytes):
+            _tmp(path).write_bytes(data)
+        else:
+            _tensor_bytes(data, _tmp(path))
+        return file_sha256(_tmp(path))
+
     try:
-        if optimizer is not None:
-            tensors, scalars, groups = _optimizer_tensors(optimizer)
-            path = folder / f"{part}.train.safetensors"
-            _tensor_bytes(tensors, _tmp(path))
-            pending.append((_tmp(path), path))
-        hashes = {}
-        for name, obj in (companions or {}).items():
-            path = folder / name
-            _tmp(path).write_bytes(_json_bytes(obj))
-            pending.append((_tmp(path), path))
-            hashes[name] = file_sha256(_tmp(path))
-        weights = folder / f"{part}.safetensors"
-        _tensor_bytes(module.state_dict(), _tmp(weights))
-        pending.append((_tmp(weights), weights))
-        hashes[weights.name] = file_sha256(_tmp(weights))
+        # 1. the parts of the set, each under a temporary name
+        hashes = {name: write(name, _json_bytes(obj)) for name, obj in (companions or {}).items()}
+        hashes[f"{part}.safetensors"] = write(f"{part}.safetensors", module.state_dict())
         if optimizer is not None:
             # The training state says which weights it belongs to (checked on --resume).
-            path = folder / f"{part}.train.json"
-            info = {**(train_info or {}), "weights_sha256": hashes[weights.name]}
-            _tmp(path).write_bytes(_json_bytes({"param_groups": groups, "scalars": scalars, "info": info}))
-            pending.insert(1, (_tmp(path), path))
-        meta = folder / f"{part}.json"
-        _tmp(meta).write_bytes(_json_bytes({"config": config_to_dict(config), **(extra or {}), "files": hashes}))
-        pending.append((_tmp(meta), meta))
+            tensors, scalars, groups = _optimizer_tensors(optimizer)
+            write(f"{part}.train.safetensors", tensors)
+            info = {**(train_info or {}), "weights_sha256": hashes[f"{part}.safetensors"]}
+            write(f"{part}.train.json", _json_bytes({"param_groups": groups, "scalars": scalars, "info": info}))
+        # 2. the part's JSON, naming the others by hash: renamed last, it completes the set
+        write(f"{part}.json", _json_bytes({"config": config_to_dict(config), **(extra or {}), "files": hashes}))
     except BaseException:
-        for tmp, _ in pending:  # nothing half-written: the previous set stays as it was
-            tmp.unlink(missing_ok=True)
+        for path in written:  # nothing half-written: the previous set stays as it was
+            _tmp(path).unlink(missing_ok=True)
         raise
-    _commit(pending)
+    for path in written:
+        os.replace(_tmp(path), path)
 
 
 def save_module(folder: str | Path, part: str, module: torch.nn.Module, config, extra: dict | None = None) -> None:

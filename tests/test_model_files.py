@@ -256,3 +256,19 @@ def test_damaged_fasttext_file(tmp_path, name, content):
     with pytest.raises(InputError) as info:
         word_vectors(Vocabulary(["hello"]), fasttext_path=path)
     assert name in info.value.message and "fasttext" in info.value.hint.lower()
+
+
+def test_the_engine_answers_a_damaged_model_with_a_model_error(model, shared_data):
+    """What Blender shows: a typed ModelError naming the file, not 'Internal engine error'."""
+    from speech_gestures.core.engine_client import EngineClient
+
+    _edit_json(model / "prior.json", lambda d: d["config"].pop("__type__"))
+    client = EngineClient(env={"OMP_NUM_THREADS": "1"})
+    try:
+        with pytest.raises(ModelError, match="prior.json") as info:
+            client.request("generate", timeout=120, model=str(model), candidates=1,
+                           audio=str(shared_data / "speech" / "acoustic_corpus.wav"))
+        assert "Internal" not in str(info.value)
+        assert client.request("ping", timeout=60)["pid"]  # and keeps serving
+    finally:
+        client.stop()
