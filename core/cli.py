@@ -37,18 +37,22 @@ def _train_options(a: argparse.Namespace):
 
 
 def cmd_generate(a: argparse.Namespace) -> int:
-    from .audio import load_audio
+    from .audio import SAMPLE_RATE, load_audio
     from .generate import Generator
+    from .input_checks import check_words
     from .motion import save_motion
     from .transcript import load_transcript
 
     t0 = time.monotonic()
     wav = load_audio(a.audio)
-    words = load_transcript(a.transcript, wav=wav) if a.transcript else []
+    notes: list[str] = []  # what does not fit the audio or the model: shown, not fatal
+    words = load_transcript(a.transcript, wav=wav, warnings=notes) if a.transcript else []
     if not a.transcript:
         log.warning("no transcript given: generating from the audio alone")
     settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
     gen = Generator(a.model, a.device, threads=a.threads)
+    for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
+        log.warning("%s", msg)
     t_load = time.monotonic()
     takes = gen.generate(wav, words, settings, fps=a.fps)
     out = Path(a.out)

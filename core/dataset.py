@@ -18,7 +18,8 @@ import numpy as np
 from .audio import SAMPLE_RATE, load_audio, slice_audio
 from ..errors import DataError
 from .motion import body_features, load_motion, mirror_poses, resample_motion
-from .transcript import load_transcript
+from .input_checks import check_take_lengths, check_transcript_span, check_words
+from .transcript import load_transcript, transcript_span
 from .words import Word, words_to_frames
 from .windows import MODEL_FPS
 
@@ -72,12 +73,26 @@ def load_clip(npz: Path, audio: Path, textgrid: Path, mirror: bool = False) -> C
     poses = mirror_poses(motion.poses) if mirror else motion.poses
     feats = body_features(poses)
     wav = load_audio(audio)
-    words = load_transcript(textgrid)
+    notes: list[str] = []
+    words = load_transcript(textgrid, warnings=notes)
     # Motion and audio of a take start together; use the shorter of the two.
     n = min(feats.shape[0], int(len(wav) / SAMPLE_RATE * MODEL_FPS))
+    if not mirror:  # the mirrored copy is the same take: say it once
+        for msg in take_warnings(npz.stem, feats.shape[0] / MODEL_FPS, len(wav) / SAMPLE_RATE, words,
+                                 transcript_span(textgrid), notes):
+            log.warning("%s", msg)
     clip = Clip(npz.stem + ("_mirror" if mirror else ""), feats[:n], wav, words)
     clip.frame_words = words_to_frames(words, n, MODEL_FPS)
     return clip
+
+
+def take_warnings(name: str, motion_seconds: float, audio_seconds: float, words: list[Word],
+                  transcript_seconds: float | None, parse_notes: list[str] = ()) -> list[str]:
+    """What does not fit together in one training take (core/input_checks.py), each line naming it:
+    motion and audio lengths, a TextGrid made for another length, words outside the audio."""
+    return (check_take_lengths(name, motion_seconds, audio_seconds)
+            + check_transcript_span(name, transcript_seconds, audio_seconds)
+            + [f"{name}: {m}" for m in [*parse_notes, *check_words(words, audio_seconds)]])
 
 
 def split_clip(clip: Clip, train_fraction: float) -> tuple[Clip, Clip]:

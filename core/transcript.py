@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,7 @@ import numpy as np
 
 from ..errors import TranscriptError
 from .word_timing import estimate_word_times
-from .words import Word, normalize_word, split_words, spread_words
+from .words import Word, normalize_word, split_words, spread_words, valid_time
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,8 @@ _FORMAT_HINT = ("Use a Praat TextGrid, an .srt or .vtt subtitle file, Whisper-st
 # Public entry points
 
 
-def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 16000) -> list[Word]:
+def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 16000,
+                    warnings: list[str] | None = None) -> list[Word]:
     """Read a transcript file as timed words.
 
     The kind comes from the extension (.TextGrid, .srt, .vtt, .json, .txt/.lab); for other
@@ -56,9 +58,10 @@ def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 1
         path: transcript file; UTF-8, UTF-8 with BOM, or UTF-16 with BOM.
         wav: (S,) speech waveform; needed only for plain text, whose times are estimated from it.
         sr: sample rate of ``wav``.
+        warnings: if given, what was dropped or repaired is appended here (else logged).
 
     Returns:
-        Words sorted by start time.
+        Words sorted by start time, each with finite times and ``end >= start``.
 
     Raises:
         TranscriptError: the file is missing, not text, holds no words, or is plain text without audio.
@@ -73,13 +76,13 @@ def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 1
         # A .txt may well hold subtitles or a TextGrid someone renamed; plain text is the fallback.
         kind = guess_kind(text)
     try:
-        return parse_transcript_text(text, kind=kind, wav=wav, sr=sr)
+        return parse_transcript_text(text, kind=kind, wav=wav, sr=sr, warnings=warnings)
     except TranscriptError as err:
         raise TranscriptError(f"{path.name}: {err.message}", err.hint) from None
 
 
 def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | None = None,
-                          sr: int = 16000) -> list[Word]:
+                          sr: int = 16000, warnings: list[str] | None = None) -> list[Word]:
     """Parse a transcript held in a string (e.g. a Blender Text datablock).
 
     Args:
@@ -87,9 +90,10 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
         kind: one of :data:`KINDS`; guessed from the content when None.
         wav: (S,) waveform, needed when the transcript is plain text.
         sr: sample rate of ``wav``.
+        warnings: if given, what was dropped or repaired is appended here (else logged).
 
     Returns:
-        Words sorted by start time (never empty).
+        Words sorted by start time (never empty), each with finite times and ``end >= start``.
     """
     text = text.lstrip("\ufeff")
     if kind is None:
@@ -110,12 +114,31 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
         return estimate_word_times(tokens, wav, sr)
     if kind not in parsers:
         raise TranscriptError(f"Unknown transcript format '{kind}'.", _FORMAT_HINT)
-    words = parsers[kind](text)
-    words = sorted((w for w in words if normalize_word(w.text)), key=lambda w: (w.start, w.end))
+    words = [w for w in parsers[kind](text) if normalize_word(w.text)]
     if not words:
         raise TranscriptError(f"No words found in the {kind} transcript.",
                               "Check that the file has non-empty word labels and is the right file.")
-    return words
+    # Times that are not numbers, or a cue that ends before it starts, place a word nowhere: drop
+    # those words, say how many, and refuse a file where no word is left.
+    timed = [w for w in words if valid_time(w)]
+    if not timed:
+        raise TranscriptError(f"None of the {len(words)} words of the {kind} transcript has a usable time "
+                              f"(e.g. '{words[0].text}' at {words[0].start}-{words[0].end}).",
+                              "Times must be numbers, and each cue or interval must end after it starts.")
+    if len(timed) < len(words):
+        bad = next(w for w in words if not valid_time(w))
+        _warn(warnings, f"{len(words) - len(timed)} of {len(words)} words of the {kind} transcript have impossible "
+                        f"times (e.g. '{bad.text}' at {bad.start}-{bad.end}: not a number, or ending before it "
+                        "starts) and are ignored.")
+    return sorted(timed, key=lambda w: (w.start, w.end))
+
+
+def _warn(warnings: list[str] | None, message: str) -> None:
+    """Hand a warning to the caller's list, or log it when the caller gave none."""
+    if warnings is None:
+        log.warning("%s", message)
+    else:
+        warnings.append(message)
 
 
 def guess_kind(text: str) -> str:
@@ -129,7 +152,7 @@ def guess_kind(text: str) -> str:
         try:
             json.loads(head)
             return "json"
-        except ValueError:
+        except (ValueError, RecursionError):  # RecursionError: nested deeper than Python's stack
             pass
     if _SRT_TIME_LINE.search(head):
         return "srt"
@@ -223,6 +246,14 @@ def _read_textgrid_tiers(text: str) -> list[_Tier]:
                           "Open and re-save it in Praat (Save as text file), or export it again.")
     pos = 0
 
+    def count() -> int:
+        # A count can be no more than the values left: a damaged one (1e300, inf, nan) would
+        # otherwise overflow or loop.
+        n = take(float)
+        if not (0 <= n <= len(values) - pos and n == int(n)):
+            raise err
+        return int(n)
+
     def take(kind: type):
         nonlocal pos
         if pos >= len(values) or not isinstance(values[pos], kind) or \
@@ -238,10 +269,10 @@ def _read_textgrid_tiers(text: str) -> list[_Tier]:
     if not take(bool):  # "<exists>": no tiers at all
         return []
     tiers: list[_Tier] = []
-    for _ in range(int(take(float))):
+    for _ in range(count()):
         cls, name = take(str), take(str)
         take(float), take(float)  # tier xmin, xmax
-        n = int(take(float))
+        n = count()
         items: list[tuple[float, float, str]] = []
         if cls == "IntervalTier":
             for _ in range(n):
@@ -255,6 +286,31 @@ def _read_textgrid_tiers(text: str) -> list[_Tier]:
             raise err
         tiers.append(_Tier(name=name, is_interval=cls == "IntervalTier", items=items))
     return tiers
+
+
+def transcript_span(path: str | Path) -> float | None:
+    """The length in seconds a transcript file records for its recording (a TextGrid's xmax), or None
+    for formats that record none."""
+    path = Path(path)
+    try:
+        text = _decode_bytes(path.read_bytes()[:8192], str(path))
+    except (OSError, TranscriptError):
+        return None
+    return textgrid_xmax(text) if guess_kind(text) == "textgrid" else None
+
+
+def textgrid_xmax(text: str) -> float | None:
+    """The end time a TextGrid records for itself (its recording's length), or None if unreadable."""
+    values = _TG_TOKEN.findall(text[:4096])
+    nums = []
+    for tok in values[2:]:
+        try:
+            nums.append(float(tok))
+        except ValueError:
+            continue
+        if len(nums) == 2:
+            return nums[1] if math.isfinite(nums[1]) else None
+    return None
 
 
 def format_textgrid(words: Iterable[Word], xmax: float, short: bool = False,
@@ -312,7 +368,10 @@ _TAG = re.compile(r"<[^>]*>|\{[^}]*\}")  # <i>, <v Name>, <c.red>, SRT {\an8}
 
 
 def _ts_seconds(h: str | None, m: str, s: str, frac: str) -> float:
-    return int(h or 0) * 3600 + int(m) * 60 + int(s) + int(frac.ljust(3, "0")) / 1000.0
+    try:
+        return int(h or 0) * 3600 + int(m) * 60 + int(s) + int(frac.ljust(3, "0")) / 1000.0
+    except (OverflowError, ValueError):  # an hour field of hundreds of digits: no usable time
+        return math.inf
 
 
 def _parse_ts(ts: str) -> float:
@@ -372,8 +431,8 @@ def parse_json(text: str) -> list[Word]:
     """
     try:
         data = json.loads(text)
-    except ValueError as e:
-        raise TranscriptError(f"The JSON transcript is not valid JSON ({e}).", _FORMAT_HINT) from None
+    except (ValueError, RecursionError) as e:
+        raise TranscriptError(f"The JSON transcript is not valid JSON ({str(e)[:120]}).", _FORMAT_HINT) from None
     if isinstance(data, dict):
         if isinstance(data.get("segments"), list):
             entries = []
@@ -416,10 +475,13 @@ def parse_json(text: str) -> list[Word]:
 
 
 def _num(x) -> float | None:
+    """A time in seconds, or None when missing or not a finite number (then placed between its
+    neighbours, as WhisperX's untimed words are)."""
     try:
-        return None if x is None else float(x)
-    except (TypeError, ValueError):
+        t = None if x is None or isinstance(x, bool) else float(x)
+    except (TypeError, ValueError, OverflowError):
         return None
+    return t if t is not None and math.isfinite(t) else None
 
 
 # --------------------------------------------------------------------------------------------

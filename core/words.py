@@ -7,6 +7,7 @@ as a list of :class:`Word` in seconds; the model consumes one normalised word pe
 
 from __future__ import annotations
 
+import math
 import re
 import unicodedata
 from dataclasses import dataclass
@@ -22,6 +23,11 @@ class Word:
     text: str
     start: float
     end: float
+
+
+def valid_time(w: Word) -> bool:
+    """A word time a frame can fall in: finite, and ending no earlier than it starts."""
+    return math.isfinite(w.start) and math.isfinite(w.end) and w.end >= w.start
 
 
 def normalize_word(w: str) -> str:
@@ -54,7 +60,9 @@ def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
     Returns:
         list of length ``num_frames``.
     """
-    words = [w for w in words if normalize_word(w.text)]
+    # Words with impossible times (NaN, end before start) cover no frame; dropping them keeps the
+    # search below on sorted, comparable starts.
+    words = [w for w in words if normalize_word(w.text) and valid_time(w)]
     out: list[str | None] = [None] * max(int(num_frames), 0)
     if not words or not out:
         return out
@@ -74,7 +82,13 @@ def spread_words(tokens: list[str], start: float, end: float) -> list[Word]:
     """Share ``[start, end]`` among ``tokens`` in proportion to (characters + 1)."""
     if not tokens:
         return []
+    if not (math.isfinite(start) and math.isfinite(end)):
+        return [Word(t, start, end) for t in tokens]  # no time to share: the parser drops these words
     weights = np.array([len(normalize_word(t)) + 1 for t in tokens], dtype=np.float64)
-    edges = start + (end - start) * np.concatenate([[0.0], np.cumsum(weights)]) / weights.sum()
+    fractions = np.concatenate([[0.0], np.cumsum(weights)]) / weights.sum()
+    # A span wider than a float holds (a damaged time of 1e308) overflows to words with infinite
+    # times, which the parsers drop; there is nothing to warn about here.
+    with np.errstate(over="ignore", invalid="ignore"):
+        edges = start + (end - start) * fractions
     edges[0], edges[-1] = start, end  # exact ends, no float drift at the cue's boundaries
     return [Word(t, float(edges[i]), float(edges[i + 1])) for i, t in enumerate(tokens)]
