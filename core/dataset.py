@@ -145,11 +145,8 @@ class Normalizer:
         return (x * self.std + self.mean).astype(np.float32)
 
     def to_json(self) -> dict:
+        """JSON-able form; read back, validated, by core.model_folder.load_normalizer."""
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
-
-    @classmethod
-    def from_json(cls, d: dict) -> "Normalizer":
-        return cls(np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32))
 
 
 @dataclass

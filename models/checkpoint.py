@@ -122,13 +122,6 @@ def save_module(folder: str | Path, part: str, module: torch.nn.Module, config, 
     save_stage(folder, part, module, config, extra)
 
 
-def save_json(folder: str | Path, name: str, obj: Any) -> None:
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    path = Path(folder) / name
-    _tmp(path).write_bytes(_json_bytes(obj))
-    os.replace(_tmp(path), path)
-
-
 # ---- reading ------------------------------------------------------------------------------------
 
 def read_json(path: str | Path, hint: str = REINSTALL) -> Any:
@@ -240,23 +233,7 @@ def load_module(folder: str | Path, part: str, build: Callable) -> tuple[torch.n
     return module, meta
 
 
-def load_json(folder: str | Path, name: str) -> Any:
-    return read_json(Path(folder) / name)
-
-
 # ---- resumable training state -------------------------------------------------------------------
-
-def save_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optimizer, info: dict) -> None:
-    """Optimizer moments as flat tensors ``state.<param index>.<name>``; the rest as JSON (written
-    alone; training saves it with the weights through :func:`save_stage`)."""
-    tensors, scalars, groups = _optimizer_tensors(optimizer)
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{part}.train.safetensors"
-    _tensor_bytes(tensors, _tmp(path))
-    os.replace(_tmp(path), path)
-    save_json(folder, f"{part}.train.json", {"param_groups": groups, "scalars": scalars, "info": info})
-
 
 def load_train_state(folder: str | Path, part: str, optimizer: torch.optim.Optimizer) -> dict | None:
     """Restore optimizer state saved with the weights; returns its ``info`` or None if absent."""
