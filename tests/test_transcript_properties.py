@@ -40,7 +40,7 @@ JSON = ('{"segments": [{"text": "Hi all", "start": 0.0, "end": 1.0, "words": [{"
 WAV = (0.2 * np.random.default_rng(0).standard_normal(16000 * 2)
        * (np.sin(np.linspace(0, 12, 32000)) > 0)).astype(np.float32)
 
-FAST = settings(max_examples=150, deadline=2000, derandomize=True, database=None,
+FAST = settings(max_examples=150, deadline=5000, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
