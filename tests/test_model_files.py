@@ -31,10 +31,24 @@ QUIET = dict(progress=False)
 
 @pytest.fixture
 def model(tmp_path: Path) -> Path:
-    """A writable copy of the bundled model."""
+    """A writable copy of the bundled model, its file hashes dropped (as a folder written before
+    they were recorded), so each test reaches the content check it damages; the hash checks have
+    their own tests below (``stamped``)."""
     dst = tmp_path / "model"
     shutil.copytree(DEFAULT_MODEL, dst)
+    for part in ("rqvae", "prior"):
+        _edit_json(dst / f"{part}.json", lambda d: d.pop("files", None))
     return dst
+
+
+def test_the_bundled_model_records_its_files_and_a_changed_one_is_refused(tmp_path):
+    stamped = tmp_path / "stamped"
+    shutil.copytree(DEFAULT_MODEL, stamped)
+    meta = json.loads((stamped / "prior.json").read_text())
+    assert set(meta["files"]) == {"prior.safetensors", "vocab.json"} and meta["vae"]
+    _edit_json(stamped / "normalization.json", lambda d: d["std"].__setitem__(0, 2.0))
+    err = _refused(stamped, "normalization.json")
+    assert "does not belong" in err.message
 
 
 def _refused(folder: Path, file: str) -> ModelError:
