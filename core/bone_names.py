@@ -1,11 +1,13 @@
 """Detect which bone of a humanoid armature plays which SMPL-X joint, from bone names and the tree.
 
-Recognised (checked in this order, the scheme mapping most joints wins):
+Recognised (a Rigify rig is recognised by its FK controls first):
 
 - ``Rigify``: the rig ``rigify_generate`` makes; its FK controls (``upper_arm_fk.L``, ``forearm_fk.L``,
   ``hand_fk.L``, ``thigh_fk.L``, ``shin_fk.L``, ``foot_fk.L``, ``toe_fk.L``, ``spine_fk.002`` /
   ``.003``, ``neck``, ``head``). Its DEF and ORG bones follow them through constraints once the limbs
-  are switched to FK (the adapter does that through Rigify's own properties).
+  are switched to FK (the adapter does that through Rigify's own properties). The collars are left
+  out (folded into the upper arms): the arm chain hangs off ``ORG-shoulder``, which follows the
+  ``shoulder`` control through a constraint, not through the bone tree the retargeting walks.
 - ``Humanoid``: Mixamo (``mixamorig:`` or any common prefix: ``Hips``, ``Spine``, ``Spine1``,
   ``LeftArm``, ``LeftForeArm``, ``LeftUpLeg``, ``LeftLeg``, ``LeftHandIndex1``), Blender-style
   ``.L/.R`` (``UpperArm.L``), ``_l/_r`` and Unreal (``upperarm_l``, ``lowerarm_l``, ``clavicle_l``,
@@ -42,7 +44,7 @@ _NECK = re.compile(r"^neck\d*$")
 _RIGIFY = {
     "spine2": "spine_fk.002", "spine3": "spine_fk.003", "neck": "neck", "head": "head",
     **{f"{s}_{j}": f"{b}.{S}" for s, S in (("left", "L"), ("right", "R")) for j, b in (
-        ("collar", "shoulder"), ("shoulder", "upper_arm_fk"), ("elbow", "forearm_fk"), ("wrist", "hand_fk"),
+        ("shoulder", "upper_arm_fk"), ("elbow", "forearm_fk"), ("wrist", "hand_fk"),
         ("hip", "thigh_fk"), ("knee", "shin_fk"), ("ankle", "foot_fk"), ("foot", "toe_fk"))},
 }
 
@@ -191,5 +193,7 @@ def _humanoid(names: Sequence[str], parents: Sequence[int]) -> dict[str, str]:
 
 def detect_bone_map(names: Sequence[str], parents: Sequence[int]) -> Detected:
     """The best bone map for an armature's bone ``names`` with ``parents`` (index, -1 for roots)."""
-    candidates = [Detected(_rigify(names), "Rigify"), Detected(_humanoid(names, parents), "Humanoid")]
-    return max(candidates, key=lambda d: len(d.bones))
+    rigify = _rigify(names)
+    if rigify:  # specific: its FK controls, never its ORG/DEF bones (nor its fingers, driven by MCH chains)
+        return Detected(rigify, "Rigify")
+    return Detected(_humanoid(names, parents), "Humanoid")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import cli_command, engine_jobs
+from . import bone_map, cli_command, engine_jobs
 from .add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
 from .generate import SPEECH_GESTURES_OT_generate
@@ -22,6 +22,7 @@ from .transcript_source import SPEECH_GESTURES_OT_pick_transcript_file
 classes = (
     SpeechGesturesPreferences,
     SpeechGesturesSceneSettings,
+    *bone_map.classes,
     SPEECH_GESTURES_OT_generate,
     SPEECH_GESTURES_OT_reroll_slot,
     SPEECH_GESTURES_OT_use_candidate,
@@ -42,6 +43,7 @@ def register() -> None:
         name="Speech Gestures",
         description="Speech Gestures settings of this scene",
     )
+    bone_map.register_properties()
     engine_jobs.register()
     cli_command.register()
 
@@ -49,5 +51,6 @@ def register() -> None:
 def unregister() -> None:
     cli_command.unregister()
     engine_jobs.unregister()
+    bone_map.unregister_properties()
     del bpy.types.Scene.speech_gestures
     _unregister_classes()

@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transcript", default=None,
                    help="transcript file, name of a Text datablock, or the spoken text itself")
     p.add_argument("--armature", default=None,
-                   help="armature object to animate (default: the only SMPL-X armature; one is added if none)")
+                   help="armature object to animate: SMPL-X or any humanoid rig, mapped with Map Bones or "
+                        "detected now (default: the only SMPL-X or mapped armature; an SMPL-X one is added if none)")
     p.add_argument("--scene", default=None, help="scene to use (default: the file's active scene)")
     p.add_argument("--candidates", type=int, default=None, help="number of takes (default: the scene's setting)")
     p.add_argument("--top-k", type=int, default=None, help="top-k sampling filter, 0 = off")
@@ -105,6 +106,11 @@ def _pick_scene(name: str | None) -> Any:
 
 
 def _is_smplx(obj: Any) -> bool:
+    """An SMPL-X armature, or one with a stored bone map (operators/bone_map.py)."""
+    from .bone_map import stored_map
+
+    if stored_map(obj):
+        return True
     try:
         rig.find_smplx_bones(obj)
     except SpeechGesturesError:

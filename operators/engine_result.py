@@ -26,14 +26,16 @@ def load_result_npz(result: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def result_bone_quats(result: dict, arm: Any, bones: list[str], candidates: int, num_frames: int,
-                      tokens_shape: tuple[int, int] | None, hint: str) -> tuple[np.ndarray, np.ndarray]:
+                      tokens_shape: tuple[int, int] | None, hint: str,
+                      target: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """The engine's motion as the armature's bone quaternions (K, N, B, 4), and its tokens (K, S, D).
 
-    Raises MotionError (with ``hint``) when the shapes are not the requested ``candidates`` x
-    ``num_frames`` x bones, or the tokens are not ``(K, *tokens_shape)`` (any (K, S, D) when None).
+    ``target`` (operators/bone_map.RigTarget) converts for any mapped rig; None: ``bones`` are SMPL-X
+    joints of an SMPL-X armature. Raises MotionError (with ``hint``) when the shapes are not the
+    requested ``candidates`` x ``num_frames`` x 21 joints, or the tokens are not ``(K, *tokens_shape)`` (any (K, S, D) when None).
     """
     quats, tokens = load_result_npz(result)
-    want_q = (candidates, num_frames, len(bones), 4)
+    want_q = (candidates, num_frames, 21 if target is not None else len(bones), 4)
     tokens_ok = tokens.ndim == 3 and tokens.shape[0] == candidates
     if tokens_shape is not None:
         tokens_ok = tokens_ok and tokens.shape[1:] == tuple(tokens_shape)
@@ -41,4 +43,7 @@ def result_bone_quats(result: dict, arm: Any, bones: list[str], candidates: int,
         want_t = f" / ({candidates}, {', '.join(map(str, tokens_shape))})" if tokens_shape is not None else ""
         raise MotionError(f"The engine returned motion of shape {quats.shape} / tokens {tokens.shape}, expected "
                           f"{want_q}{want_t}.", hint)
+    if target is not None:
+        k, n = quats.shape[:2]
+        return target.to_bones(quats.reshape(k * n, 21, 4)).reshape(k, n, len(target.bones), 4), tokens
     return smplx_to_bone_quats(arm, bones, quats), tokens

@@ -1,4 +1,4 @@
-"""Export the active take of an SMPL-X armature as FBX, BVH or SMPL-X motion (.npz, BEAT2 layout).
+"""Export the active take of an armature (SMPL-X or any mapped rig) as FBX, BVH or SMPL-X motion (.npz, BEAT2 layout).
 
 The logic is :func:`export_take`, shared by the ``speech_gestures.export`` operator (a thin shell
 with a file browser) and the batch command line (``operators/cli_command.py``). Errors are raised
@@ -8,7 +8,9 @@ as the project's exceptions and reported by the operator.
   take's frames (not the scene range), no leaf bones (they would add 55 bones nobody animates).
 - BVH: Blender's exporter over the take's frames.
 - NPZ: the take's keys read back, the rest correction of :func:`rig.smplx_to_bone_quats` undone, so
-  the file holds SMPL-X local rotations whatever the rig's bone orientations; at the scene rate.
+  the file holds SMPL-X local rotations whatever the rig's bone orientations; at the scene rate. On a
+  retargeted rig (operators/bone_map.py) the retargeting is undone (exact for joints mapped one to
+  one; a joint the rig lacks comes back as the identity).
 
 Everything the exporters need changed in the scene (frame range, selection, active object, the
 assigned action) is put back as it was, also when an exporter fails.
@@ -29,7 +31,6 @@ from bpy.props import EnumProperty, StringProperty
 from ..errors import InputError, MotionError, SpeechGesturesError
 from ..core.motion import Motion, key_positions, quats_at, save_motion
 from ..core.rotations import quat_conjugate, quat_mul, quat_normalize
-from ..core.skeleton import BODY_JOINT_NAMES
 from . import actions, rig, sequencer, takes
 
 log = logging.getLogger(__name__)
@@ -189,8 +190,10 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     One pose per frame of the take's range; joints other than the 21 body joints (root, jaw, eyes,
     hands) and the translation are zero, as the model generates none of them.
     """
-    bones = rig.find_smplx_bones(arm)
-    names = [bones[j].name for j in BODY_JOINT_NAMES]
+    from .bone_map import rig_target  # bone_map imports this module
+
+    target = rig_target(arm, detect_missing=False)
+    names = target.bones
     frames, bone_q = actions.read_bone_quaternions(action, arm, names)  # (K,), (K, 21, 4)
     first, last = take_frame_range(action)
     grid = np.arange(first, last + 1, dtype=np.float64)  # (N,)
@@ -199,7 +202,7 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     # Takes are keyed on every frame, so this is normally a plain selection; an artist who deleted or
     # moved keys still gets one pose per frame (held before the first and after the last key).
     bone_q = quats_at(bone_q, key_positions(frames, grid))
-    q = quat_normalize(bone_to_smplx_quats(arm, names, bone_q))  # (N, 21, 4)
+    q = quat_normalize(target.to_smplx(bone_q))  # (N, 21, 4); a retargeted rig's is approximate (folded joints)
     # betas / gender / model as the engine writes its own .npz takes.
     return Motion.from_body_quats(q, sequencer.scene_fps(context.scene))
 

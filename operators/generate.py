@@ -29,7 +29,8 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
-from .rig import find_armature, relaxed_finger_keys
+from .bone_map import rig_target
+from .rig import active_armature_or_error
 from .properties import sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
@@ -54,7 +55,9 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
                                 guidance=guidance)
-    arm, bone_names = find_armature(context)
+    arm = active_armature_or_error(context)
+    target = rig_target(arm)  # any rig: an SMPL-X armature as it is, else its (detected) bone map
+    bone_names = target.bones
     strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
     words, source = resolve_transcript(transcript, strip_span.name, strip_span.filepath)
@@ -85,17 +88,21 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     if arm is None or arm.type != "ARMATURE":
         raise InputError(f"The armature {state['armature']!r} is gone.", "Generate again with an armature selected.")
     strip_span: StripRange = state["range"]
+    target = rig_target(arm)
     bones = state["bones"]
+    if target.bones != bones:
+        raise InputError(f"The bone map of {arm.name!r} changed while the takes were generated.", "Generate again.")
     k, n = params["candidates"], strip_span.num_frames
     bone_quats, tokens = result_bone_quats(result, arm, bones, k, n, None,
-                                           "The extension and engine versions may differ.")  # (K, N, B, 4), (K, S, D)
+                                           "The extension and engine versions may differ.",
+                                           target=target)  # (K, N, B, 4), (K, S, D)
     audio_hash = str(result.get("audio_hash") or "")
     if not audio_hash:
         raise EngineError("The engine did not say which audio it read (no audio_hash).",
                           "The extension and engine versions differ; restart Blender.")
     frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
-    finger_names, finger_rest = relaxed_finger_keys(arm)  # (F,), (F, 4)
+    finger_names, finger_rest = target.hand_keys()  # (F,), (F, 4): a relaxed hand
     made = []
     protect = False
     try:
@@ -139,7 +146,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
 
 
 class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
-    """Generate gesture takes for the active SMPL-X armature from a sound strip and its transcript"""
+    """Generate gesture takes for the active armature (SMPL-X, or any mapped humanoid rig) from a sound strip and its transcript"""
 
     bl_idname = "speech_gestures.generate"
     bl_label = "Generate Gestures"

@@ -30,6 +30,7 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats
 from .generate import request_params
 from .job_operator import EngineJobOperator
+from .bone_map import rig_target
 from .rig import find_armature
 from .sequencer import sound_strips, strip_range
 
@@ -164,9 +165,12 @@ def apply_reroll(state: dict, result: dict) -> str:
     if int(result.get("first_frame", 0)) != first:
         raise MotionError(f"The engine returned frames from {result.get('first_frame')}, the splice starts at {first}.",
                           "The extension and engine versions may differ; restart Blender.")
+    target = rig_target(arm)
+    if target.bones != state["bones"]:
+        raise InputError(f"The bone map of {arm.name!r} changed while the slot was rerolled.", "Reroll again.")
     bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
                                        (tags.num_slots, tags.depth),
-                                       "The take's audio range or model changed; generate new takes.")
+                                       "The take's audio range or model changed; generate new takes.", target=target)
     first, last = splice_reroll(action, arm, state["bones"], tags, state["slot"], bone_q[0], state["fade"])
     tags.rerolled(tokens[0]).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "

@@ -270,15 +270,23 @@ def smplx_to_bone_quats(armature_obj: Any, bone_names: Sequence[str], quats: np.
     return quat_mul(quat_mul(quat_conjugate(corr), quats), corr)
 
 
-def find_armature(context: bpy.types.Context) -> tuple[Any, list[str]]:
-    """(active armature object, its pose bone names for the 21 SMPL-X body joints)."""
+def active_armature_or_error(context: bpy.types.Context) -> Any:
+    """The active armature object; InputError saying what is active instead."""
     obj = context.active_object
     if obj is None or obj.type != "ARMATURE":
         what = "Nothing is active" if obj is None else f"The active object {obj.name!r} is a {obj.type.lower()}"
-        raise InputError(f"{what}; Speech Gestures animates an SMPL-X armature.",
+        raise InputError(f"{what}; Speech Gestures animates an armature.",
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
-    bones = find_smplx_bones(obj)  # InputError naming missing joints, suggesting the same operator
-    return obj, [bones[j].name for j in BODY_JOINT_NAMES]
+    return obj
+
+
+def find_armature(context: bpy.types.Context) -> tuple[Any, list[str]]:
+    """(active armature object, the bones a take keys on it: the 21 SMPL-X body joints of an SMPL-X
+    armature, or the mapped bones of any other rig (operators/bone_map.py, detected when unmapped))."""
+    from .bone_map import rig_target  # bone_map imports this module
+
+    obj = active_armature_or_error(context)
+    return obj, rig_target(obj).bones
 
 
 def finger_bones(armature_obj: Any) -> list[tuple[int, str]]:

@@ -83,6 +83,9 @@ _common_spec.loader.exec_module(common)
 # operators/ and panels/ are being reorganised: when a module moves, change its path here only.
 INTERNALS = {
     "actions": "operators.actions",
+    "bone_map": "operators.bone_map",
+    "retarget": "core.retarget",
+    "bone_names": "core.bone_names",
     "cli_command": "operators.cli_command",
     "engine_session": "operators.engine_session",
     "engine_jobs": "operators.engine_jobs",

@@ -1,0 +1,312 @@
+"""Any rig: the bone map stored on the armature, its detection, and takes converted for the rig.
+
+The map lives on the Armature data block (``armature.speech_gestures``, saved with the .blend): one
+row per SMPL-X joint (pelvis, the 21 body joints, 30 finger joints) naming the bone that plays it,
+empty where the rig has none. ``bpy.ops.speech_gestures.map_bones()`` fills it from the bone names
+(core/bone_names.py); the panel edits it.
+
+:func:`rig_target` is what generate, reroll and export call: an SMPL-X armature (SMPL-X bone names,
+bones along the SMPL-X axes, as ours and the official add-on's) keeps the exact per-bone change of
+frame of operators/rig.py; any other rig is retargeted by world-space directions (core/retarget.py)
+from the rest pose read here once: joint positions and world rest orientations through
+``matrix_world`` (object transform, unit scale and facing included), never bone tails or rolls.
+
+A generated Rigify rig is keyed on its FK controls; its limbs are switched to FK (and made to follow
+their parents) through Rigify's own properties, since its DEF bones follow constraints.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import bpy
+import numpy as np
+from bpy.props import CollectionProperty, IntProperty, StringProperty
+
+from ..core.bone_names import detect_bone_map
+from ..core.hands import FINGER_JOINT_NAMES
+from ..core.retarget import RetargetPlan, TargetSkeleton
+from ..core.skeleton import BODY_JOINT_NAMES
+from ..errors import InputError, SpeechGesturesError
+from . import rig
+
+log = logging.getLogger(__name__)
+
+MAP_JOINTS: tuple[str, ...] = ("pelvis",) + BODY_JOINT_NAMES + FINGER_JOINT_NAMES  # the rows of a map
+SMPLX_SCHEME = "SMPL-X"
+MANUAL_SCHEME = "Manual"
+
+# Rigify's own switches (pose bone custom properties of the generated rig), set for FK keying.
+# 1 = FK; FK_limb_follow 0 keeps the FK arm in the chest's bone tree (measured: 1 isolates its rotation)
+_RIGIFY_LIMB_PROPS = {"IK_FK": 1.0, "FK_limb_follow": 0.0}
+_RIGIFY_LIMBS = ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R")
+_RIGIFY_TORSO_PROPS = {"neck_follow": 1.0, "head_follow": 1.0}  # neck and head follow the chest fully
+
+
+_storing = False  # store_map writes rows: not an edit by hand
+
+
+def _edited(row: Any, _context: Any = None) -> None:
+    """A bone picked by hand: the map is the user's now (Manual)."""
+    if _storing:
+        return
+    settings = getattr(row.id_data, "speech_gestures", None)
+    if settings is not None and settings.scheme != MANUAL_SCHEME:
+        settings.scheme = MANUAL_SCHEME
+
+
+def _settings(obj: Any) -> Any | None:
+    data = getattr(obj, "data", None)
+    return getattr(data, "speech_gestures", None) if data is not None else None
+
+
+class SpeechGesturesJointBone(bpy.types.PropertyGroup):
+    """One row of a bone map: an SMPL-X joint and the bone that plays it."""
+
+    joint: StringProperty(name="Joint", description="SMPL-X joint name", default="")
+    bone: StringProperty(name="Bone", description="Bone of this armature that plays the joint (empty: none)",
+                         default="", update=_edited)
+
+
+class SpeechGesturesRigSettings(bpy.types.PropertyGroup):
+    """Per-armature settings: the SMPL-X joint -> bone map (``armature.speech_gestures``)."""
+
+    joints: CollectionProperty(type=SpeechGesturesJointBone, name="Bone Map",
+                               description="Which bone plays each SMPL-X joint")
+    active_index: IntProperty(name="Active Row", description="Selected row of the bone map", default=0, min=0)
+    scheme: StringProperty(name="Detected As", description="Naming scheme the map was detected from, or Manual",
+                           default="")
+
+
+# ---------------------------------------------------------------- the stored map
+
+def stored_map(obj: Any) -> dict[str, str] | None:
+    """The armature's stored map (joint -> bone, mapped joints only), or None when it has none."""
+    s = _settings(obj)
+    if s is None or not len(s.joints):
+        return None
+    return {row.joint: row.bone for row in s.joints if row.bone}
+
+
+def store_map(obj: Any, bones: dict[str, str], scheme: str) -> None:
+    """Write ``bones`` (joint -> bone) as the armature's map: one row per joint of :data:`MAP_JOINTS`."""
+    global _storing
+    s = _settings(obj)
+    s.joints.clear()
+    _storing = True
+    try:
+        for joint in MAP_JOINTS:
+            row = s.joints.add()
+            row.joint = joint
+            row.bone = bones.get(joint, "")
+    finally:
+        _storing = False
+    s.scheme = scheme
+    s.active_index = 0
+
+
+def detect(obj: Any) -> tuple[dict[str, str], str]:
+    """(joint -> bone, scheme) detected from the armature's bone names and tree."""
+    _check_armature(obj)
+    try:
+        found = rig.find_smplx_bones(obj)
+    except SpeechGesturesError:
+        found = None
+    if found is not None:
+        return {j: pb.name for j, pb in found.items() if j in MAP_JOINTS}, SMPLX_SCHEME
+    bones = list(obj.data.bones)
+    index = {b.name: i for i, b in enumerate(bones)}
+    names = [b.name for b in bones]
+    parents = [index[b.parent.name] if b.parent is not None else -1 for b in bones]
+    d = detect_bone_map(names, parents)
+    return d.bones, d.scheme
+
+
+def _check_armature(obj: Any) -> None:
+    if obj is None or obj.type != "ARMATURE":
+        raise InputError(f"{getattr(obj, 'name', None)!r} is not an armature.",
+                         "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
+
+
+def map_bones(obj: Any) -> tuple[dict[str, str], str]:
+    """Detect and store the armature's map (replacing any); switch a Rigify rig to FK. Raises
+    InputError naming the missing arm joints when the names are not recognised."""
+    bones, scheme = detect(obj)
+    missing = [j for j in ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow") if j not in bones]
+    if missing:
+        # Keep what was found as rows to complete by hand in the panel.
+        store_map(obj, bones, MANUAL_SCHEME)
+        raise InputError(f"Could not recognise the bones of {obj.name!r} (no bone found for {', '.join(missing)}).",
+                         "Pick the bones in the Gestures panel's Bone Map (Rig), one per joint.")
+    store_map(obj, bones, scheme)
+    if scheme == "Rigify":
+        use_rigify_fk(obj)
+    return bones, scheme
+
+
+def use_rigify_fk(obj: Any) -> list[str]:
+    """Switch a generated Rigify rig's limbs to FK through its own properties; returns what was set."""
+    changed = []
+    for name, props in [(n, _RIGIFY_LIMB_PROPS) for n in _RIGIFY_LIMBS] + [("torso", _RIGIFY_TORSO_PROPS)]:
+        pb = obj.pose.bones.get(name)
+        if pb is None:
+            continue
+        for key, value in props.items():
+            if key in pb.keys() and pb[key] != value:
+                pb[key] = value
+                changed.append(f"{name}[{key}]")
+    if changed:
+        obj.update_tag()
+        log.info("Rigify rig %s switched to FK: %s", obj.name, ", ".join(changed))
+    return changed
+
+
+# ---------------------------------------------------------------- the rest pose and the converter
+
+def target_skeleton(obj: Any) -> TargetSkeleton:
+    """The armature's rest pose in world space (joint positions and world rest orientations)."""
+    bones = list(obj.data.bones)
+    index = {b.name: i for i, b in enumerate(bones)}
+    world = np.array(obj.matrix_world, dtype=np.float64)  # (4, 4)
+    local = np.empty((len(bones), 16), dtype=np.float32)
+    bones_coll = obj.data.bones
+    bones_coll.foreach_get("matrix_local", local.reshape(-1))
+    # foreach_get flattens matrices column-major (Blender's Matrix memory order)
+    local = local.reshape(-1, 4, 4).transpose(0, 2, 1).astype(np.float64)
+    mats = world[None] @ local  # (B, 4, 4)
+    rot = mats[:, :3, :3]
+    rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop object / unit scale
+    heads = mats[:, :3, 3]
+    parents = tuple(index[b.parent.name] if b.parent is not None else -1 for b in bones)
+    return TargetSkeleton(names=tuple(index), parents=parents, rest_rot=rot, heads=heads)
+
+
+@dataclass
+class RigTarget:
+    """How takes land on one armature: its keyed body bones and the conversions both ways."""
+
+    obj: Any
+    bones: list[str]                 # keyed body bones, in the order of to_bones' output
+    plan: RetargetPlan | None        # None: an SMPL-X armature (exact change of frame)
+    scheme: str
+
+    @property
+    def retargeted(self) -> bool:
+        return self.plan is not None
+
+    def to_bones(self, quats: np.ndarray) -> np.ndarray:
+        """SMPL-X body rotations (N, 21, 4) -> ``rotation_quaternion`` of :attr:`bones` (N, B, 4)."""
+        if self.plan is None:
+            return rig.smplx_to_bone_quats(self.obj, self.bones, quats)
+        return self.plan.to_bones(quats)[:, ~np.array(self.plan.hand)]
+
+    def to_smplx(self, bone_quats: np.ndarray) -> np.ndarray:
+        """Keys of :attr:`bones` (N, B, 4) -> SMPL-X body rotations (N, 21, 4)."""
+        from .export import bone_to_smplx_quats  # export imports this module
+
+        if self.plan is None:
+            return bone_to_smplx_quats(self.obj, self.bones, bone_quats)
+        hand_names, hand_q = self.hand_keys()
+        n = bone_quats.shape[0]
+        full = np.empty((n, len(self.plan.bones), 4))
+        body = ~np.array(self.plan.hand)
+        full[:, body] = bone_quats
+        full[:, ~body] = hand_q[None]
+        return self.plan.to_smplx(full)
+
+    def hand_keys(self) -> tuple[list[str], np.ndarray]:
+        """(finger bone names, their rotation_quaternion (F, 4)): the relaxed hand, constant over a take."""
+        if self.plan is None:
+            return rig.relaxed_finger_keys(self.obj)
+        hand = np.array(self.plan.hand)
+        if not hand.any():
+            return [], np.zeros((0, 4))
+        q = self.plan.to_bones(np.tile([1.0, 0.0, 0.0, 0.0], (1, 21, 1)))[0, hand]
+        return [b for b, h in zip(self.plan.bones, hand) if h], q
+
+    def notes(self) -> list[str]:
+        return self.plan.describe() if self.plan is not None else []
+
+
+def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
+    """The converter for ``obj``: its stored map, else an SMPL-X armature as it is, else a map
+    detected now and stored (so Generate needs no manual step). InputError when nothing fits."""
+    _check_armature(obj)
+    bones = stored_map(obj)
+    scheme = _settings(obj).scheme if bones is not None else ""
+    if bones is None:
+        try:
+            found = rig.find_smplx_bones(obj)
+        except SpeechGesturesError:
+            found = None
+        if found is not None:
+            return RigTarget(obj, [found[j].name for j in BODY_JOINT_NAMES], None, SMPLX_SCHEME)
+        if not detect_missing:
+            raise InputError(f"Armature {obj.name!r} has no bone map.", "Run Map Bones in the Gestures panel.")
+        bones, scheme = map_bones(obj)
+        log.info("Mapped %d joints of %s (%s)", len(bones), obj.name, scheme)
+    if scheme == SMPLX_SCHEME and all(bones.get(j) == n for j, n in _smplx_names(obj).items()):
+        return RigTarget(obj, [bones[j] for j in BODY_JOINT_NAMES], None, SMPLX_SCHEME)
+    if scheme == "Rigify":
+        use_rigify_fk(obj)
+    plan = RetargetPlan.build(bones, target_skeleton(obj))
+    body = [b for b, h in zip(plan.bones, plan.hand) if not h]
+    return RigTarget(obj, body, plan, scheme or MANUAL_SCHEME)
+
+
+def _smplx_names(obj: Any) -> dict[str, str]:
+    try:
+        found = rig.find_smplx_bones(obj)
+    except SpeechGesturesError:
+        return {"pelvis": "\0"}  # never equal: not an SMPL-X armature
+    return {j: found[j].name for j in BODY_JOINT_NAMES}
+
+
+# ---------------------------------------------------------------- operator
+
+class SPEECH_GESTURES_OT_map_bones(bpy.types.Operator):
+    """Detect which bone of the active armature plays each SMPL-X joint (SMPL-X, Mixamo, Rigify, .L/.R, _l/_r, Unreal, Unity names) and store the map on the armature"""
+
+    bl_idname = "speech_gestures.map_bones"
+    bl_label = "Map Bones"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = context.active_object
+        if obj is None or obj.type != "ARMATURE":
+            cls.poll_message_set("Select the character's armature first")
+            return False
+        if context.mode == "EDIT_ARMATURE":
+            cls.poll_message_set("Leave Edit mode first")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.active_object
+        try:
+            bones, scheme = map_bones(obj)
+            target = rig_target(obj)
+        except SpeechGesturesError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        body = sum(1 for j in ("pelvis",) + BODY_JOINT_NAMES if j in bones)
+        fingers = sum(1 for j in FINGER_JOINT_NAMES if j in bones)
+        notes = "; ".join(target.notes())
+        self.report({"INFO"}, f"{obj.name}: {scheme} names, {body} of 22 body joints and {fingers} finger joints "
+                              f"mapped{'. ' + notes if notes else ''}")
+        return {"FINISHED"}
+
+
+classes = (SpeechGesturesJointBone, SpeechGesturesRigSettings, SPEECH_GESTURES_OT_map_bones)
+
+
+def register_properties() -> None:
+    bpy.types.Armature.speech_gestures = bpy.props.PointerProperty(
+        type=SpeechGesturesRigSettings, name="Speech Gestures", description="Speech Gestures bone map of this armature")
+
+
+def unregister_properties() -> None:
+    del bpy.types.Armature.speech_gestures
