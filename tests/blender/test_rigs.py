@@ -305,3 +305,93 @@ def test_manual_mapping_through_properties(ext, tmp_path: Path, record_property,
                                        "right_wrist", "spine1", "neck", "head")}
     ref = engine_take(ext, tags, tmp_path)
     check_quality(quality(ext, arm, measure, ref, tags), glb.split(".")[0], record_property)
+
+
+def _world_dirs(arm, names_by_joint: dict[str, str], frames) -> np.ndarray:
+    """World directions (F, 4, 3) of both upper arms and forearms as Blender evaluates ``arm``."""
+    out = []
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        p = {j: np.array(arm.matrix_world @ arm.pose.bones[b].head) for j, b in names_by_joint.items()}
+        out.append([p[b] - p[a] for a, b in (("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow"),
+                                             ("left_elbow", "left_wrist"), ("right_elbow", "right_wrist"))])
+    return np.array(out)
+
+
+def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_property) -> None:
+    """Reroll on a Mixamo-named rig: only the slot and its cross-fade change; the map survives save
+    and reload and a second reroll works; the FBX of the take re-imports with the same motion."""
+    scene, _ = scene_with_strip(tmp_path)
+    arm, measure = mixamo_armature(ext)
+    take, tags0, _ = generate_on(ext, arm, tmp_path)
+    bones = ext.bone_map.rig_target(arm).bones
+    slot = 10
+    a, b = ext.takes.slot_frame_range(tags0, slot)
+    scene.frame_set(a + 1)
+
+    def keys():
+        fcurves = ext.actions.action_fcurves(take, arm, ensure=False)
+        out = {}
+        for name in bones:
+            for i in range(4):
+                fc = fcurves.find(ext.actions.bone_data_path(name), index=i)
+                co = np.empty(2 * len(fc.keyframe_points), np.float32)
+                fc.keyframe_points.foreach_get("co", co)
+                out[name, i] = co.reshape(-1, 2)
+        return out
+
+    before = keys()
+    ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
+    assert ret == {"FINISHED"}, out
+    after = keys()
+    lo, hi = a - 0.3 * 25, (b - 1) + 0.3 * 25
+    changed = 0
+    for k, c0 in before.items():
+        c1 = after[k]
+        assert np.array_equal(c0[:, 0], c1[:, 0]), k
+        outside = (c0[:, 0] < lo - 1e-3) | (c0[:, 0] > hi + 1e-3)
+        assert np.array_equal(c0[outside], c1[outside]), k  # bitwise untouched
+        changed += int(np.any(c0[~outside, 1] != c1[~outside, 1]))
+    assert changed > 0
+
+    blend = tmp_path / "retargeted.blend"
+    arm_name = arm.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    arm = bpy.data.objects[arm_name]
+    assert ext.bone_map.stored_map(arm)["left_elbow"] == "mixamorig:LeftForeArm"
+    make_active(arm)
+    bpy.context.scene.frame_set(ext.takes.slot_frame_range(tags0, 14)[0])
+    ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
+    assert ret == {"FINISHED"}, out
+    assert ext.takes.TakeTags.read(arm.animation_data.action).rerolls == 2
+
+    fbx = ext.export.export_take(bpy.context, arm, tmp_path / "take.fbx", "FBX")
+    frames = tags0.frame_start + np.arange(0, tags0.num_frames, 25)
+    want = _world_dirs(arm, measure, frames)
+    before_objs = set(bpy.data.objects)
+    # anim_offset: the importer shifts keys by +1 frame by default.
+    assert bpy.ops.import_scene.fbx(filepath=str(fbx), anim_offset=0.0) == {"FINISHED"}
+    imported = next(o for o in bpy.data.objects if o not in before_objs and o.type == "ARMATURE")
+    got = _world_dirs(imported, measure, frames)
+    err = float(ext.retarget.angle_deg(got, want).max())
+    record_property("fbx_roundtrip_max_deg", round(err, 3))
+    assert err < 1.0, err
+
+
+def test_cli_armature_option_on_a_mapped_rig(ext, tmp_path: Path) -> None:
+    """``--armature NAME`` runs the batch command on a Mixamo-named rig (detected on the way)."""
+    scene_with_strip(tmp_path)
+    arm, _ = mixamo_armature(ext, name="Hero")
+    ext.bone_map.map_bones(arm)
+    blend = tmp_path / "hero.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "takes"
+    rc = ext.cli_command.run_cli(["--blend", str(blend), "--out", str(out), "--armature", "Hero",
+                                  "--candidates", "1", "--format", "npz"])
+    assert rc == 0
+    files = list(out.glob("*.npz"))
+    assert len(files) == 1
+    with np.load(files[0]) as data:
+        poses = data["poses"]
+    assert poses.shape[1] == 165 and np.abs(poses[:, 3:66]).max() > 0.05  # body motion came back as SMPL-X
