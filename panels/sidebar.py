@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, engine_jobs, sequencer
+from ..operators import actions, bone_map, engine_jobs, sequencer
 from ..operators import takes as tk
 from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -54,6 +54,10 @@ def _key_curve(action: Any, obj: Any) -> Any | None:
             continue
         fc = fcurves.find(actions.bone_data_path(name), index=0)
         if fc is not None and len(fc.keyframe_points):
+            return fc
+    for name in (bone_map.stored_map(obj) or {}).values():  # a retargeted rig: its mapped bones
+        fc = fcurves.find(actions.bone_data_path(name), index=0)
+        if fc is not None and len(fc.keyframe_points) > 2:
             return fc
     return None
 
@@ -204,6 +208,20 @@ class SPEECH_GESTURES_UL_slots(bpy.types.UIList):
         op.slot = slot
 
 
+class SPEECH_GESTURES_UL_bone_map(bpy.types.UIList):
+    """Rows of the armature's bone map: SMPL-X joint -> bone picker; unmapped joints marked."""
+
+    bl_idname = "SPEECH_GESTURES_UL_bone_map"
+
+    def draw_item(self, context: bpy.types.Context, layout: bpy.types.UILayout, data: Any, item: Any,
+                  icon: int, active_data: Any, active_propname: str, index: int = 0, flt_flag: int = 0) -> None:
+        arm = item.id_data
+        ok = bool(item.bone) and item.bone in arm.bones
+        row = layout.split(factor=0.42)
+        row.label(text=item.joint, icon="CHECKMARK" if ok else ("ERROR" if item.bone else "BLANK1"))
+        row.prop_search(item, "bone", arm, "bones", text="")
+
+
 # ==== panels ======================================================================================
 
 class _GesturesPanel:
@@ -221,7 +239,7 @@ def _settings_layout(panel: Any, context: bpy.types.Context) -> tuple[Any, Any]:
 
 
 class VIEW3D_PT_speech_gestures(_GesturesPanel, bpy.types.Panel):
-    """Speech-driven gestures for the active SMPL-X armature"""
+    """Speech-driven gestures for the active armature (SMPL-X or any mapped humanoid rig)"""
 
     bl_idname = "VIEW3D_PT_speech_gestures"
     bl_label = "Speech Gestures"
@@ -242,6 +260,46 @@ class VIEW3D_PT_speech_gestures(_GesturesPanel, bpy.types.Panel):
             layout.operator("speech_gestures.add_armature", icon="ARMATURE_DATA")
             return
         layout.label(text=obj.name, icon="ARMATURE_DATA")
+
+
+class VIEW3D_PT_speech_gestures_rig(_GesturesPanel, bpy.types.Panel):
+    """Which bone plays each SMPL-X joint (any rig: Mixamo, Rigify, game-engine or your own)"""
+
+    bl_idname = "VIEW3D_PT_speech_gestures_rig"
+    bl_label = "Rig"
+    bl_parent_id = "VIEW3D_PT_speech_gestures"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = active_armature(context)
+        return obj is not None and hasattr(obj.data, "speech_gestures")
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        obj = active_armature(context)
+        settings = obj.data.speech_gestures
+        if not len(settings.joints):
+            layout.label(text="No bone map yet: Generate detects one", icon="INFO")
+            layout.operator("speech_gestures.map_bones", icon="BONE_DATA")
+            return
+        layout.label(text=f"Bone map: {settings.scheme or 'Manual'}", icon="BONE_DATA")
+        layout.operator("speech_gestures.map_bones", text="Detect Again", icon="FILE_REFRESH")
+        layout.template_list("SPEECH_GESTURES_UL_bone_map", "", settings, "joints", settings, "active_index", rows=8)
+        mapped = {row.joint for row in settings.joints if row.bone}
+        missing = [j for j in BODY_JOINT_NAMES if j not in mapped]
+        col = layout.column(align=True)
+        arms = [j for j in ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow") if j in missing]
+        if arms:
+            col.label(text="Needed: " + ", ".join(arms), icon="ERROR")
+        elif missing:
+            col.label(text="No bone for " + ", ".join(missing), icon="INFO")
+            col.label(text="Folded into the mapped joints around them", icon="BLANK1")
+        if settings.scheme == "Rigify":
+            col.label(text="Keys the FK controls; limbs switched to FK", icon="INFO")
+        bad = [row.joint for row in settings.joints if row.bone and row.bone not in obj.data.bones]
+        if bad:
+            col.label(text="Unknown bones for " + ", ".join(bad), icon="ERROR")
 
 
 class VIEW3D_PT_speech_gestures_source(_GesturesPanel, bpy.types.Panel):
@@ -370,7 +428,9 @@ classes = (
     SpeechGesturesUIState,
     SPEECH_GESTURES_UL_takes,
     SPEECH_GESTURES_UL_slots,
+    SPEECH_GESTURES_UL_bone_map,
     VIEW3D_PT_speech_gestures,
+    VIEW3D_PT_speech_gestures_rig,
     VIEW3D_PT_speech_gestures_source,
     VIEW3D_PT_speech_gestures_sampling,
     VIEW3D_PT_speech_gestures_generate,

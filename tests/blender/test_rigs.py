@@ -395,3 +395,34 @@ def test_cli_armature_option_on_a_mapped_rig(ext, tmp_path: Path) -> None:
     with np.load(files[0]) as data:
         poses = data["poses"]
     assert poses.shape[1] == 165 and np.abs(poses[:, 3:66]).max() > 0.05  # body motion came back as SMPL-X
+
+
+def test_rig_panel_shows_and_edits_the_map(ext, tmp_path: Path) -> None:
+    """The Rig panel: Map Bones before a map exists; then the scheme, the joint -> bone rows (a bone
+    picker each, unmapped and unknown bones marked) and what is folded."""
+    import types
+
+    from test_sidebar import CheckedLayout, _draw_all
+
+    sb = ext.sidebar
+    scene_with_strip(tmp_path)
+    arm, _ = mixamo_armature(ext, prefix="")
+    drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_rig])
+    assert ("operator", "speech_gestures.map_bones") in drawn, drawn
+    ret, out = run_op(bpy.ops.speech_gestures.map_bones)
+    assert ret == {"FINISHED"} and "Humanoid" in out, out
+    settings = arm.data.speech_gestures
+    next(r for r in settings.joints if r.joint == "spine2").bone = ""  # by hand: a folded joint
+    next(r for r in settings.joints if r.joint == "jaw" or r.joint == "left_pinky3").bone = "Nope"
+    drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_rig])
+    labels = [str(t) for k, t in drawn if k == "label"]
+    assert "Bone map: Manual" in labels and any("No bone for spine2" in t for t in labels), labels
+    assert any("Unknown bones for left_pinky3" in t for t in labels), labels
+    rows: list = []
+    fake = types.SimpleNamespace()
+    for row in settings.joints:
+        sb.SPEECH_GESTURES_UL_bone_map.draw_item(fake, bpy.context, CheckedLayout(rows), settings, row, 0, None, "", 0)
+    assert sum(1 for k, _ in rows if k == "prop_search") == len(ext.bone_map.MAP_JOINTS)
+    # an unknown bone is reported by name when the map is used, not skipped
+    with pytest.raises(Exception, match="Nope"):
+        ext.bone_map.rig_target(arm)
