@@ -121,10 +121,23 @@ def import_glb(name: str):
     return arm
 
 
-def rigify_rig():
+@pytest.fixture
+def rigify():
+    """Rigify enabled for one test, and everything it registered (its own classes and the generated
+    rig's UI script) gone afterwards, so the extension's install tests see only the extension."""
     import addon_utils
 
+    before = set(dir(bpy.types))
     addon_utils.enable("rigify", default_set=True)
+    yield
+    addon_utils.disable("rigify", default_set=True)
+    for name in sorted(set(dir(bpy.types)) - before):
+        cls = getattr(bpy.types, name, None)
+        if cls is not None and getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
+
+
+def rigify_rig():
     bpy.ops.object.armature_human_metarig_add()
     meta = bpy.context.active_object
     ret = bpy.ops.pose.rigify_generate()
@@ -270,7 +283,7 @@ def test_robot_expressive_detected(ext, tmp_path: Path, record_property) -> None
     check_quality(quality(ext, arm, ROBOT_MEASURE, ref, tags), "robot_expressive", record_property)
 
 
-def test_rigify_rig_fk_controls(ext, tmp_path: Path, record_property) -> None:
+def test_rigify_rig_fk_controls(ext, rigify, tmp_path: Path, record_property) -> None:
     """A generated Rigify rig: keyed on its FK controls, limbs switched to FK through its own
     properties; measured on the DEF bones that deform the mesh."""
     scene_with_strip(tmp_path)
