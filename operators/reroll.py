@@ -30,7 +30,8 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats, result_finger_offsets
 from .generate import request_params
 from .job_operator import EngineJobOperator
-from .rig import find_armature, finger_bone_quats
+from .bone_map import rig_target
+from .rig import find_armature
 from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)
@@ -164,13 +165,16 @@ def apply_reroll(state: dict, result: dict) -> str:
     if int(result.get("first_frame", 0)) != first:
         raise MotionError(f"The engine returned frames from {result.get('first_frame')}, the splice starts at {first}.",
                           "The extension and engine versions may differ; restart Blender.")
+    target = rig_target(arm)
+    if target.bones != state["bones"]:
+        raise InputError(f"The bone map of {arm.name!r} changed while the slot was rerolled.", "Reroll again.")
     bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
                                        (tags.num_slots, tags.depth),
-                                       "The take's audio range or model changed; generate new takes.")
-    bones, new_q = state["bones"], bone_q[0]  # (M, 21, 4)
+                                       "The take's audio range or model changed; generate new takes.", target=target)
+    bones, new_q = state["bones"], bone_q[0]  # (M, B, 4)
     offsets = result_finger_offsets(result, 1, end - first)
-    if offsets is not None:  # the fingers follow the new arm motion too
-        finger_names, finger_q = finger_bone_quats(arm, offsets)  # (1, M, F, 4)
+    if offsets is not None and not target.retargeted:  # the fingers follow the new arm motion too
+        finger_names, finger_q = target.finger_keys(offsets)  # (1, M, F, 4)
         if finger_names:
             bones, new_q = bones + finger_names, np.concatenate([new_q, finger_q[0]], axis=1)
     first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"])
