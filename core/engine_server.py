@@ -15,7 +15,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from ..errors import CancelledError, EngineError, SpeechGesturesError
+from ..errors import CancelledError, EngineError, InputError, SpeechGesturesError
+from .engine_request import MAX_LINE_BYTES, model_and_device, parse_line, parse_take_request, request_id
 
 log = logging.getLogger(__name__)
 
@@ -30,50 +31,89 @@ class _Server:
         self.audio_cache: dict[tuple, tuple] = {}  # see audio()
         self.cancelled: set[int] = set()
         self.requests: "queue.Queue[dict | None]" = queue.Queue()
+        # Set when the parent has gone (stdin closed, or stdout no longer writable): the running
+        # request stops at its next check, as if cancelled, and the loop exits.
+        self.closed = threading.Event()
 
     def send(self, obj: dict) -> None:
         with self.lock:
-            self.out.write(json.dumps(obj) + "\n")
-            self.out.flush()
-
-    def read_stdin(self) -> None:
-        # Cancels must be seen while a request runs, so stdin is read on its own thread.
-        for line in sys.stdin:
-            line = line.strip()
-            if not line:
-                continue
             try:
-                req = json.loads(line)
-            except json.JSONDecodeError:
-                self.send({"id": 0, "event": "error",
-                           "error": {"type": "EngineError", "message": f"not JSON: {line[:80]}", "hint": ""}})
-                continue
-            if req.get("cmd") == "cancel":
-                self.cancelled.add(int(req.get("target", -1)))
-            else:
-                self.requests.put(req)
-        self.requests.put(None)  # parent closed stdin: exit
+                self.out.write(json.dumps(obj) + "\n")
+                self.out.flush()
+            except (OSError, ValueError):  # the parent closed our stdout: nobody is listening
+                self.closed.set()
+
+    def read_stdin(self, stdin=None) -> None:
+        """Feed each line of stdin (bytes: a line need not be UTF-8) to :meth:`accept`.
+
+        Runs on its own thread so cancels are seen while a request runs; whatever happens, the
+        loop is told when stdin ends, so the process never outlives its parent.
+        """
+        stdin = stdin or sys.stdin.buffer
+        try:
+            while True:
+                line = stdin.readline(MAX_LINE_BYTES + 1)
+                if not line:
+                    break
+                if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+                    while line and not line.endswith(b"\n"):  # skip the rest of the long line
+                        line = stdin.readline(MAX_LINE_BYTES)
+                    self.send({"id": 0, "event": "error", "error": EngineError(
+                        f"A request line is longer than {MAX_LINE_BYTES >> 20} MB.",
+                        "Send bulk data through files named in the request.").to_dict()})
+                    continue
+                self.accept(line)
+        except Exception:  # never die silently: a dead reader would leave the client waiting forever
+            log.exception("engine input failed")
+        finally:
+            self.closed.set()
+            self.requests.put(None)  # parent closed stdin: exit
+
+    def accept(self, line: bytes) -> None:
+        """One input line: record a cancel, queue a request, or answer an error event at once."""
+        line = line.strip()
+        if not line:
+            return
+        try:
+            req = parse_line(line)
+        except SpeechGesturesError as e:
+            self.send({"id": request_id(e), "event": "error", "error": e.to_dict()})
+            return
+        if req["cmd"] == "cancel":
+            self.cancelled.add(req["target"])
+        else:
+            self.requests.put(req)
 
     def run(self) -> int:
         threading.Thread(target=self.read_stdin, daemon=True).start()
         while True:
             req = self.requests.get()
-            if req is None:
+            if req is None or self.serve(req) == "shutdown":
                 return 0
-            rid = req.get("id", 0)
-            try:
-                if req.get("cmd") == "shutdown":
-                    self.send({"id": rid, "event": "result", "bye": True})
-                    return 0
-                result = self.handle(req)
-                self.send({"id": rid, "event": "result", **result})
-            except SpeechGesturesError as e:
-                self.send({"id": rid, "event": "error", "error": e.to_dict()})
-            except Exception as e:  # a bug, not a user error: report it with its type, keep serving
-                log.exception("engine request failed")
-                self.send({"id": rid, "event": "error", "error": {
-                    "type": "EngineError", "message": f"Internal engine error: {type(e).__name__}: {e}",
-                    "hint": "Please report this with the engine log."}})
+
+    def serve(self, req: dict) -> str | None:
+        """Answer one parsed request with its result or error event; "shutdown" when asked to exit."""
+        rid = req.get("id", 0)
+        try:
+            if req["cmd"] == "shutdown":
+                self.send({"id": rid, "event": "result", "bye": True})
+                return "shutdown"
+            result = self.handle(req)
+            self.send({"id": rid, "event": "result", **result})
+        except SpeechGesturesError as e:
+            self.send({"id": rid, "event": "error", "error": e.to_dict()})
+        except Exception as e:  # a bug, not a user error: report it with its type, keep serving
+            log.exception("engine request failed")
+            self.send({"id": rid, "event": "error", "error": {
+                "type": "EngineError", "message": f"Internal engine error: {type(e).__name__}: {e}",
+                "hint": "Please report this with the engine log."}})
+        finally:
+            self.cancelled.discard(rid)  # ids may be reused; a late cancel must not hit the next one
+        return None
+
+    def stop_requested(self, rid: int) -> bool:
+        """True once request ``rid`` is cancelled or the parent has gone (checked between steps)."""
+        return rid in self.cancelled or self.closed.is_set()
 
     def handle(self, req: dict) -> dict:
         cmd = req.get("cmd")
@@ -83,17 +123,17 @@ class _Server:
             return {"pid": os.getpid(), "python": sys.executable, "torch": torch.__version__, "protocol": PROTOCOL_VERSION,
                     "cuda": torch.cuda.is_available()}
         if cmd == "load":
-            g = self.generator(req)
+            g = self.generator(*model_and_device(req))
             return {"model_id": g.id, "depth": g.depth, "window_slots": g.window_slots, "slot_seconds": 0.2}
         if cmd in ("generate", "reroll"):
             return self.generate(req, cmd == "reroll")
         raise EngineError(f"Unknown engine command '{cmd}'.", "The extension and engine versions may differ.")
 
-    def generator(self, req: dict):
+    def generator(self, model: str, device: str):
         from .generate import Generator
-        key = (str(req.get("model") or ""), str(req.get("device") or "cpu"))
+        key = (model, device)
         if key not in self.generators:
-            self.generators[key] = Generator(key[0] or None, key[1])
+            self.generators[key] = Generator(model or None, device)
         return self.generators[key]
 
     def audio(self, path: str):
@@ -122,53 +162,52 @@ class _Server:
     def generate(self, req: dict, reroll: bool) -> dict:
         import numpy as np
 
-        from ..errors import InputError
-        from ..sampling_settings import SamplingSettings
         from .audio import SAMPLE_RATE, slice_audio
+        from .generate import check_take_size
+        from .output_files import prepare_folder, write_file_atomic
         from .transcript import load_transcript, parse_transcript_text
         from .words import Word
 
         rid = req.get("id", 0)
+        p = parse_take_request(req, reroll)  # every field checked before any work
+        out = Path(p.out or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
+        prepare_folder(out.parent, "The request's 'out' folder")  # fail now, not after generating
 
         def progress(frac: float, msg: str) -> None:
-            if rid in self.cancelled:
+            if self.stop_requested(rid):
                 raise CancelledError("Cancelled.", "")
             self.send({"id": rid, "event": "progress", "fraction": frac, "message": msg})
 
         progress(0.0, "loading model")
-        g = self.generator(req)
-        if not req.get("audio"):
-            raise InputError("No audio file given.", "Pick a sound strip or pass --audio.")
-        wav_full, audio_hash = self.audio(str(req["audio"]))
-        start = float(req.get("start") or 0.0)
-        end = req.get("end")
-        end = len(wav_full) / SAMPLE_RATE if end is None else float(end)
+        g = self.generator(p.model, p.device)
+        wav_full, audio_hash = self.audio(p.audio)
+        start = p.start
+        end = len(wav_full) / SAMPLE_RATE if p.end is None else p.end
         if not start < end:
             raise InputError(f"The audio range {start:.2f}-{end:.2f} s is empty.", "Check the strip's trims.")
+        # Sizes are checked against the audio and the memory budget before the slice is made
+        # (end 1e7 would ask numpy for 596 GiB).
+        check_take_size(end - start, p.settings.candidates, p.fps, p.num_frames)
         # The range may start before the file (a delayed sound: Blender's sound offset) or end after
         # it (a strip longer than its sound): slice_audio pads those parts with silence.
         wav = slice_audio(wav_full, start, end)
-        if req.get("words") is not None:
-            words = [Word(str(t), float(a), float(b)) for t, a, b in req["words"]]
-        elif req.get("transcript"):
-            words = load_transcript(req["transcript"], wav=wav_full)
-        elif req.get("transcript_text") is not None:
-            words = parse_transcript_text(req["transcript_text"], wav=wav_full)
+        if p.words is not None:
+            words = p.words
+        elif p.transcript:
+            words = load_transcript(p.transcript, wav=wav_full)
+        elif p.transcript_text is not None:
+            words = parse_transcript_text(p.transcript_text, wav=wav_full)
         else:
             words = []
         local = [Word(w.text, w.start - start, w.end - start) for w in words if w.end > start and w.start < end]
-        common = dict(fps=float(req.get("fps", 30.0)), num_frames=req.get("num_frames"), progress=progress)
+        common = dict(fps=p.fps, num_frames=p.num_frames, progress=progress, cancelled=lambda: self.stop_requested(rid))
         if reroll:
-            frames = req.get("frames")
-            settings = SamplingSettings.from_mapping(req, candidates=1)
-            takes = g.reroll(wav, local, np.asarray(req["tokens"]), [int(s) for s in req["slots"]], settings,
-                             frames=None if frames is None else (int(frames[0]), int(frames[1])), **common)
+            takes = g.reroll(wav, local, np.asarray(p.tokens), p.slots, p.settings, frames=p.frames, **common)
         else:
-            takes = g.generate(wav, local, SamplingSettings.from_mapping(req), **common)
-        out = Path(req.get("out") or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, quats=takes.quats, tokens=takes.tokens)
-        total = int(req.get("num_frames") or 0) or (takes.first_frame + takes.num_frames)
+            takes = g.generate(wav, local, p.settings, **common)
+        # Written whole or not at all: the client never reads a half-written take.
+        write_file_atomic(out, lambda f: np.savez(f, quats=takes.quats, tokens=takes.tokens), "the takes")
+        total = p.num_frames or (takes.first_frame + takes.num_frames)
         return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
                 "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,

@@ -2,11 +2,17 @@
 
 Pipeline for a clip of ``num_slots`` 0.2 s slots (core/windows.py explains the window plan):
 
-1. condition: for each window, its 3.2 s of audio and the word at each 20 fps frame -> (W, F, C)
-2. tokens: sample (K, num_slots, D) codes in two batched passes (even windows, then odd windows with
-   their overlap slots locked), candidates and windows in one batch each pass
-3. decode: RQ-VAE decoder per window -> (K, W, F, 126) normalised -> de-normalise -> blend windows
-4. rotations: 6D -> quaternions (K, N20, 21, 4) -> slerp to the requested rate
+1. condition: for each window, its 3.2 s of audio and the word at each 20 fps frame -> (W', F, C)
+2. tokens: sample (K, num_slots, D) codes in two passes (even windows, then odd windows with
+   their overlap slots locked); each pass runs in chunks of windows, candidates x windows of a
+   chunk in one batch
+3. decode: RQ-VAE decoder per window -> (K, W', F, 126) normalised -> de-normalise -> blend windows
+4. rotations: 6D -> quaternions (K, M, 21, 4) -> slerp to the requested rate
+
+Memory is flat in clip length apart from the output (K, N, 21, 4) itself: steps 1-2 hold one chunk
+of windows at a time (its condition, its batch and KV caches), steps 3-4 decode one chunk of output
+frames at a time into the preallocated output. Requests that cannot fit are refused up front
+(:func:`check_take_size`). A cancel is seen between chunks and between sampling steps.
 
 A reroll is the same pipeline with every token locked except the chosen slots, and it is local:
 step 1-2 run only for windows that hold a free slot (up to the last free slot), steps 3-4 only for
@@ -17,10 +23,12 @@ reroll costs the same on a 10 s or a 10 min clip.
 from __future__ import annotations
 
 import logging
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -29,7 +37,8 @@ from ..models.checkpoint import load_json, load_module, model_id
 from ..models.rq_transformer import RQTransformer
 from ..models.sampling import sample_codes
 from .audio import SAMPLE_RATE, slice_audio
-from ..errors import InputError, ModelError
+from ..errors import CancelledError, InputError, ModelError
+from ..limits import check
 from ..sampling_settings import SamplingSettings
 from .motion import Motion, continuous_quats, output_positions, quats_at
 from .rotations import matrix_to_quat, sixd_to_matrix
@@ -43,6 +52,13 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "pretrained" / "default"
 Progress = Callable[[float, str], None]  # (fraction done, message); may raise CancelledError
+Cancelled = Callable[[], bool]           # True once the caller wants the work stopped
+
+# Rows (candidates x windows) of one sampling / decoding batch. Bounds the memory of a chunk
+# (condition, KV caches, decoder activations) and the time between cancel checks; a pass with at
+# most this many rows is one batch, as before chunking, so such clips keep their tokens for a seed.
+# A constant (not a function of free memory or device) so a seed gives the same takes everywhere.
+CHUNK_ROWS = 64
 
 
 @dataclass
@@ -102,6 +118,10 @@ class Generator:
     def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, windows: list[int]) -> torch.Tensor:
         """(len(windows), F, C) speech condition of the given windows of ``plan``."""
         frames = self.window_slots * SLOT_FRAMES
+        # Only the words the chunk can hear: words_to_frames scans its whole list per window.
+        t_a = plan.starts[windows[0]] * SLOT_SECONDS
+        t_b = plan.starts[windows[-1]] * SLOT_SECONDS + self.window_samples / SAMPLE_RATE
+        words = [w for w in words if w.end > t_a and w.start < t_b]
         wins, ids = [], []
         for w in windows:
             t0 = plan.starts[w] * SLOT_SECONDS
@@ -117,8 +137,9 @@ class Generator:
                locked: np.ndarray | None = None, progress: Progress | None = None) -> np.ndarray:
         """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free.
 
-        Only windows that hold a free slot are conditioned and sampled, each up to its last free
-        slot (everything after it is locked): a reroll of one slot costs one window, not the clip.
+        Only windows that hold a free slot are conditioned and sampled, each chunk up to its last
+        free slot (everything after it is locked): a reroll of one slot costs one window, not the
+        clip. One generator runs through the chunks in order, so a seed gives the same tokens.
         """
         k, t, d = settings.candidates, self.window_slots, self.depth
         tokens = torch.full((k, plan.padded_slots, d), -1, dtype=torch.long)
@@ -127,27 +148,40 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
+        per_chunk = chunk_windows(k)
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
-            # Windows of this pass with a free slot, and the slots to run in each: up to the last free one.
-            free = (tokens < 0).any(dim=(0, 2))  # (padded_slots,) bool, recomputed: the pass before filled some
+            # Windows of this pass with a free slot, recomputed: the pass before filled some.
+            free = (tokens < 0).any(dim=(0, 2))  # (padded_slots,) bool
             wins = [w for w in pass_windows if bool(free[plan.starts[w]:plan.starts[w] + t].any())]
-            if not wins:
-                continue
-            if progress:
-                progress(0.1 + 0.7 * i / len(passes), f"sampling tokens (pass {i + 1}/{len(passes)})")
-            run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
-            cond = self.condition(wav, words, plan, wins)  # (Wp, F, C)
-            # Batch = candidates x windows of this pass: (K * Wp, ...), row k * Wp + j.
-            starts = [plan.starts[w] for w in wins]
-            lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
-            # cond (Wp, F, C): one condition per window, its prefix run once and shared by the k candidates.
-            codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
-                                 temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
-                                 candidates=k).cpu().reshape(k, len(wins), run, d)
-            for j, s in enumerate(starts):
-                tokens[:, s:s + run] = codes[:, j]
+            chunks = [wins[j:j + per_chunk] for j in range(0, len(wins), per_chunk)]
+            for n, chunk in enumerate(chunks):
+                if progress:
+                    progress(0.1 + 0.7 * (i + n / len(chunks)) / len(passes),
+                             f"sampling tokens (pass {i + 1}/{len(passes)}, part {n + 1}/{len(chunks)})")
+                self._sample_chunk(wav, words, plan, settings, tokens, chunk, free, gen)
         return tokens[:, : plan.num_slots].numpy()
+
+    def _sample_chunk(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
+                      tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator) -> None:
+        """Sample the free tokens of windows ``wins`` (one batch) into ``tokens`` (K, padded_slots, D).
+
+        ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
+        windows of one pass never share a slot, so it holds for every chunk of the pass).
+        """
+        k, t, d = settings.candidates, self.window_slots, self.depth
+        # Slots to run in each window: up to the last free one of the chunk.
+        run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
+        cond = self.condition(wav, words, plan, wins)  # (Wc, F, C)
+        # Batch = candidates x windows of this chunk: (K * Wc, ...), row k * Wc + j.
+        starts = [plan.starts[w] for w in wins]
+        lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
+        # cond (Wc, F, C): one condition per window, its prefix run once and shared by the k candidates.
+        codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
+                             temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
+                             candidates=k).cpu().reshape(k, len(wins), run, d)
+        for j, s in enumerate(starts):
+            tokens[:, s:s + run] = codes[:, j]
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
     @torch.no_grad()
@@ -173,49 +207,103 @@ class Generator:
         mats = sixd_to_matrix(feats.reshape(k, m1 - m0, 21, 6).astype(np.float64))   # (K, M, 21, 3, 3)
         return matrix_to_quat(mats).astype(np.float32)
 
-    def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None) -> tuple[float, int, WindowPlan]:
-        """(duration in s, output frame count, window plan) of a clip."""
+    def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None,
+              candidates: int) -> tuple[float, int, WindowPlan]:
+        """(duration in s, output frame count, window plan) of a clip; InputError if it cannot fit."""
         duration = len(wav) / SAMPLE_RATE
-        return duration, _output_frames(num_frames, duration, fps), plan_windows(num_slots_for(duration),
-                                                                                self.window_slots)
+        num_frames = check_take_size(duration, candidates, fps, num_frames)
+        return duration, num_frames, plan_windows(num_slots_for(duration), self.window_slots)
 
     def _takes(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, duration: float,
                settings: SamplingSettings, fps: float, num_frames: int, span: tuple[int, int],
-               locked: np.ndarray | None, progress: Progress | None) -> GeneratedMotion:
+               locked: np.ndarray | None, progress: Progress | None,
+               cancelled: Cancelled | None) -> GeneratedMotion:
         """Steps 1-4 of the module docstring; output frames ``span`` = [first, end) at ``fps``."""
-        _report(progress, 0.02, "encoding speech")
-        tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress)
-        _report(progress, 0.85, "decoding motion")
-        first, end = span
-        m0, m1, pos = output_positions(first, end, fps, plan.num_slots * SLOT_FRAMES)
-        q20 = self.decode(tokens, plan, (m0, m1))  # (K, m1 - m0, 21, 4)
-        quats = output_quats(q20, pos)
+        with self._stoppable(cancelled):
+            _report(progress, 0.02, "encoding speech")
+            tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress)
+            quats = self._decode_span(tokens, plan, fps, span, progress)
         _report(progress, 1.0, "done")
-        return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=first)
+        return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0])
+
+    def _decode_span(self, tokens: np.ndarray, plan: WindowPlan, fps: float, span: tuple[int, int],
+                     progress: Progress | None) -> np.ndarray:
+        """Steps 3-4 for output frames ``span`` = [first, end): (K, end - first, 21, 4) float32.
+
+        Decoded in chunks of about CHUNK_ROWS windows' worth of frames, each written into the
+        output; a chunk starts on a model frame its predecessor also decoded, so the sign
+        continuity of the quaternions carries across chunks and the result equals one decode of
+        the whole span.
+        """
+        k = tokens.shape[0]
+        first, end = span
+        total = plan.num_slots * SLOT_FRAMES  # model frames of the clip
+        out = np.empty((k, end - first, 21, 4), np.float32)
+        # Output frames per chunk: the model frames of chunk_windows(k) window strides, at fps.
+        step = max(1, int(chunk_windows(k) * plan.stride * SLOT_FRAMES * fps / MODEL_FPS))
+        prev: tuple[int, np.ndarray] | None = None  # (first model frame, its sign-continuous rotations)
+        for a in range(first, end, step):
+            b = min(a + step, end)
+            _report(progress, 0.85 + 0.14 * (a - first) / (end - first), "decoding motion")
+            m0, m1, pos = output_positions(a, b, fps, total)
+            if prev is not None and m0 > prev[0] + prev[1].shape[1] - 1:
+                # Below 20 fps a chunk may skip model frames: start at the last one decoded before.
+                pos, m0 = pos + m0 - (prev[0] + prev[1].shape[1] - 1), prev[0] + prev[1].shape[1] - 1
+            # (K, M, 21, 4); ref (K, 21, 4): model frame m0 as the chunk before decoded it.
+            q20 = continuous_takes(self.decode(tokens, plan, (m0, m1)),
+                                   None if prev is None else prev[1][:, m0 - prev[0]])
+            out[:, a - first:b - first] = np.stack([quats_at(q, pos) for q in q20])
+            prev = (m0, q20)
+        return out
+
+    @contextmanager
+    def _stoppable(self, cancelled: Cancelled | None) -> Iterator[None]:
+        """While inside, every forward step of the networks raises CancelledError once
+        ``cancelled()`` is true: a chunk of a long clip takes too long to wait for (issue 10:
+        a cancel is seen within 0.5 s). A forward pre-hook on each submodule does it without
+        touching the sampling loop (models/sampling.py); it costs one call per module step."""
+        if cancelled is None:
+            yield
+            return
+
+        def hook(_module, _inputs) -> None:
+            if cancelled():
+                raise CancelledError("Cancelled.", "")
+
+        handles = [m.register_forward_pre_hook(hook) for net in (self.prior, self.vae)
+                   for m in net.modules() if m is not net]
+        try:
+            yield
+        finally:
+            for h in handles:
+                h.remove()
 
     def generate(self, wav: np.ndarray, words: list[Word], settings: SamplingSettings = SamplingSettings(),
                  fps: float = 30.0, num_frames: int | None = None,
-                 progress: Progress | None = None) -> GeneratedMotion:
-        """K candidate takes for the whole of ``wav`` (16 kHz mono); frame i of the output is at i / fps."""
-        _check_fps(fps)
+                 progress: Progress | None = None, cancelled: Cancelled | None = None) -> GeneratedMotion:
+        """K candidate takes for the whole of ``wav`` (16 kHz mono); frame i of the output is at i / fps.
+
+        ``cancelled``: polled between chunks and sampling steps; True stops with CancelledError.
+        """
         t0 = time.monotonic()
-        duration, num_frames, plan = self._plan(wav, fps, num_frames)
-        takes = self._takes(wav, words, plan, duration, settings, fps, num_frames, (0, num_frames), None, progress)
+        duration, num_frames, plan = self._plan(wav, fps, num_frames, settings.candidates)
+        takes = self._takes(wav, words, plan, duration, settings, fps, num_frames, (0, num_frames), None, progress,
+                            cancelled)
         log.info("generated %d takes of %.1f s in %.2f s", settings.candidates, duration, time.monotonic() - t0)
         return takes
 
     def reroll(self, wav: np.ndarray, words: list[Word], tokens: np.ndarray, slots: list[int],
                settings: SamplingSettings, fps: float = 30.0, num_frames: int | None = None,
-               frames: tuple[int, int] | None = None, progress: Progress | None = None) -> GeneratedMotion:
+               frames: tuple[int, int] | None = None, progress: Progress | None = None,
+               cancelled: Cancelled | None = None) -> GeneratedMotion:
         """Resample the D tokens of ``slots`` of one take (tokens (num_slots, D)), all others kept
         (``settings.candidates`` is ignored: a reroll makes one take).
 
         ``frames`` = [first, end): the output frames wanted (default the whole take). Only the
         windows holding the slots are sampled and only those covering ``frames`` decoded.
         """
-        _check_fps(fps)
         settings = settings.replace(candidates=1)  # a reroll makes one take
-        duration, num_frames, plan = self._plan(wav, fps, num_frames)
+        duration, num_frames, plan = self._plan(wav, fps, num_frames, 1)
         tokens = np.asarray(tokens, dtype=np.int64)
         if tokens.shape != (plan.num_slots, self.depth):
             raise InputError(f"The stored tokens have shape {tokens.shape}, but this audio needs "
@@ -231,14 +319,24 @@ class Generator:
                              "Ask for [first, end) with 0 <= first < end <= num_frames.")
         locked = tokens.copy()
         locked[list(slots)] = -1
-        return self._takes(wav, words, plan, duration, settings, fps, num_frames, span, locked[None], progress)
+        return self._takes(wav, words, plan, duration, settings, fps, num_frames, span, locked[None], progress,
+                           cancelled)
 
 
 def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """Model-rate rotations (K, M, 21, 4) -> (K, len(pos), 21, 4) float32 at the output positions
     (core.motion.output_positions), sign-continuous along time so keys never interpolate through a
     spurious turn (decoded quaternions come from matrices, w >= 0 per frame)."""
-    return np.stack([quats_at(continuous_quats(q), pos) for q in q20]).astype(np.float32)
+    return np.stack([quats_at(q, pos) for q in continuous_takes(q20)]).astype(np.float32)
+
+
+def continuous_takes(q20: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    """(K, M, 21, 4) rotations made sign-continuous along time per take; with ``ref`` (K, 21, 4),
+    the same rotations as frame 0 from an earlier chunk, frame 0 takes ref's signs (so chunks join)."""
+    q = np.stack([continuous_quats(t) for t in q20])
+    if ref is not None:
+        q *= np.where(np.sum(q[:, 0] * ref, axis=-1) < 0, -1.0, 1.0)[:, None, :, None].astype(q.dtype)
+    return q
 
 
 def _report(progress: Progress | None, frac: float, msg: str) -> None:
@@ -246,18 +344,60 @@ def _report(progress: Progress | None, frac: float, msg: str) -> None:
         progress(frac, msg)
 
 
-def _check_fps(fps: float) -> None:
-    if not (isinstance(fps, (int, float)) and 1 <= fps <= 240):
-        raise InputError(f"fps must be between 1 and 240, not {fps!r}.", "Use the scene's frame rate, e.g. 24 or 30.")
+def chunk_windows(candidates: int) -> int:
+    """Windows per sampling / decoding batch for ``candidates`` takes (at least one)."""
+    return max(1, CHUNK_ROWS // candidates)
 
 
-def _output_frames(num_frames: int | None, duration: float, fps: float) -> int:
-    """Output frame count: ``num_frames``, or (None / 0) enough frames at ``fps`` to cover ``duration``."""
-    if duration <= 0:
+def memory_budget() -> int:
+    """Bytes a request's clip-length-dependent arrays may take: half the machine's memory, or
+    ``SG_MEMORY_BUDGET_MB`` when set (for a machine shared with other work)."""
+    env = os.environ.get("SG_MEMORY_BUDGET_MB", "").strip()
+    if env:
+        try:
+            return int(float(env) * 2**20)
+        except ValueError:
+            log.warning("SG_MEMORY_BUDGET_MB=%r is not a number; using half the machine's memory", env)
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (ValueError, OSError, AttributeError):
+        return 4 << 30
+
+
+def check_take_size(seconds: float, candidates: int, fps: float, num_frames: int | None) -> int:
+    """The output frame count of a request for ``seconds`` of audio, checked before any work.
+
+    ``num_frames``: None / 0 = enough frames at ``fps`` to cover the audio; more than that plus
+    one slot (rounding of a strip's frame range) is refused: frames past the audio would only
+    hold the last pose. Refuses too, with the numbers, audio longer than LIMITS["seconds"] and
+    what the output and the audio would need beyond the memory budget. Chunked generation keeps
+    everything else flat in clip length.
+    """
+    fps = check("fps", fps)
+    if not seconds > 0:
         raise InputError("The audio is empty.", "Use a speech recording of at least 0.2 s.")
-    if num_frames and int(num_frames) < 0:
-        raise InputError(f"num_frames must be >= 1 (or 0 / None for the audio's length), not {num_frames}.", "")
-    return int(num_frames) if num_frames else max(1, int(np.ceil(duration * fps - 1e-6)))
+    check("seconds", seconds, label=f"The audio range ({seconds:.1f} s) in seconds")
+    covering = max(1, int(np.ceil(seconds * fps - 1e-6)))
+    if num_frames is None or num_frames == 0:
+        frames = covering
+    else:
+        limit = covering + int(np.ceil(SLOT_SECONDS * fps))
+        if isinstance(num_frames, bool) or not isinstance(num_frames, (int, float)) \
+                or not float(num_frames).is_integer() or not 1 <= num_frames <= limit:
+            raise InputError(f"num_frames must be a whole number from 1 to {limit} for {seconds:.2f} s of audio "
+                             f"at {fps:g} fps (or 0 for the audio's length), not {num_frames!r}.",
+                             "Ask for the frames the audio covers, or widen the audio range (end).")
+        frames = int(num_frames)
+    # Clip-length-dependent arrays: the audio (the file and its slice, float32), the output
+    # quaternions (K, N, 21, 4) float32 and one more copy of them while they are written out.
+    need = int(seconds * SAMPLE_RATE * 4 * 2 + candidates * frames * 21 * 4 * 4 * 2)
+    budget = memory_budget()
+    if need > budget:
+        raise InputError(f"{candidates} take(s) of {seconds:.0f} s at {fps:g} fps need about {need / 2**30:.1f} GB, "
+                         f"more than the {budget / 2**30:.1f} GB memory budget.",
+                         "Ask for fewer takes, a lower frame rate or a shorter audio range "
+                         "(or raise SG_MEMORY_BUDGET_MB).")
+    return frames
 
 
 def _pick_device(device: str) -> str:

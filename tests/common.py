@@ -40,3 +40,28 @@ def tiny_model(default: Path, train: Callable[[list[str]], None]) -> Path:
         train(argv)
     done.write_text("complete\n")
     return folder
+
+
+def long_speech(folder: Path, minutes: float, source: str = "2_scott_0_1_1") -> tuple[Path, Path]:
+    """(wav, TextGrid) of ``minutes`` of real speech in ``folder``: the BEAT2 recording ``source``
+    repeated end to end, its words shifted with it (for memory and cancel checks on long clips)."""
+    import numpy as np
+    import soundfile as sf
+
+    from speech_gestures.core.transcript import format_textgrid, load_transcript
+    from speech_gestures.core.words import Word
+
+    wav_path, tg_path = folder / f"long_{minutes:g}min.wav", folder / f"long_{minutes:g}min.TextGrid"
+    if wav_path.is_file() and tg_path.is_file():
+        return wav_path, tg_path
+    data, sr = sf.read(SHARED_DATA / "beat2" / f"{source}.wav", dtype="float32")
+    words = load_transcript(SHARED_DATA / "beat2" / f"{source}.TextGrid")
+    piece = len(data) / sr
+    n = int(round(minutes * 60 * sr))
+    reps = -(-n // len(data))
+    folder.mkdir(parents=True, exist_ok=True)
+    sf.write(wav_path, np.tile(data, reps)[:n], sr, subtype="PCM_16")
+    tiled = [Word(w.text, w.start + r * piece, w.end + r * piece) for r in range(reps) for w in words
+             if w.end + r * piece <= n / sr]
+    tg_path.write_text(format_textgrid(tiled, n / sr), encoding="utf-8")
+    return wav_path, tg_path

@@ -1,0 +1,124 @@
+"""Limits: the one table of what every request and command line option may ask for.
+
+A leaf module (standard library only) at the package root, so every layer reads the same ranges:
+the sampling settings (``sampling_settings.py``), the engine protocol (``core/engine_request.py``),
+the command line (``core/cli.py``) and the Blender properties. A value outside its range is refused
+where it enters, with the range in the message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+from .errors import InputError
+
+
+def _cores() -> int:
+    """CPU cores this process may run on (a container's share, not the host's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+# (lowest, highest) allowed value of each option, both inclusive.
+LIMITS: dict[str, tuple[float, float]] = {
+    # Sampling (SamplingSettings). Seeds stop at 2**31 - 1 because Blender's IntProperty is 32-bit;
+    # top_k 0 means "no filter"; candidates bound the memory of one request.
+    "candidates": (1, 32),
+    "top_k": (0, 1024),
+    "temperature": (0.05, 5.0),
+    "seed": (0, 2**31 - 1),
+    # Output of a generate / reroll request.
+    "fps": (1, 240),
+    # Seconds of audio one request may cover: 3 hours (a long lecture); the memory budget
+    # (core/generate.py) may refuse less on a small machine.
+    "seconds": (0.01, 3 * 3600),
+    # CPU threads of torch: 0 = torch's default; more threads than cores only thrash (measured:
+    # 1000 threads on 2 cores took 145 s instead of 3 s).
+    "threads": (0, _cores()),
+    # Training options.
+    "batch_size": (1, 4096),
+    "lr": (1e-7, 1.0),
+    "train_fraction": (0.1, 1.0),
+}
+
+WHOLE = {"candidates", "top_k", "seed", "threads", "batch_size"}  # the rest are real numbers
+
+HINTS: dict[str, str] = {
+    "candidates": "Ask for fewer takes per request, or run several requests with other seeds.",
+    "top_k": "Use 0 for no filter, 10 as in the paper, or up to the model's codebook size.",
+    "temperature": "1.0 samples as trained; lower is calmer, higher livelier.",
+    "seed": "Use any whole number in the range; the same seed gives the same takes.",
+    "fps": "Use the scene's frame rate, e.g. 24 or 30.",
+    "seconds": "Generate a long recording in parts (e.g. one request per chapter).",
+    "threads": f"Use 1 (steady on a busy machine) up to this machine's {_cores()} cores; 0 = torch's default.",
+    "batch_size": "32 suits the bundled data; lower it if training runs out of memory.",
+    "lr": "The paper's learning rate is 5e-4.",
+    "train_fraction": "The first part of each take trains and the rest validates; 0.85 is the default.",
+}
+
+# Ranges of the model config fields a command line may change with ``--set FIELD=VALUE``
+# (models/config.py): sizes of zero build no network, or one that fails deep inside torch.
+CONFIG_LIMITS: dict[str, tuple[float, float]] = {
+    "depth": (1, 16), "codebook_size": (2, 65536), "latent_dim": (1, 4096), "hidden": (1, 4096),
+    "res_blocks": (0, 16), "attn_blocks": (0, 16), "beta": (0.0, 10.0), "ema_decay": (0.0, 0.9999),
+    "dead_code_threshold": (0.0, 1e6), "dropout": (0.0, 0.9), "audio_features": (1, 1024),
+    "text_features": (1, 1024), "word_dim": (1, 1024), "tcn_channels": (1, 4096), "tcn_blocks": (1, 16),
+    "tcn_kernel": (1, 16), "width": (8, 4096), "heads": (1, 64), "temporal_layers": (1, 64),
+    "depth_layers": (1, 64),
+}
+
+
+def range_text(name: str, table: dict[str, tuple[float, float]] = LIMITS) -> str:
+    """"from LO to HI" for an option, as messages and command line help say it."""
+    lo, hi = table[name]
+    return f"from {_fmt(lo)} to {_fmt(hi)}"
+
+
+def check(name: str, value: Any, label: str | None = None, whole: bool | None = None,
+          table: dict[str, tuple[float, float]] = LIMITS, hint: str | None = None) -> int | float:
+    """``value`` as the int / float it stands for, or InputError naming ``label`` (default the
+    option's name) and its range. Refuses booleans, strings, None, NaN, infinities, fractions for
+    whole-number options, and integers too large for a float (no OverflowError escapes)."""
+    lo, hi = table[name]
+    whole = name in WHOLE if whole is None else whole
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if ok and isinstance(value, int):
+        ok = lo <= value <= hi  # compare as int: 10**400 has no float
+    elif ok:
+        ok = math.isfinite(value) and (not whole or value.is_integer()) and lo <= value <= hi
+    if not ok:
+        kind = "a whole number" if whole else "a number"
+        raise InputError(f"{label or name} must be {kind} {range_text(name, table)}, not {_show(value)}.",
+                         HINTS.get(name, "") if hint is None else hint)
+    return int(value) if whole else float(value)
+
+
+def check_config(cfg: Any) -> None:
+    """Refuse a model config (a models/config.py dataclass) with a field outside CONFIG_LIMITS,
+    or a transformer width the heads do not divide (attention splits the width between heads)."""
+    import dataclasses
+
+    for f in dataclasses.fields(cfg):
+        if f.name not in CONFIG_LIMITS:
+            continue
+        value = getattr(cfg, f.name)
+        for v in value if isinstance(value, tuple) else (value,):
+            check(f.name, v, label=f"Config field '{f.name}'", whole=isinstance(v, int), table=CONFIG_LIMITS,
+                  hint=f"Set it with --set {f.name}=VALUE, {range_text(f.name, CONFIG_LIMITS)}.")
+    width, heads = getattr(cfg, "width", None), getattr(cfg, "heads", None)
+    if width is not None and heads and width % heads:
+        raise InputError(f"Config field 'width' ({width}) must be a multiple of 'heads' ({heads}).",
+                         "Attention splits the width evenly between heads: e.g. --set width=256 --set heads=8.")
+
+
+def _fmt(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
