@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError, SpeechGesturesError
+from ..limits import check, check_config
 from ..sampling_settings import SamplingSettings, range_text
 
 log = logging.getLogger("speech_gestures")
@@ -31,67 +32,89 @@ def _overrides(pairs: list[str]) -> dict[str, str]:
 
 def _train_options(a: argparse.Namespace):
     from .train import TrainOptions
-    return TrainOptions(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
-                        train_fraction=a.train_fraction, mirror=not a.no_mirror, resume=a.resume,
-                        progress=not a.quiet)
+    return TrainOptions(epochs=a.epochs, batch_size=check("batch_size", a.batch_size, "--batch-size"),
+                        lr=check("lr", a.lr, "--lr"), seed=check("seed", a.seed, "--seed"),
+                        train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"),
+                        mirror=not a.no_mirror, resume=a.resume, progress=not a.quiet)
+
+
+def _config(cfg, pairs: list[str]):
+    """``cfg`` with the ``--set`` overrides, each field checked against limits.CONFIG_LIMITS."""
+    from .train import apply_overrides
+    cfg = apply_overrides(cfg, _overrides(pairs))
+    check_config(cfg)
+    return cfg
 
 
 def cmd_generate(a: argparse.Namespace) -> int:
-    from .audio import load_audio
-    from .generate import Generator
+    from .audio import SAMPLE_RATE, load_audio
+    from .generate import Generator, check_take_size
     from .motion import save_motion
+    from .output_files import OutputSet
+    from .progress import ProgressBar
     from .transcript import load_transcript
 
-    t0 = time.monotonic()
-    wav = load_audio(a.audio)
-    words = load_transcript(a.transcript, wav=wav) if a.transcript else []
-    if not a.transcript:
-        log.warning("no transcript given: generating from the audio alone")
+    # Every option and the output folder are checked before any work (a 20-minute clip takes a minute).
     settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
-    gen = Generator(a.model, a.device, threads=a.threads)
-    t_load = time.monotonic()
-    takes = gen.generate(wav, words, settings, fps=a.fps)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for k in range(a.candidates):
-        save_motion(out / f"candidate_{k + 1}.npz", takes.motion(k))
-    tokens = {
-        "model": takes.model_id, "seed": takes.seed, "candidates": a.candidates, "top_k": a.top_k,
-        "temperature": a.temperature, "fps": takes.fps, "num_frames": takes.num_frames,
-        "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
-        "audio": str(Path(a.audio).resolve()),
-        "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(a.candidates)},
-    }
-    (out / "tokens.json").write_text(json.dumps(tokens))
+    fps = check("fps", a.fps, "--fps")
+    threads = check("threads", a.threads, "--threads")
+    # The run's files are staged and replace the earlier run's as a set (core/output_files.py).
+    with OutputSet(a.out, ("candidate_*.npz", "tokens.json"), "tokens.json", "--out") as staging:
+        t0 = time.monotonic()
+        wav = load_audio(a.audio)
+        check_take_size(len(wav) / SAMPLE_RATE, settings.candidates, fps, None)
+        words = load_transcript(a.transcript, wav=wav) if a.transcript else []
+        if not a.transcript:
+            log.warning("no transcript given: generating from the audio alone")
+        t_inputs = time.monotonic()
+        gen = Generator(a.model, a.device, threads=threads)
+        t_load = time.monotonic()
+        bar = None if a.quiet else ProgressBar(100, "generating")
+        takes = gen.generate(wav, words, settings, fps=fps, progress=bar and (lambda f, msg: bar.show(f, msg)))
+        if bar:
+            bar.close()
+        del wav  # not needed any more: the takes' conversion below has the memory
+        for k in range(settings.candidates):
+            save_motion(staging / f"candidate_{k + 1}.npz", takes.motion(k))
+        tokens = {
+            "model": takes.model_id, "seed": takes.seed, "candidates": settings.candidates, "top_k": settings.top_k,
+            "temperature": settings.temperature, "fps": takes.fps, "num_frames": takes.num_frames,
+            "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
+            "audio": str(Path(a.audio).resolve()),
+            "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(settings.candidates)},
+        }
+        (staging / "tokens.json").write_text(json.dumps(tokens))
     t1 = time.monotonic()
-    print(f"wrote {a.candidates} takes of {takes.duration:.1f} s ({takes.num_frames} frames at {takes.fps:g} fps) "
-          f"to {out}  [model load {t_load - t0:.1f} s, generation {t1 - t_load:.1f} s]")
+    print(f"wrote {settings.candidates} takes of {takes.duration:.1f} s ({takes.num_frames} frames at {takes.fps:g} fps) "
+          f"to {Path(a.out)}  [audio and transcript {t_inputs - t0:.1f} s, model load {t_load - t_inputs:.1f} s, "
+          f"generation {t1 - t_load:.1f} s]")
     return 0
 
 
 def cmd_train_vae(a: argparse.Namespace) -> int:
     from ..models.config import RQVAEConfig
-    from .train import apply_overrides, train_vae
+    from .train import train_vae
 
-    cfg = apply_overrides(RQVAEConfig(), _overrides(a.set))
-    row = train_vae(a.data, a.out, cfg, _train_options(a))
+    opts = _train_options(a)
+    row = train_vae(a.data, a.out, _config(RQVAEConfig(), a.set), opts)
     print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
     return 0
 
 
 def cmd_train_prior(a: argparse.Namespace) -> int:
     from ..models.config import PriorConfig
-    from .train import apply_overrides, train_prior
+    from .train import train_prior
 
-    cfg = apply_overrides(PriorConfig(), _overrides(a.set))
-    row = train_prior(a.data, a.model, cfg, _train_options(a), fasttext=a.fasttext)
+    opts = _train_options(a)
+    row = train_prior(a.data, a.model, _config(PriorConfig(), a.set), opts, fasttext=a.fasttext)
     print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
     return 0
 
 
 def cmd_train_fgd(a: argparse.Namespace) -> int:
     from .train_fgd import train_fgd
-    path = train_fgd(a.data, a.out, epochs=a.epochs, seed=a.seed, train_fraction=a.train_fraction)
+    path = train_fgd(a.data, a.out, epochs=a.epochs, seed=check("seed", a.seed, "--seed"),
+                     train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
     print(f"FGD feature autoencoder -> {path}")
     return 0
 
@@ -99,7 +122,8 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     settings = SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed)
-    result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd, train_fraction=a.train_fraction)
+    result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd,
+                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
     print(format_table(result))
     out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
     out.write_text(json.dumps(result, indent=2))
@@ -137,20 +161,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--transcript", help="TextGrid, SRT, WebVTT, JSON word timestamps or plain text")
     g.add_argument("--model", help="model folder (default: the bundled model)")
     _sampling_arguments(g)
-    g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
+    g.add_argument("--fps", type=float, default=30.0, help=f"output frame rate ({range_text('fps')}, default 30)")
     g.add_argument("--device", default="cpu", choices=["cpu", "gpu", "auto"], help="where to run the model")
     g.add_argument("--threads", type=int, default=1,
-                   help="CPU threads (default 1: as fast on a busy machine, never thrashes; 0 = torch's default)")
-    g.add_argument("--out", required=True, help="output folder")
+                   help=f"CPU threads ({range_text('threads')}; default 1: as fast on a busy machine, never "
+                        "thrashes; 0 = torch's default)")
+    g.add_argument("--out", required=True, help="output folder (an earlier run's candidate files there are replaced)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_generate)
 
     def train_args(q, epochs: int) -> None:
         q.add_argument("--data", required=True, help="folder of <name>.npz/.wav/.TextGrid triplets or BEAT2 layout")
         q.add_argument("--epochs", type=int, default=epochs)
-        q.add_argument("--batch-size", type=int, default=32)
-        q.add_argument("--lr", type=float, default=5e-4)
-        q.add_argument("--seed", type=int, default=0)
-        q.add_argument("--train-fraction", type=float, default=0.85, help="first part of each take that trains")
+        q.add_argument("--batch-size", type=int, default=32, help=f"windows per step ({range_text('batch_size')})")
+        q.add_argument("--lr", type=float, default=5e-4, help=f"learning rate ({range_text('lr')})")
+        q.add_argument("--seed", type=int, default=0, help=f"random seed ({range_text('seed')})")
+        q.add_argument("--train-fraction", type=float, default=0.85,
+                       help=f"first part of each take that trains ({range_text('train_fraction')})")
         q.add_argument("--no-mirror", action="store_true", help="no left/right mirror augmentation")
         q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
         q.add_argument("--quiet", action="store_true", help="no progress bar")

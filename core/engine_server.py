@@ -164,7 +164,7 @@ class _Server:
 
         from .audio import SAMPLE_RATE, slice_audio
         from .generate import check_take_size
-        from .output_files import prepare_folder, write_file_atomic
+        from .output_files import prepare_folder, write_file_atomic, write_npz
         from .transcript import load_transcript, parse_transcript_text
         from .words import Word
 
@@ -206,7 +206,7 @@ class _Server:
         else:
             takes = g.generate(wav, local, p.settings, **common)
         # Written whole or not at all: the client never reads a half-written take.
-        write_file_atomic(out, lambda f: np.savez(f, quats=takes.quats, tokens=takes.tokens), "the takes")
+        write_file_atomic(out, lambda f: write_npz(f, quats=takes.quats, tokens=takes.tokens), "the takes")
         total = p.num_frames or (takes.first_frame + takes.num_frames)
         return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),

@@ -170,8 +170,10 @@ def save_motion(path: str | Path, motion: Motion) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fps = motion.fps
     rate = np.array(int(fps), np.int32) if float(fps).is_integer() else np.array(fps, np.float64)
+    from .output_files import write_npz
+
     with open(path, "wb") as f:
-        np.savez(
+        write_npz(
             f,
             poses=motion.poses.reshape(motion.num_frames, -1).astype(np.float32),
             trans=motion.trans,

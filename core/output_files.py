@@ -99,8 +99,11 @@ class OutputSet:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
-            self.discard()
+            return
+        self.discard()
+        if isinstance(exc, OSError):  # disk full, file too large, ...: the user's to fix, no traceback
+            raise InputError(f"Could not write the files into {self.what} {self.folder}: {exc.strerror or exc}. "
+                             "Nothing was changed there.", "Free some disk space or choose another folder.") from None
 
     def discard(self) -> None:
         """Drop the staged files; the folder is left as it was (removed if this run made it)."""
@@ -133,6 +136,20 @@ class OutputSet:
         shutil.rmtree(self.staging, ignore_errors=True)
         self.written = [self.folder / n for n in new]
         return self.written
+
+
+def write_npz(file: BinaryIO, **arrays) -> None:
+    """``np.savez(file, **arrays)`` (uncompressed, never pickled), but the zip is closed even when a
+    write fails: numpy's own leaves it open, and its clean-up later prints a traceback of its own
+    ("Exception ignored in ZipFile.__del__") after we have reported the error."""
+    import zipfile
+
+    import numpy as np
+
+    with zipfile.ZipFile(file, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, value in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as fid:  # as numpy does (gh-10776)
+                np.lib.format.write_array(fid, np.asanyarray(value), allow_pickle=False)
 
 
 def _unlink(path: Path) -> None:

@@ -25,6 +25,10 @@ class ProgressBar:
                           f"{elapsed:5.0f}s eta {eta:4.0f}s {info}   ")
         self.stream.flush()
 
+    def show(self, fraction: float, info: str = "") -> None:
+        """Draw the bar at ``fraction`` (0..1) of the total, for work measured as a fraction."""
+        self.update(int(round(fraction * self.total)) - self.n, info)
+
     def close(self) -> None:
         self.stream.write("\n")
         self.stream.flush()
