@@ -21,6 +21,7 @@ from typing import Any
 
 import bpy
 
+from ..core.output_files import OutputSet
 from ..core.transcript import TRANSCRIPT_SUFFIXES
 from ..errors import InputError, SpeechGesturesError
 from . import export, rig, takes
@@ -235,6 +236,7 @@ def run_cli(argv: list[str]) -> int:
     except _UsageError as err:
         return err.status
     t0 = time.perf_counter()
+    output = None
     try:
         _open_blend(a.blend)
         scene = _pick_scene(a.scene)
@@ -242,16 +244,24 @@ def run_cli(argv: list[str]) -> int:
         obj = _pick_armature(context, a.armature)
         _make_active(context, obj)
         _apply_settings(scene, a)
+        # --out is checked (and a staging folder made in it) before generating; the exports are
+        # moved in as a set, replacing an earlier run's takes of this armature (core/output_files.py).
+        out = Path(a.out).expanduser().resolve()
+        owned = tuple(f"{bpy.path.clean_name(obj.name)}_take_*.{ext}" for ext in ("fbx", "bvh", "npz"))
+        output = OutputSet(out, owned, what="--out")
         t_gen = time.perf_counter()
         made = _generate(context, obj, a.model)
         t_gen = time.perf_counter() - t_gen
-        out = Path(a.out).expanduser().resolve()
-        paths = _export_all(context, obj, made, out, a.format.upper())
+        with output as staging:
+            _export_all(context, obj, made, staging, a.format.upper())
+        paths = output.written
         saved = None
         if a.save is not None:
             saved = str(Path(a.save).expanduser().resolve()) if a.save else bpy.data.filepath
             bpy.ops.wm.save_as_mainfile(filepath=saved)
     except SpeechGesturesError as err:
+        if output is not None:
+            output.discard()  # nothing half-written: the folder is as it was
         sys.stderr.write(f"speech_gestures: error: {err}\n")
         return 1
     summary = {

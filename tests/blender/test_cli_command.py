@@ -73,6 +73,12 @@ def test_errors_from_the_file(ext, tmp_path: Path) -> None:
     rc, _out, err = run_cli(ext, ["--blend", str(blend), "--out", out, "--transcript", "missing.TextGrid"])
     assert rc == 1 and "Transcript file not found" in err, err
     assert not (tmp_path / "o1").exists() or not any((tmp_path / "o1").iterdir())
+    # An --out that is a file is refused before generating (this scene has no sound: the --out
+    # message, not "no sound strip", proves the order).
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    rc, _out, err = run_cli(ext, ["--blend", str(blend), "--out", str(a_file / "takes")])
+    assert rc == 1 and "--out" in err and "is a file" in err, err
 
 
 @pytest.mark.parametrize("src", **PER_SOURCE)
@@ -122,3 +128,9 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
     # Both takes of the first run survived the save (the unassigned one too), plus the new one.
     takes_in_file = len(ext.takes.list_takes(bpy.data.objects["SMPLX"]))
     assert takes_in_file == 3, takes_in_file
+    # A third run into the first run's folder replaces its takes as a set: no stale SMPLX_take_2.
+    rc, stdout, err = run_cli(ext, ["--blend", str(saved), "--out", str(out), "--candidates", "1",
+                                    "--armature", "SMPLX", "--format", "npz", "--model", model])
+    assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
+    files3 = sorted(p.name for p in out.iterdir())
+    assert len(files3) == 1 and files3[0].endswith(".npz") and files3[0] not in files, (files, files3)
