@@ -26,7 +26,8 @@ decoded, so a reroll costs the same on any clip length.
 The result event: npz, model_id, audio_hash (SHA-1 of the audio file, so the client need not read
 it), num_slots, depth, fps, num_frames (the take's length), first_frame and frames (the output
 frames in the npz: [first_frame, first_frame + frames)), seed, guidance (what sampling used: 1 for a
-model without an unconditional branch), duration, words (file time).
+model without an unconditional branch), duration, words (file time), warnings (strings: words that
+do not fit the audio or the model, with numbers; core/input_checks.py).
 The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z), ``tokens`` (K, num_slots, D) and,
 for a model with a finger model, ``hands`` (K, frames, 30, 3) float32: finger offsets from the
 relaxed hand (SMPL-X joints 25-54, axis-angle, BEAT2's convention); a client without it keys a
