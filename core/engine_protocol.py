@@ -9,7 +9,13 @@ Protocol: one JSON object per line.
   events   {"id": 7, "event": "progress", "fraction": 0.4, "message": "sampling tokens"}
            {"id": 7, "event": "result", ...}
            {"id": 7, "event": "error", "error": {"type": "TranscriptError", "message": "...", "hint": "..."}}
-Commands: ping, load, generate, reroll, cancel (params: target id), shutdown. The engine is stateless
+Commands: ping, load, generate, reroll, cancel (params: target id), shutdown. Ids are integers.
+Every line gets an answer: a line that is not a UTF-8 JSON object, has a non-integer id, an unknown
+command or a bad field gets an error event (id 0 when it had none; an EngineError for the line
+itself, an InputError naming the field), and the engine keeps serving (core/engine_request.py).
+A cancel has no answer of its own: the cancelled request ends with a CancelledError event, seen
+between sampling steps (milliseconds). When stdin closes, a running request stops and the process
+exits. Sizes (num_frames, the audio range, the memory budget) are checked before any work. The engine is stateless
 between requests apart from its model and decoded-audio caches: every request carries what it needs.
 Bulk arrays travel through ``.npz`` files named by the request (``out``), and only there.
 
@@ -25,7 +31,9 @@ decoded, so a reroll costs the same on any clip length.
 The result event: npz, model_id, audio_hash (SHA-1 of the audio file, so the client need not read
 it), num_slots, depth, fps, num_frames (the take's length), first_frame and frames (the output
 frames in the npz: [first_frame, first_frame + frames)), seed, duration, words (file time).
-The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D).
+The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z) and ``tokens`` (K, num_slots, D);
+it is written to a temporary file and renamed, so a client never reads a part of one, and its folder
+is checked (made) before the work.
 
 Compatibility: version 1 clients (no ``frames``; tokens read from the npz) work unchanged: without
 ``frames`` a reroll returns the whole take, first_frame 0. The JSON ``tokens`` field of version 1
