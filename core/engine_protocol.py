@@ -9,7 +9,13 @@ Protocol: one JSON object per line.
   events   {"id": 7, "event": "progress", "fraction": 0.4, "message": "sampling tokens"}
            {"id": 7, "event": "result", ...}
            {"id": 7, "event": "error", "error": {"type": "TranscriptError", "message": "...", "hint": "..."}}
-Commands: ping, load, generate, reroll, cancel (params: target id), shutdown. The engine is stateless
+Commands: ping, load, generate, reroll, cancel (params: target id), shutdown. Ids are integers.
+Every line gets an answer: a line that is not a UTF-8 JSON object, has a non-integer id, an unknown
+command or a bad field gets an error event (id 0 when it had none; an EngineError for the line
+itself, an InputError naming the field), and the engine keeps serving (core/engine_request.py).
+A cancel has no answer of its own: the cancelled request ends with a CancelledError event, seen
+between sampling steps (milliseconds). When stdin closes, a running request stops and the process
+exits. Sizes (num_frames, the audio range, the memory budget) are checked before any work. The engine is stateless
 between requests apart from its model and decoded-audio caches: every request carries what it needs.
 Bulk arrays travel through ``.npz`` files named by the request (``out``), and only there.
 
@@ -31,7 +37,8 @@ do not fit the audio or the model, with numbers; core/input_checks.py).
 The npz holds ``quats`` (K, frames, 21, 4) float32 (w, x, y, z), ``tokens`` (K, num_slots, D) and,
 for a model with a finger model, ``hands`` (K, frames, 30, 3) float32: finger offsets from the
 relaxed hand (SMPL-X joints 25-54, axis-angle, BEAT2's convention); a client without it keys a
-relaxed hand.
+relaxed hand. It is written to a temporary file and renamed, so a client never reads a part of one,
+and its folder is checked (made) before the work.
 
 Compatibility: version 1 clients (no ``frames``; tokens read from the npz) work unchanged: without
 ``frames`` a reroll returns the whole take, first_frame 0. The JSON ``tokens`` field of version 1

@@ -127,6 +127,11 @@ def rigify():
     rig's UI script) gone afterwards, so the extension's install tests see only the extension."""
     import addon_utils
 
+    if bpy.app.version < (4, 3, 0):
+        # Measured: after pose.rigify_generate the PyPI bpy 4.2 module segfaults when the Python
+        # process exits (all tests passed; disabling Rigify or emptying the file first does not
+        # help), which fails the whole run. Rigify is tested on 5.0.
+        pytest.skip("bpy 4.2 crashes at interpreter exit after generating a Rigify rig")
     before = set(dir(bpy.types))
     addon_utils.enable("rigify", default_set=True)
     yield
