@@ -33,6 +33,7 @@ def _train_options(a: argparse.Namespace):
     from .train import TrainOptions
     return TrainOptions(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                         train_fraction=a.train_fraction, mirror=not a.no_mirror, resume=a.resume,
+                        cache=a.cache, micro_batch=a.micro_batch,
                         progress=not a.quiet)
 
 
@@ -197,6 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field")
+        q.add_argument("--cache", help="preprocessed corpus folder (default: .speech-gestures-cache in the data "
+                                       "folder, or under ~/.cache/speech-gestures when that is read-only)")
+        q.add_argument("--micro-batch", type=int, default=0,
+                       help="most windows per forward and process; gradients accumulate up to --batch-size "
+                            "(default 0: a process's whole share of a batch)")
 
     v = sub.add_parser("train-vae", help="train the RQ-VAE (stage 1)")
     train_args(v, 200)

@@ -21,9 +21,10 @@ from ..models.checkpoint import RESUME_HINT, load_part_meta, load_state, load_tr
 from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
-from .dataset import Clip, Normalizer, WindowSet, load_split, make_windows
+from .corpus import Corpus, WindowSource, open_corpus
+from .distributed import World, all_reduce_sum, barrier, global_batches, no_sync, process_group, rank_chunks, wrap
 from .model_folder import load_normalizer, load_vae, load_vocab, vae_fingerprint
-from ..errors import InputError, ModelError
+from ..errors import DataError, InputError, ModelError
 from .plot import plot_curves
 from .progress import ProgressBar
 from .vocab import build_vocabulary, word_vectors
@@ -44,6 +45,9 @@ class TrainOptions:
     window_step: int = 10         # frames between window starts (paper: 10 at 20 fps)
     resume: bool = False          # continue from the checkpoint in the output folder
     progress: bool = True         # draw a progress bar on stderr
+    cache: str | None = None      # preprocessed corpus folder (None: beside the data, core/corpus.py)
+    micro_batch: int = 0          # most windows per forward and rank, accumulating gradients up to
+                                  # batch_size (0: the rank's whole share of a batch at once)
 
     def __post_init__(self) -> None:
         check_epochs(self.epochs)
@@ -84,10 +88,22 @@ def _seed_all(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def _batches(n: int, batch_size: int, gen: torch.Generator):
-    order = torch.randperm(n, generator=gen)
-    for i in range(0, n, batch_size):
-        yield order[i:i + batch_size]
+class _Objective(torch.nn.Module):
+    """A model's training loss as ``forward``, so DistributedDataParallel sees the whole step."""
+
+    def __init__(self, model: torch.nn.Module, loss) -> None:
+        super().__init__()
+        self.model, self.loss = model, loss
+
+    def forward(self, *batch) -> torch.Tensor:
+        return self.loss(self.model, *batch)
+
+
+def _open(data, opts: TrainOptions, world: World) -> Corpus:
+    """The preprocessed corpus: rank 0 brings the cache up to date, the other ranks then read it."""
+    corpus = open_corpus(data, opts.cache, progress=opts.progress) if world.is_main else None
+    barrier(world)
+    return corpus or open_corpus(data, opts.cache, progress=False)
 
 
 class _Run:
@@ -112,8 +128,9 @@ class _Run:
         return {k: float(v) for k, v in self.rows[-1].items() if v not in ("", None)} if self.rows else {}
 
     def end_epoch(self, row: dict, model: torch.nn.Module, optim: torch.optim.Optimizer, cfg,
-                  extra: dict, companions: dict, summary: str) -> None:
+                  extra: dict, companions: dict, summary: str, world_size: int = 1) -> None:
         epoch = int(row["epoch"])
+        log.info("%s epoch %d (world size %d): %s", self.part, epoch, world_size, summary)
         self.rows.append(row)
         with self.csv.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row))
@@ -126,22 +143,30 @@ class _Run:
         # Weights, config, companion files (normalization.json / vocab.json) and training state as
         # one set: an interrupted save leaves the previous epoch's set (models/checkpoint.py).
         save_stage(self.folder, self.part, model, cfg, {"epoch": epoch, **extra}, companions,
-                   optim, {"epoch": epoch, "seed": self.opts.seed})
+                   optim, {"epoch": epoch, "seed": self.opts.seed, "world_size": world_size})
         if self.bar:
             self.bar.update(1, summary)
             if last:
                 self.bar.close()
 
 
-def _validation_windows(clips: list[Clip], norm: Normalizer, frames: int, step: int) -> WindowSet | None:
-    """Windows of the validation clips long enough for one window; None (and a warning) if none is."""
-    usable = [c for c in clips if c.num_frames >= frames]
-    if not usable:
-        if clips:
+def _windows(corpus: Corpus, part: str, frames: int, opts: TrainOptions) -> np.ndarray:
+    """Window rows of ``part``; for validation None (and a warning) when no part is one window long."""
+    rows = corpus.windows(part, frames, opts.window_step, opts.train_fraction, opts.mirror)
+    if part == "train" and not len(rows):
+        raise DataError(f"The training takes are shorter than one window ({frames / MODEL_FPS:.1f} s).",
+                        "Use longer takes.")
+    if part == "val" and not len(rows):
+        if corpus.ranges("val", opts.train_fraction):
             log.warning("no validation part is %.1f s long (one window): training without validation; "
                         "lower --train-fraction to get one", frames / MODEL_FPS)
         return None
-    return make_windows(usable, norm, frames, step)
+    return rows
+
+
+def _chunks(rows: np.ndarray, size: int = 256):
+    for i in range(0, len(rows), size):
+        yield rows[i:i + size]
 
 
 def _optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
@@ -179,81 +204,116 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
               opts: TrainOptions = TrainOptions()) -> dict:
     """Train the RQ-VAE on the triplets in ``data``; write rqvae.* and normalization.json to ``out``.
 
-    Returns the last CSV row (floats).
+    Under torchrun every process trains on its share of each global batch (core/distributed.py);
+    rank 0 logs and saves. Returns the last CSV row (floats).
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with process_group() as world:
+        return _train_vae(data, out, cfg, opts, world)
+
+
+def _vae_loss(model: RQVAE, x: torch.Tensor) -> torch.Tensor:
+    o = model(x)
+    return torch.stack([o.loss, o.recon_loss.detach(), o.commit_loss.detach()])
+
+
+def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: World) -> dict:
+    main = world.is_main
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
     gen = _seed_all(opts.seed)
-    train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
+    corpus = _open(data, opts, world)
     # A resumed VAE keeps the statistics its weights were trained with; a fresh one fits them and
     # writes them with its first epoch's weights, never before.
     resuming = _resuming(out, "rqvae", opts)
-    norm = load_normalizer(out, cfg.pose_dim) if resuming else Normalizer.fit(train_clips)
-    if not resuming and (out / "prior.json").is_file():
+    norm = load_normalizer(out, cfg.pose_dim) if resuming else corpus.normalizer(opts.train_fraction, opts.mirror)
+    if main and not resuming and (out / "prior.json").is_file():
         log.warning("%s holds a prior trained on the RQ-VAE this run replaces; it will refuse to load "
                     "until you run train-prior again", out)
-    train = make_windows(train_clips, norm, cfg.window_frames, opts.window_step)
-    val = _validation_windows(val_clips, norm, cfg.window_frames, opts.window_step)
-    log.info("RQ-VAE: %d training windows, %d validation windows", len(train), len(val) if val else 0)
+    train = _windows(corpus, "train", cfg.window_frames, opts)
+    val = _windows(corpus, "val", cfg.window_frames, opts)
+    source = WindowSource(corpus, norm, cfg.window_frames)
+    if main:
+        log.info("RQ-VAE: %d training windows, %d validation windows, %d takes, world size %d",
+                 len(train), len(val) if val is not None else 0, len(corpus.takes), world.world_size)
 
     model = RQVAE(cfg)
     optim = _optimizer(model, opts)
     first = _start_epoch(out, "rqvae", model, optim, opts, cfg)
-    x_train = torch.from_numpy(train.features)           # (M, F, 126)
-    x_val = torch.from_numpy(val.features) if val else None
-    run = _Run(out, "rqvae", opts, first)
-    row: dict = run.last_row()
+    step = wrap(_Objective(model, _vae_loss), world, torch.device("cpu"))
+    run = _Run(out, "rqvae", opts, first) if main else None
+    row: dict = run.last_row() if run else {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()
-        sums = np.zeros(3)
-        for idx in _batches(len(x_train), opts.batch_size, gen):
-            o = model(x_train[idx])
+        sums, seen = np.zeros(3), 0
+        for idx in global_batches(len(train), opts.batch_size, gen, world.world_size):
             optim.zero_grad(set_to_none=True)
-            o.loss.backward()
+            chunks = rank_chunks(idx, world, opts.micro_batch)
+            for k, (chunk, weight) in enumerate(chunks):
+                x = torch.from_numpy(source.batch(train[chunk])["features"])  # (B, F, 126)
+                with no_sync(step, k == len(chunks) - 1):
+                    losses = step(x)
+                    (losses[0] * weight).backward()
+                sums += losses.detach().numpy() * len(chunk)
             optim.step()
-            sums += np.array([o.loss.item(), o.recon_loss.item(), o.commit_loss.item()]) * len(idx)
-        sums /= len(x_train)
-        row = {"epoch": epoch + 1, "train_loss": sums[0], "train_recon_loss": sums[1], "commit": sums[2]}
-        if x_val is not None:
-            row.update(_vae_validation(model, x_val))
-        row["seconds"] = time.monotonic() - t0
-        run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json"},
-                      {"normalization.json": norm.to_json()}, f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}")
+            seen += len(idx)
+        sums = all_reduce_sum(sums, world) / seen
+        if main:
+            row = {"epoch": epoch + 1, "train_loss": sums[0], "train_recon_loss": sums[1], "commit": sums[2]}
+            if val is not None:
+                row.update(_vae_validation(model, source, val))
+            row["seconds"] = time.monotonic() - t0
+            run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json", "world_size": world.world_size},
+                          {"normalization.json": norm.to_json()},
+                          f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}",
+                          world.world_size)
+        barrier(world)
     return row
 
 
 @torch.no_grad()
-def _vae_validation(model: RQVAE, x: torch.Tensor) -> dict:
+def _vae_validation(model: RQVAE, source: WindowSource, rows: np.ndarray) -> dict:
+    """Reconstruction L1 over the validation windows (in chunks) and codebook usage per depth."""
     model.eval()
-    o = model(x)
-    usage = o.usage.tolist()
-    return {"val_recon_loss": o.recon_loss.item(), **{f"usage_d{d + 1}": u for d, u in enumerate(usage)}}
+    total, used = 0.0, None
+    for chunk in _chunks(rows):
+        o = model(torch.from_numpy(source.batch(chunk)["features"]))
+        total += o.recon_loss.item() * len(chunk)
+        hits = torch.stack([torch.bincount(o.codes[..., d].flatten(), minlength=model.cfg.codebook_size) > 0
+                            for d in range(o.codes.shape[-1])])  # (D, N)
+        used = hits if used is None else used | hits
+    usage = used.float().mean(1).tolist()
+    return {"val_recon_loss": total / len(rows), **{f"usage_d{d + 1}": u for d, u in enumerate(usage)}}
 
 
 # ---- stage 2 -------------------------------------------------------------------------------------
 
-@torch.no_grad()
-def encode_windows(vae: RQVAE, windows: WindowSet, batch: int = 64) -> torch.Tensor:
-    """Token stacks of every window: (M, T, D) long."""
-    x = torch.from_numpy(windows.features)
-    return torch.cat([vae.encode(x[i:i + batch]) for i in range(0, len(x), batch)])
-
-
 def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None = None,
                 opts: TrainOptions = TrainOptions(), fasttext: str | Path | None = None) -> dict:
-    """Train the RQ-Transformer on tokens of the trained RQ-VAE in ``model_dir``; write prior.* + vocab.json."""
-    model_dir = Path(model_dir)
+    """Train the RQ-Transformer on tokens of the trained RQ-VAE in ``model_dir``; write prior.* + vocab.json.
+
+    Data-parallel under torchrun as :func:`train_vae`."""
+    with process_group() as world:
+        return _train_prior(data, Path(model_dir), cfg, opts, fasttext, world)
+
+
+def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+    return model.loss(model.condition(wav, ids), codes)
+
+
+def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World) -> dict:
+    main = world.is_main
     gen = _seed_all(opts.seed)
     vae, norm = load_vae(model_dir)
     vcfg = vae.cfg
-    train_clips, val_clips = load_split(data, opts.train_fraction, opts.mirror)
-    train = make_windows(train_clips, norm, vcfg.window_frames, opts.window_step)
-    val = _validation_windows(val_clips, norm, vcfg.window_frames, opts.window_step)
+    corpus = _open(data, opts, world)
+    train = _windows(corpus, "train", vcfg.window_frames, opts)
+    val = _windows(corpus, "val", vcfg.window_frames, opts)
 
     # The vocabulary and its FastText vectors come from the training transcripts (or the user's
     # FastText file); both are stored in the checkpoint so inference never needs gensim.
-    sentences = [[w.text for w in c.words] for c in train_clips]
+    sentences = corpus.sentences(opts.train_fraction, opts.mirror)
     # Reuse the saved vocabulary only when there is a prior state to resume: a run stopped in its
     # first epoch left vocab.json but no weights, and a fresh model needs the word vectors.
     # The prior records which VAE it learnt the tokens of; a resumed prior must still see that one.
@@ -268,6 +328,7 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         vectors = None
     else:
         # vocab.json is written with the prior's weights (end of each epoch), not now.
+        # Every rank builds the same vocabulary and (seeded) vectors from the same transcripts.
         vocab = build_vocabulary(sentences)
         vectors = word_vectors(vocab, fasttext_path=fasttext, sentences=sentences, seed=opts.seed)
     base = cfg or PriorConfig()
@@ -278,42 +339,57 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         model.set_word_vectors(torch.from_numpy(vectors))
     optim = _optimizer(model, opts)
     first = _start_epoch(model_dir, "prior", model, optim, opts, cfg)
+    source = WindowSource(corpus, norm, vcfg.window_frames, audio=True, vocab=vocab)
 
-    def tensors(ws: WindowSet):
-        codes = encode_windows(vae, ws)                                       # (M, T, D)
-        ids = torch.from_numpy(np.stack([vocab.encode(f) for f in ws.frame_words]))  # (M, F)
-        return torch.from_numpy(ws.wav), ids, codes
+    def tensors(rows: np.ndarray):
+        """(wav, word ids, codes) of windows; tokens from the frozen VAE, one batch at a time."""
+        b = source.batch(rows)
+        with torch.no_grad():
+            codes = vae.encode(torch.from_numpy(b["features"]))                 # (B, T, D)
+        return torch.from_numpy(b["wav"]), torch.from_numpy(b["ids"]), codes   # (B, S), (B, F), (B, T, D)
 
-    wav, ids, codes = tensors(train)
-    val_t = tensors(val) if val else None
-    log.info("RQ-Transformer: %d training windows, vocabulary %d words", len(wav), len(vocab))
-    run = _Run(model_dir, "prior", opts, first)
-    row: dict = run.last_row()
+    if main:
+        log.info("RQ-Transformer: %d training windows, vocabulary %d words, world size %d",
+                 len(train), len(vocab), world.world_size)
+    step = wrap(_Objective(model, _prior_loss), world, torch.device("cpu"))
+    run = _Run(model_dir, "prior", opts, first) if main else None
+    row: dict = run.last_row() if run else {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()
-        total = 0.0
-        for idx in _batches(len(wav), opts.batch_size, gen):
-            loss = model.loss(model.condition(wav[idx], ids[idx]), codes[idx])
+        total, seen = np.zeros(1), 0
+        for idx in global_batches(len(train), opts.batch_size, gen, world.world_size):
             optim.zero_grad(set_to_none=True)
-            loss.backward()
+            chunks = rank_chunks(idx, world, opts.micro_batch)
+            for k, (chunk, weight) in enumerate(chunks):
+                with no_sync(step, k == len(chunks) - 1):
+                    loss = step(*tensors(train[chunk]))
+                    (loss * weight).backward()
+                total += loss.item() * len(chunk)
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optim.step()
-            total += loss.item() * len(idx)
-        row = {"epoch": epoch + 1, "train_loss": total / len(wav)}
-        if val_t is not None:
-            row.update(_prior_validation(model, *val_t))
-        row["seconds"] = time.monotonic() - t0
-        run.end_epoch(row, model, optim, cfg, {"vae": fingerprint}, {"vocab.json": vocab.to_json()},
-                      f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}")
+            seen += len(idx)
+        total = all_reduce_sum(total, world) / seen
+        if main:
+            row = {"epoch": epoch + 1, "train_loss": float(total[0])}
+            if val is not None:
+                row.update(_prior_validation(model, tensors, val))
+            row["seconds"] = time.monotonic() - t0
+            run.end_epoch(row, model, optim, cfg, {"vae": fingerprint, "world_size": world.world_size},
+                          {"vocab.json": vocab.to_json()},
+                          f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}", world.world_size)
+        barrier(world)
     return row
 
 
 @torch.no_grad()
-def _prior_validation(model: RQTransformer, wav, ids, codes) -> dict:
+def _prior_validation(model: RQTransformer, tensors, rows: np.ndarray) -> dict:
+    """Token NLL and accuracy over the validation windows, in chunks."""
     model.eval()
-    cond = model.condition(wav, ids)
-    logits = model(cond, codes)                                   # (M, T, D, N)
-    nll = torch.nn.functional.cross_entropy(logits.flatten(0, 2), codes.flatten()).item()
-    acc = (logits.argmax(-1) == codes).float().mean().item()
-    return {"val_loss": nll, "val_accuracy": acc}
+    nll = acc = 0.0
+    for chunk in _chunks(rows):
+        wav, ids, codes = tensors(chunk)
+        logits = model(model.condition(wav, ids), codes)                  # (B, T, D, N)
+        nll += torch.nn.functional.cross_entropy(logits.flatten(0, 2), codes.flatten()).item() * len(chunk)
+        acc += (logits.argmax(-1) == codes).float().mean().item() * len(chunk)
+    return {"val_loss": nll / len(rows), "val_accuracy": acc / len(rows)}

@@ -18,6 +18,7 @@ import logging
 from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 
@@ -26,6 +27,25 @@ from .blocks import ConvAttnBlock, Downsample, ResnetBlock, Upsample, group_norm
 from .config import RQVAEConfig
 
 log = logging.getLogger(__name__)
+
+def _ranks() -> int:
+    """Processes of a running data-parallel training (torchrun), 1 otherwise."""
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+def _all_reduce_(t: torch.Tensor) -> torch.Tensor:
+    """Sum ``t`` over the ranks in place (data-parallel training); a no-op in one process."""
+    if _ranks() > 1:
+        dist.all_reduce(t)
+    return t
+
+
+def _from_rank0_(t: torch.Tensor) -> torch.Tensor:
+    """Overwrite ``t`` with rank 0's value in place (data-parallel training); a no-op in one process."""
+    if _ranks() > 1:
+        dist.broadcast(t, src=0)
+    return t
+
 
 # Laplace smoothing of the EMA cluster sizes, so a code with a tiny count does not divide by ~0.
 _LAPLACE_EPS = 1e-5
@@ -172,7 +192,8 @@ class ResidualQuantizer(nn.Module):
         N = self.codebook_size
         # without replacement when the batch is large enough, so codes start distinct
         idx = torch.randperm(M, device=vectors.device)[:N] if M >= N else torch.randint(0, M, (N,), device=vectors.device)
-        sample = vectors[idx].to(self.codebook.dtype)  # (N, p)
+        # data-parallel: every rank starts from rank 0's sample, so all hold one codebook
+        sample = _from_rank0_(vectors[idx].to(self.codebook.dtype).contiguous())  # (N, p)
         self.codebook.copy_(sample)
         self.ema_count.fill_(self.reset_count)
         self.ema_sum.copy_(sample * self.reset_count)
@@ -190,6 +211,9 @@ class ResidualQuantizer(nn.Module):
         vectors = vectors.to(self.codebook.dtype)
         counts = torch.bincount(codes, minlength=N).to(self.ema_count.dtype)  # (N,)
         sums = torch.zeros_like(self.ema_sum).index_add_(0, codes, vectors)  # (N, p)
+        # data-parallel: the statistics of the whole global batch, the same on every rank
+        _all_reduce_(counts)
+        _all_reduce_(sums)
         self.ema_count.mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
         self.ema_sum.mul_(self.decay).add_(sums, alpha=1.0 - self.decay)
         n = self.ema_count.sum()
@@ -211,7 +235,8 @@ class ResidualQuantizer(nn.Module):
         if num_dead == 0 or candidates.shape[0] == 0:
             return dead
         idx = torch.randint(0, candidates.shape[0], (num_dead,), device=candidates.device)
-        sample = candidates[idx].to(self.codebook.dtype)  # (num_dead, p)
+        # data-parallel: the counts (hence ``dead``) agree on every rank; the new codes are rank 0's
+        sample = _from_rank0_(candidates[idx].to(self.codebook.dtype).contiguous())  # (num_dead, p)
         self.codebook[dead] = sample
         self.ema_count[dead] = self.reset_count
         self.ema_sum[dead] = sample * self.reset_count

@@ -56,6 +56,11 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
 
 
 def pytest_configure(config):
+    # The preprocessed corpus of a read-only data folder (../shared/data) goes to a cache folder of
+    # this test session, not ~/.cache (core/corpus.py); training subprocesses inherit it.
+    import os
+    import tempfile
+    os.environ.setdefault("SPEECH_GESTURES_CACHE", tempfile.mkdtemp(prefix="sg-corpus-cache-"))
     # The test models are tiny: one thread is as fast as two, and it cannot thrash when the
     # machine is shared (two OpenMP pools on two cores slowed tiny training loops ~20x here).
     try:
