@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,11 @@ def _overrides(pairs: list[str]) -> dict[str, str]:
         k, v = p.split("=", 1)
         out[k.strip()] = v.strip()
     return out
+
+
+def _is_main() -> bool:
+    """Rank 0 of a torchrun launch, or a plain process."""
+    return int(os.environ.get("RANK", 0)) == 0
 
 
 def _train_options(a: argparse.Namespace):
@@ -80,7 +86,8 @@ def cmd_train_vae(a: argparse.Namespace) -> int:
 
     cfg = apply_overrides(RQVAEConfig(), _overrides(a.set))
     row = train_vae(a.data, a.out, cfg, _train_options(a))
-    print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
+    if _is_main():
+        print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
     return 0
 
 
@@ -90,12 +97,16 @@ def cmd_train_prior(a: argparse.Namespace) -> int:
 
     cfg = apply_overrides(PriorConfig(), _overrides(a.set))
     row = train_prior(a.data, a.model, cfg, _train_options(a), fasttext=a.fasttext)
-    print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
+    if _is_main():
+        print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
     return 0
 
 
 def cmd_train_fgd(a: argparse.Namespace) -> int:
     from .train_fgd import train_fgd
+    if not _is_main():  # the FGD autoencoder is small: under torchrun rank 0 trains it alone
+        log.info("train-fgd runs on rank 0 only")
+        return 0
     path = train_fgd(a.data, a.out, epochs=a.epochs, seed=a.seed, train_fraction=a.train_fraction)
     print(f"FGD feature autoencoder -> {path}")
     return 0
@@ -257,7 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
+    # Under torchrun only rank 0 logs (and prints results); the other ranks say only what went wrong.
+    rank = int(os.environ.get("RANK", 0))
+    level = logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level if rank == 0 else logging.WARNING, format="%(levelname)s %(message)s",
                         stream=sys.stderr)
     # gensim logs every FastText epoch at INFO; our own log lines say what matters.
     logging.getLogger("gensim").setLevel(logging.WARNING)

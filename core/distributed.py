@@ -89,8 +89,9 @@ def rank_chunks(idx: np.ndarray, world: World, micro_batch: int = 0) -> list[tup
 
     The global batch is cut into ``world_size`` contiguous shares, a share into micro-batches of at
     most about ``micro_batch`` windows (0: one micro-batch), the same number on every rank (the
-    quantizer's collective calls run once per forward). Weight ``len(chunk) * N / len(idx)``: DDP
-    divides the summed gradients by N, which leaves the mean over the global batch.
+    RQ-VAE updates its codebook once per global batch: ``accumulate_updates``). Weight
+    ``len(chunk) * N / len(idx)``: DDP divides the summed gradients by N, which leaves the mean over
+    the global batch.
     """
     shares = np.array_split(idx, world.world_size)
     smallest = min(len(s) for s in shares)
@@ -99,14 +100,15 @@ def rank_chunks(idx: np.ndarray, world: World, micro_batch: int = 0) -> list[tup
     return [(c, len(c) * world.world_size / len(idx)) for c in chunks]
 
 
-def wrap(module: torch.nn.Module, world: World, device: torch.device) -> torch.nn.Module:
+def wrap(module: torch.nn.Module, world: World, device: torch.device, find_unused: bool = False) -> torch.nn.Module:
     """``module`` in DistributedDataParallel when distributed (buffers are synchronised by the model
-    itself: the RQ-VAE codebook), else as it is."""
+    itself: the RQ-VAE codebook), else as it is. ``find_unused``: some parameters may get no gradient
+    in a step (the prior's null condition without condition dropout)."""
     if not world.distributed:
         return module
     ids = [device.index if device.index is not None else world.local_rank] if device.type == "cuda" else None
     return torch.nn.parallel.DistributedDataParallel(module, device_ids=ids, broadcast_buffers=False,
-                                                     find_unused_parameters=True)
+                                                     find_unused_parameters=find_unused)
 
 
 def no_sync(model: torch.nn.Module, last: bool):

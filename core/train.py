@@ -250,12 +250,14 @@ def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: Wor
         for idx in global_batches(len(train), opts.batch_size, gen, world.world_size):
             optim.zero_grad(set_to_none=True)
             chunks = rank_chunks(idx, world, opts.micro_batch)
-            for k, (chunk, weight) in enumerate(chunks):
-                x = torch.from_numpy(source.batch(train[chunk])["features"])  # (B, F, 126)
-                with no_sync(step, k == len(chunks) - 1):
-                    losses = step(x)
-                    (losses[0] * weight).backward()
-                sums += losses.detach().numpy() * len(chunk)
+            # one codebook update per global batch, however many micro-batches and ranks share it
+            with model.quantizer.accumulate_updates():
+                for k, (chunk, weight) in enumerate(chunks):
+                    x = torch.from_numpy(source.batch(train[chunk])["features"])  # (B, F, 126)
+                    with no_sync(step, k == len(chunks) - 1):
+                        losses = step(x)
+                        (losses[0] * weight).backward()
+                    sums += losses.detach().numpy() * len(chunk)
             optim.step()
             seen += len(idx)
         sums = all_reduce_sum(sums, world) / seen
@@ -351,7 +353,7 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
     if main:
         log.info("RQ-Transformer: %d training windows, vocabulary %d words, world size %d",
                  len(train), len(vocab), world.world_size)
-    step = wrap(_Objective(model, _prior_loss), world, torch.device("cpu"))
+    step = wrap(_Objective(model, _prior_loss), world, torch.device("cpu"), find_unused=True)
     run = _Run(model_dir, "prior", opts, first) if main else None
     row: dict = run.last_row() if run else {}
     for epoch in range(first, opts.epochs):

@@ -14,8 +14,10 @@ weights; methods that mutate that state end in ``_``. It only ever changes in tr
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass
+from typing import Iterator
 
 import torch
 import torch.distributed as dist
@@ -99,6 +101,8 @@ class ResidualQuantizer(nn.Module):
         self.register_buffer("ema_count", torch.full((cfg.codebook_size,), self.reset_count))
         self.register_buffer("ema_sum", codebook * self.reset_count)
         self.register_buffer("initted", torch.tensor(False))
+        # (counts, sums, candidates) of the forwards inside accumulate_updates(), else None
+        self._pending: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None
 
     # ----------------------------------------------------------------------------------- lookups
     def nearest(self, vectors: torch.Tensor) -> torch.Tensor:
@@ -181,8 +185,12 @@ class ResidualQuantizer(nn.Module):
 
         if self.training:
             # EMA over the assignments of ALL depths, since all depths share the codebook
-            self.update_ema_(residuals.reshape(-1, p), codes_flat.t().reshape(-1))
-            self.reset_dead_codes_(residuals.reshape(-1, p))
+            vectors, assigned = residuals.reshape(-1, p), codes_flat.t().reshape(-1)
+            if self._pending is not None:  # inside accumulate_updates(): applied once at its end
+                self._pending.append((*self._batch_stats(vectors, assigned), vectors))
+            else:
+                self.update_ema_(vectors, assigned)
+                self.reset_dead_codes_(vectors)
         return QuantizerOutput(quantized=quantized, codes=codes, commit_loss=commit_loss, usage=usage)
 
     @torch.no_grad()
@@ -200,6 +208,27 @@ class ResidualQuantizer(nn.Module):
         self.initted.fill_(True)
         log.debug("initialised RQ codebook from %d latent vectors", M)
 
+    def _batch_stats(self, vectors: torch.Tensor, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Count (N,) and sum (N, p) of the ``vectors`` (M, p) assigned to each code by ``codes`` (M,)."""
+        counts = torch.bincount(codes, minlength=self.codebook_size).to(self.ema_count.dtype)  # (N,)
+        sums = torch.zeros_like(self.ema_sum).index_add_(0, codes, vectors.to(self.codebook.dtype).detach())  # (N, p)
+        return counts, sums
+
+    @contextlib.contextmanager
+    def accumulate_updates(self) -> Iterator[None]:
+        """Gradient accumulation: the training forwards inside share one codebook update, applied on
+        leaving (EMA step over all their assignments, then dead-code reset), so several
+        micro-batches move the codebook exactly as one batch holding them all."""
+        self._pending = []
+        try:
+            yield
+        finally:
+            pending, self._pending = self._pending, None
+        if pending:
+            with torch.no_grad():
+                self._ema_step_(sum(c for c, _, _ in pending), sum(s for _, s, _ in pending))
+                self.reset_dead_codes_(torch.cat([v for _, _, v in pending]))
+
     @torch.no_grad()
     def update_ema_(self, vectors: torch.Tensor, codes: torch.Tensor) -> None:
         """EMA step from ``vectors`` (M, p) assigned to ``codes`` (M,) long.
@@ -207,10 +236,12 @@ class ResidualQuantizer(nn.Module):
         Codes not assigned in this batch keep their codebook row: their count and sum decay by the
         same factor, so their mean is unchanged (the Laplace smoothing would only nudge it).
         """
+        self._ema_step_(*self._batch_stats(vectors, codes))
+
+    @torch.no_grad()
+    def _ema_step_(self, counts: torch.Tensor, sums: torch.Tensor) -> None:
+        """EMA step from a batch's per-code counts (N,) and vector sums (N, p)."""
         N = self.codebook_size
-        vectors = vectors.to(self.codebook.dtype)
-        counts = torch.bincount(codes, minlength=N).to(self.ema_count.dtype)  # (N,)
-        sums = torch.zeros_like(self.ema_sum).index_add_(0, codes, vectors)  # (N, p)
         # data-parallel: the statistics of the whole global batch, the same on every rank
         _all_reduce_(counts)
         _all_reduce_(sums)
