@@ -57,7 +57,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
     if not a.transcript:
         log.warning("no transcript given: generating from the audio alone")
     settings = _settings(a)
-    gen = Generator(a.model, a.device, threads=a.threads)
+    gen = Generator(a.model, a.device, threads=a.threads, speaker=a.speaker)
     for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
         log.warning("%s", msg)
     t_load = time.monotonic()
@@ -71,6 +71,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
         "temperature": a.temperature, "guidance": takes.guidance, "fps": takes.fps, "num_frames": takes.num_frames,
         "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
         "audio": str(Path(a.audio).resolve()),
+        "speaker": gen.speakers[gen.speaker] if gen.speakers else None,
         "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(a.candidates)},
     }
     (out / "tokens.json").write_text(json.dumps(tokens))
@@ -196,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--threads", type=int, default=1,
                    help="CPU threads (default 1: as fast on a busy machine, never thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder")
+    g.add_argument("--speaker", help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: its first)")
     g.set_defaults(func=cmd_generate)
 
     def train_args(q, epochs: int) -> None:

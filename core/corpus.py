@@ -335,13 +335,18 @@ class WindowSource:
 
     ``batch(rows)`` takes rows of :meth:`Corpus.windows` and returns normalised features
     (B, F, 126) float32, and with ``audio`` the waveforms (B, F / 20 * 16000), with ``vocab`` the
-    word ids (B, F) int64. At most ``MAX_OPEN_TAKES`` takes are mapped at once (least recently used
+    word ids (B, F) int64, with ``speakers`` (names) each window's speaker index (B,) int64 (a speaker
+    not in the list gets 0). At most ``MAX_OPEN_TAKES`` takes are mapped at once (least recently used
     ones are closed), so the resident memory stays bounded whatever the corpus size.
     """
 
-    def __init__(self, corpus: Corpus, norm: Normalizer, frames: int, audio: bool = False, vocab=None) -> None:
+    def __init__(self, corpus: Corpus, norm: Normalizer, frames: int, audio: bool = False, vocab=None,
+                 speakers: tuple[str, ...] | None = None) -> None:
         self.corpus, self.norm, self.frames = corpus, norm, frames
         self.audio, self.vocab = audio, vocab
+        index = {name: i for i, name in enumerate(speakers or ())}
+        self.speaker_of_take = np.array([index.get(t.speaker, 0) for t in corpus.takes], np.int64) \
+            if speakers is not None else None
         self.samples = int(round(frames / MODEL_FPS * SAMPLE_RATE))
         self._open: OrderedDict[int, dict] = OrderedDict()
 
@@ -383,4 +388,6 @@ class WindowSource:
             out["wav"] = wav
         if ids is not None:
             out["ids"] = ids
+        if self.speaker_of_take is not None:
+            out["speaker"] = self.speaker_of_take[np.asarray(rows)[:, 0]] if len(rows) else np.zeros(0, np.int64)
         return out

@@ -78,7 +78,7 @@ class Generator:
     """A loaded model (RQ-VAE + RQ-Transformer + vocabulary + normalisation), ready to sample."""
 
     def __init__(self, model_dir: str | Path | None = None, device: str = "cpu", use_cache: bool = True,
-                 threads: int | None = 1) -> None:
+                 threads: int | None = 1, speaker: str | None = None) -> None:
         self.use_cache = use_cache  # KV cache in sampling; False only to benchmark against
         # Sampling runs many small sequential steps. One CPU thread never thrashes when Blender or
         # another process shares the cores; several do (measured on this 2-core machine, 60 s of
@@ -100,6 +100,9 @@ class Generator:
         self.hands = hand_model.load(self.model_dir)  # finger motion from the arms, or None
         self.id = model_id(self.model_dir)
         cfg = self.prior.cfg
+        # The speaker (style) the takes are conditioned on: one of cfg.speakers, the first by default.
+        self.speakers: list[str] = list(cfg.speakers)
+        self.speaker = self.prior.speaker_index(speaker)
         self.window_slots = cfg.slots
         self.decode_overlap = cfg.slots // 2  # see decode()
         # The model's mean pose (its feature normalisation) for core/dynamics.py, (21, 4) wxyz.
@@ -120,7 +123,8 @@ class Generator:
             ids.append(self.vocab.encode(words_to_frames(words, frames, MODEL_FPS, start=t0)))
         wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W', S)
         ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
-        return self.prior.condition(wav_t, ids_t)
+        speaker = torch.full((len(windows),), self.speaker, dtype=torch.long, device=self.device)  # (W',)
+        return self.prior.condition(wav_t, ids_t, speaker)
 
     def effective_guidance(self, settings: SamplingSettings) -> float:
         """The guidance sampling uses: the asked one, or 1 (none) for a model trained without

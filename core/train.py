@@ -300,8 +300,9 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
         return _train_prior(data, Path(model_dir), cfg, opts, fasttext, world)
 
 
-def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
-    return model.loss(model.condition(wav, ids), codes)
+def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor,
+                speaker: torch.Tensor) -> torch.Tensor:
+    return model.loss(model.condition(wav, ids, speaker), codes)
 
 
 def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World) -> dict:
@@ -333,26 +334,33 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
         # Every rank builds the same vocabulary and (seeded) vectors from the same transcripts.
         vocab = build_vocabulary(sentences)
         vectors = word_vectors(vocab, fasttext_path=fasttext, sentences=sentences, seed=opts.seed)
+    # One speaker embedding row per speaker of the corpus (one for a single-speaker corpus); a prior
+    # saved before speakers existed resumes without them.
+    speakers = tuple(corpus.speakers)
+    if resuming and not load_part_meta(model_dir, "prior")["config"].speakers:
+        speakers = ()
     base = cfg or PriorConfig()
     cfg = dataclasses.replace(base, vocab_size=len(vocab), codebook_size=vcfg.codebook_size, depth=vcfg.depth,
-                              slots=vcfg.window_frames // vcfg.downsample, frames=vcfg.window_frames)
+                              slots=vcfg.window_frames // vcfg.downsample, frames=vcfg.window_frames,
+                              speakers=speakers)
     model = RQTransformer(cfg)
     if vectors is not None:
         model.set_word_vectors(torch.from_numpy(vectors))
     optim = _optimizer(model, opts)
     first = _start_epoch(model_dir, "prior", model, optim, opts, cfg)
-    source = WindowSource(corpus, norm, vcfg.window_frames, audio=True, vocab=vocab)
+    source = WindowSource(corpus, norm, vcfg.window_frames, audio=True, vocab=vocab, speakers=cfg.speakers)
 
     def tensors(rows: np.ndarray):
-        """(wav, word ids, codes) of windows; tokens from the frozen VAE, one batch at a time."""
+        """(wav, word ids, codes, speaker) of windows; tokens from the frozen VAE, one batch at a time."""
         b = source.batch(rows)
         with torch.no_grad():
             codes = vae.encode(torch.from_numpy(b["features"]))                 # (B, T, D)
-        return torch.from_numpy(b["wav"]), torch.from_numpy(b["ids"]), codes   # (B, S), (B, F), (B, T, D)
+        # (B, S), (B, F), (B, T, D), (B,)
+        return torch.from_numpy(b["wav"]), torch.from_numpy(b["ids"]), codes, torch.from_numpy(b["speaker"])
 
     if main:
-        log.info("RQ-Transformer: %d training windows, vocabulary %d words, world size %d",
-                 len(train), len(vocab), world.world_size)
+        log.info("RQ-Transformer: %d training windows, vocabulary %d words, %d speakers, world size %d",
+                 len(train), len(vocab), len(cfg.speakers), world.world_size)
     step = wrap(_Objective(model, _prior_loss), world, torch.device("cpu"), find_unused=True)
     run = _Run(model_dir, "prior", opts, first) if main else None
     row: dict = run.last_row() if run else {}
@@ -390,8 +398,8 @@ def _prior_validation(model: RQTransformer, tensors, rows: np.ndarray) -> dict:
     model.eval()
     nll = acc = 0.0
     for chunk in _chunks(rows):
-        wav, ids, codes = tensors(chunk)
-        logits = model(model.condition(wav, ids), codes)                  # (B, T, D, N)
+        wav, ids, codes, speaker = tensors(chunk)
+        logits = model(model.condition(wav, ids, speaker), codes)         # (B, T, D, N)
         nll += torch.nn.functional.cross_entropy(logits.flatten(0, 2), codes.flatten()).item() * len(chunk)
         acc += (logits.argmax(-1) == codes).float().mean().item() * len(chunk)
     return {"val_loss": nll / len(rows), "val_accuracy": acc / len(rows)}

@@ -59,6 +59,8 @@ class PriorConfig:
     dropout: float = 0.1          # attention / residual / TCN dropout
     cond_dropout: float = 0.0     # training: share of windows whose condition is replaced by a learned
                                   # "no speech" one, so sampling can use classifier-free guidance (> 0)
+    speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition
+                                  # (set from the corpus at training); () = none (models before speakers)
 
     @property
     def condition_features(self) -> int:

@@ -59,6 +59,13 @@ class RQTransformer(nn.Module):
             SelfAttentionBlock(w, cfg.heads, cfg.dropout) for _ in range(cfg.depth_layers))
         self.classifier = nn.Sequential(nn.LayerNorm(w), nn.Linear(w, n))
         self._init_transformer()
+        # Speaker (style) embedding added to every frame of the condition, one row per speaker (one
+        # for a single-speaker corpus); zero at the start, so an untrained row changes nothing.
+        # Registered last and drawing no random numbers: the other parameters, their order and
+        # initialisation are those of a model without speakers (which has none: older checkpoints).
+        self.speaker_emb = nn.Embedding(len(cfg.speakers), cfg.condition_features) if cfg.speakers else None
+        if self.speaker_emb is not None:
+            nn.init.zeros_(self.speaker_emb.weight)
 
     def _init_transformer(self) -> None:
         # GPT-2 init for the transformer parts; the encoders keep PyTorch's conv defaults.
@@ -79,13 +86,29 @@ class RQTransformer(nn.Module):
     # ----------------------------------------------------------------------------------------------
     # Condition and the pieces of one pass
 
-    def condition(self, wav: Tensor, word_ids: Tensor) -> Tensor:
-        """wav (B, S), word_ids (B, F) long -> condition (B, F, cfg.condition_features)."""
+    def condition(self, wav: Tensor, word_ids: Tensor, speaker: Tensor | None = None) -> Tensor:
+        """wav (B, S), word_ids (B, F) long, speaker (B,) long (None: speaker 0) -> condition
+        (B, F, cfg.condition_features). The speaker embedding is part of the condition, so condition
+        dropout and guidance's "no speech" branch leave out the speaker too."""
         parts = [self.audio_encoder(wav)]
         if self.prosody is not None:
             parts.append(self.prosody(wav))
         parts.append(self.text_encoder(word_ids))
-        return torch.cat(parts, dim=-1)
+        cond = torch.cat(parts, dim=-1)  # (B, F, C)
+        if self.speaker_emb is not None:
+            if speaker is None:
+                speaker = torch.zeros(cond.shape[0], dtype=torch.long, device=cond.device)
+            cond = cond + self.speaker_emb(speaker).unsqueeze(1)  # (B, 1, C) over every frame
+        return cond
+
+    def speaker_index(self, name: str | None) -> int:
+        """Row of speaker ``name`` (None: the first); InputError naming the known ones."""
+        if name is None or (not self.cfg.speakers and name == "default"):
+            return 0
+        if name not in self.cfg.speakers:
+            known = ", ".join(self.cfg.speakers) or "none (a model trained before speakers)"
+            raise InputError(f"This model has no speaker '{name}'.", f"Known speakers: {known}.")
+        return self.cfg.speakers.index(name)
 
     @property
     def guidable(self) -> bool:

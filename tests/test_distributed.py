@@ -112,11 +112,14 @@ def test_torchrun_trains_a_beat2_corpus_resumes_with_another_world_size_and_gene
     meta = json.loads((model / "rqvae.json").read_text())
     assert meta["world_size"] == 1 and meta["epoch"] == 2
     _run(TORCHRUN + ["-m", "speech_gestures", "train-prior", *common, "--epochs", "1", "--model", str(model), *TINY_PRIOR])
-    assert json.loads((model / "prior.json").read_text())["world_size"] == 2
+    prior = json.loads((model / "prior.json").read_text())
+    assert prior["world_size"] == 2
+    assert prior["config"]["speakers"] == ["2_scott", "4_lawrence", "6_carla"]  # from the BEAT2 names
     rows = (model / "prior_log.csv").read_text().splitlines()
     assert len(rows) == 2  # header + one epoch, written once
     out = tmp_path / "gen"
     _run(cli + ["generate", "--audio", str(data / "wave16k" / "2_scott_0_1_1.wav"),
                 "--transcript", str(data / "textgrid" / "2_scott_0_1_1.TextGrid"),
-                "--model", str(model), "--out", str(out), "--candidates", "1"])
+                "--model", str(model), "--out", str(out), "--candidates", "1", "--speaker", "4_lawrence"])
     assert (out / "candidate_1.npz").is_file()
+    assert json.loads((out / "tokens.json").read_text())["speaker"] == "4_lawrence"

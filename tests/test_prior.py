@@ -363,3 +363,32 @@ def test_paper_config_builds():
     assert 13_000_000 < params < 15_000_000
     assert model.classifier[-1].out_features == cfg.codebook_size
     assert len(model.temporal_blocks) == 8 and len(model.depth_blocks) == 4
+
+
+def test_speaker_embedding_starts_at_zero_and_leaves_older_models_as_they_were():
+    """A prior with speakers is, before training, the model without them plus a zero embedding:
+    same parameters, same condition; a model without speakers (older checkpoints) has no such
+    parameter, so its files load strictly as before."""
+    import dataclasses
+
+    cfg = PriorConfig(width=32, heads=2, temporal_layers=1, depth_layers=1, tcn_blocks=1, tcn_channels=16,
+                      vocab_size=10, dropout=0.0)
+    torch.manual_seed(0)
+    plain = RQTransformer(cfg).eval()
+    torch.manual_seed(0)
+    styled = RQTransformer(dataclasses.replace(cfg, speakers=("2_scott", "4_lawrence"))).eval()
+    assert "speaker_emb.weight" not in plain.state_dict()
+    extra = set(styled.state_dict()) - set(plain.state_dict())
+    assert extra == {"speaker_emb.weight"}
+    for k, v in plain.state_dict().items():
+        assert torch.equal(v, styled.state_dict()[k]), k
+    wav, ids = torch.randn(2, 51200), torch.randint(0, 10, (2, 64))
+    with torch.no_grad():
+        assert torch.equal(plain.condition(wav, ids), styled.condition(wav, ids, torch.tensor([0, 1])))
+        styled.speaker_emb.weight[1] = 1.0
+        c = styled.condition(wav, ids, torch.tensor([0, 1]))
+        assert torch.equal(c[0], plain.condition(wav, ids)[0]) and not torch.equal(c[1], plain.condition(wav, ids)[1])
+    assert styled.speaker_index("4_lawrence") == 1 and styled.speaker_index(None) == 0
+    with pytest.raises(InputError, match="Known speakers: 2_scott, 4_lawrence"):
+        styled.speaker_index("9_nobody")
+    assert plain.speaker_index(None) == 0
