@@ -123,3 +123,47 @@ def test_torchrun_trains_a_beat2_corpus_resumes_with_another_world_size_and_gene
                 "--model", str(model), "--out", str(out), "--candidates", "1", "--speaker", "4_lawrence"])
     assert (out / "candidate_1.npz").is_file()
     assert json.loads((out / "tokens.json").read_text())["speaker"] == "4_lawrence"
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def test_a_killed_worker_leaves_the_last_complete_checkpoint_to_resume_from(tmp_path, shared_data):
+    import signal
+    import time
+
+    from speech_gestures.core.model_folder import load_vae
+
+    data, model = tmp_path / "beat2", tmp_path / "model"
+    build_corpus(data, shared_data / "beat2", 3, split=None)
+    base = ["-m", "speech_gestures", "train-vae", "--data", str(data), "--quiet", "--batch-size", "8",
+            "--out", str(model), *TINY_VAE]
+    proc = subprocess.Popen(TORCHRUN + base + ["--epochs", "200"], env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not (model / "rqvae.json").is_file():  # the first epoch is saved: kill a worker in a later one
+            assert proc.poll() is None and time.monotonic() < deadline, "torchrun ended before its first save"
+            time.sleep(0.05)
+        time.sleep(0.3)
+        workers = _children(proc.pid)
+        assert workers, "no torchrun workers found"
+        os.kill(workers[-1], signal.SIGKILL)
+        assert proc.wait(timeout=120) != 0  # torchrun reports the failed worker and stops the others
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    vae, _ = load_vae(model)  # the files on disk are one complete set
+    done = json.loads((model / "rqvae.json").read_text())["epoch"]
+    assert 1 <= done < 200
+    _run([sys.executable, *base, "--epochs", str(done + 1), "--resume"])
+    assert json.loads((model / "rqvae.json").read_text())["epoch"] == done + 1
