@@ -39,7 +39,8 @@ def _train_options(a: argparse.Namespace):
     from .train import TrainOptions
     return TrainOptions(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                         train_fraction=a.train_fraction, mirror=not a.no_mirror, resume=a.resume,
-                        cache=a.cache, micro_batch=a.micro_batch,
+                        cache=a.cache, micro_batch=a.micro_batch, device=a.device, bf16=not a.no_bf16,
+                        warmup_steps=a.warmup_steps, cosine=a.cosine,
                         progress=not a.quiet)
 
 
@@ -216,6 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--micro-batch", type=int, default=0,
                        help="most windows per forward and process; gradients accumulate up to --batch-size "
                             "(default 0: a process's whole share of a batch)")
+        q.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                       help="where to train (default auto: CUDA when available; under torchrun each process "
+                            "takes the GPU of its local rank)")
+        q.add_argument("--no-bf16", action="store_true", help="on CUDA, train in float32 instead of bf16 autocast")
+        q.add_argument("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up steps (default 0)")
+        q.add_argument("--cosine", action="store_true", help="cosine learning-rate decay to 0 over the run")
 
     v = sub.add_parser("train-vae", help="train the RQ-VAE (stage 1)")
     train_args(v, 200)

@@ -118,10 +118,10 @@ def no_sync(model: torch.nn.Module, last: bool):
     return model.no_sync()
 
 
-def all_reduce_sum(values: np.ndarray, world: World) -> np.ndarray:
-    """Sum of a small float array over the ranks (the logged loss sums)."""
+def all_reduce_sum(values: np.ndarray, world: World, device: torch.device | str = "cpu") -> np.ndarray:
+    """Sum of a small float array over the ranks (the logged loss sums); NCCL needs it on the GPU."""
     if not world.distributed:
         return values
-    t = torch.as_tensor(np.asarray(values, np.float64))
+    t = torch.as_tensor(np.asarray(values, np.float64), device=device)
     dist.all_reduce(t)
-    return t.numpy()
+    return t.cpu().numpy()

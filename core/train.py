@@ -7,9 +7,11 @@ and seed give the same weights on the same machine.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +24,8 @@ from ..models.config import PriorConfig, RQVAEConfig
 from ..models.rq_transformer import RQTransformer
 from ..models.rqvae import RQVAE
 from .corpus import Corpus, WindowSource, open_corpus
-from .distributed import World, all_reduce_sum, barrier, global_batches, no_sync, process_group, rank_chunks, wrap
+from .distributed import (World, all_reduce_sum, barrier, global_batches, no_sync, process_group, rank_chunks,
+                          world_from_env, wrap)
 from .model_folder import load_normalizer, load_vae, load_vocab, vae_fingerprint
 from ..errors import DataError, InputError, ModelError
 from .plot import plot_curves
@@ -48,6 +51,11 @@ class TrainOptions:
     cache: str | None = None      # preprocessed corpus folder (None: beside the data, core/corpus.py)
     micro_batch: int = 0          # most windows per forward and rank, accumulating gradients up to
                                   # batch_size (0: the rank's whole share of a batch at once)
+    device: str = "auto"          # "cpu", "cuda" (under torchrun cuda:<local rank>) or "auto": CUDA if any
+    bf16: bool = True             # on CUDA: bf16 autocast of the forward (codebook search, EMA and
+                                  # losses stay float32); never on CPU
+    warmup_steps: int = 0         # learning rate rises linearly over this many optimizer steps (0: off)
+    cosine: bool = False          # learning rate follows a cosine from lr to 0 over the remaining steps
 
     def __post_init__(self) -> None:
         check_epochs(self.epochs)
@@ -80,6 +88,61 @@ def apply_overrides(cfg, overrides: dict[str, str]):
         except ValueError as e:
             raise InputError(f"Config field '{key}' cannot be '{text}'.", f"Expected {type(current).__name__}.") from e
     return dataclasses.replace(cfg, **values)
+
+
+def lr_factor(step: int, total: int, warmup: int = 0, cosine: bool = False) -> float:
+    """Learning-rate multiplier of optimizer step ``step`` (0-based) of ``total``: linear warm-up over
+    ``warmup`` steps, then 1 or (``cosine``) a half cosine that reaches 0 one step after the last."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    if not cosine:
+        return 1.0
+    t = min(1.0, max(0.0, (step - warmup) / max(1, total - warmup)))
+    return 0.5 * (1.0 + math.cos(math.pi * t))
+
+
+def _steps_per_epoch(n: int, batch_size: int, world_size: int) -> int:
+    """Optimizer steps of one epoch (global_batches drops a last batch smaller than the world)."""
+    return n // batch_size + (1 if n % batch_size >= max(1, world_size) else 0)
+
+
+def _set_lr(optim: torch.optim.Optimizer, opts: TrainOptions, step: int, total: int) -> None:
+    if opts.warmup_steps > 0 or opts.cosine:
+        for g in optim.param_groups:
+            g["lr"] = opts.lr * lr_factor(step, total, opts.warmup_steps, opts.cosine)
+
+
+def training_device(opts: TrainOptions, world: World) -> torch.device:
+    """The device of this process: ``opts.device``, a torchrun worker's own GPU (cuda:<local rank>)."""
+    want = opts.device
+    if want == "auto":
+        want = "cuda" if torch.cuda.is_available() else "cpu"
+    if want == "cpu":
+        return torch.device("cpu")
+    if not want.startswith("cuda"):
+        raise InputError(f"--device must be cpu, cuda or auto, not {opts.device!r}.", "Use --device cuda or cpu.")
+    if not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA GPU here.",
+                         "Use --device cpu, or install a CUDA build of torch on a machine with a GPU.")
+    dev = torch.device("cuda", world.local_rank) if want == "cuda" else torch.device(want)
+    torch.cuda.set_device(dev)
+    # TF32 matmuls / convolutions: float32 range, ~10-bit mantissa, several times faster on Ampere+.
+    torch.backends.cuda.matmul.allow_tf32 = True
+    torch.backends.cudnn.allow_tf32 = True
+    return dev
+
+
+def _autocast(device: torch.device, opts: TrainOptions):
+    """bf16 autocast on CUDA when asked, nothing on CPU (the quantizer turns it off for its search)."""
+    if device.type == "cuda" and opts.bf16:
+        return torch.autocast(device_type="cuda", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _to(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    """A batch array on ``device``; through pinned memory (asynchronous copy) to a GPU."""
+    t = torch.from_numpy(x)
+    return t.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else t
 
 
 def _seed_all(seed: int) -> torch.Generator:
@@ -208,8 +271,9 @@ def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(
     rank 0 logs and saves. Returns the last CSV row (floats).
     """
     out = Path(out)
-    with process_group() as world:
-        return _train_vae(data, out, cfg, opts, world)
+    device = training_device(opts, world_from_env())
+    with process_group(device) as world:
+        return _train_vae(data, out, cfg, opts, world, device)
 
 
 def _vae_loss(model: RQVAE, x: torch.Tensor) -> torch.Tensor:
@@ -217,7 +281,7 @@ def _vae_loss(model: RQVAE, x: torch.Tensor) -> torch.Tensor:
     return torch.stack([o.loss, o.recon_loss.detach(), o.commit_loss.detach()])
 
 
-def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: World) -> dict:
+def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: World, device: torch.device) -> dict:
     main = world.is_main
     if main:
         out.mkdir(parents=True, exist_ok=True)
@@ -237,34 +301,37 @@ def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: Wor
         log.info("RQ-VAE: %d training windows, %d validation windows, %d takes, world size %d",
                  len(train), len(val) if val is not None else 0, len(corpus.takes), world.world_size)
 
-    model = RQVAE(cfg)
+    model = RQVAE(cfg).to(device)  # before the optimizer: its state follows the parameters' device
     optim = _optimizer(model, opts)
     first = _start_epoch(out, "rqvae", model, optim, opts, cfg)
-    step = wrap(_Objective(model, _vae_loss), world, torch.device("cpu"))
+    step = wrap(_Objective(model, _vae_loss), world, device)
+    per_epoch = _steps_per_epoch(len(train), opts.batch_size, world.world_size)
     run = _Run(out, "rqvae", opts, first) if main else None
     row: dict = run.last_row() if run else {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()
         sums, seen = np.zeros(3), 0
-        for idx in global_batches(len(train), opts.batch_size, gen, world.world_size):
+        for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
+            _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
             optim.zero_grad(set_to_none=True)
             chunks = rank_chunks(idx, world, opts.micro_batch)
             # one codebook update per global batch, however many micro-batches and ranks share it
             with model.quantizer.accumulate_updates():
                 for k, (chunk, weight) in enumerate(chunks):
-                    x = torch.from_numpy(source.batch(train[chunk])["features"])  # (B, F, 126)
+                    x = _to(source.batch(train[chunk])["features"], device)  # (B, F, 126)
                     with no_sync(step, k == len(chunks) - 1):
-                        losses = step(x)
+                        with _autocast(device, opts):
+                            losses = step(x)
                         (losses[0] * weight).backward()
-                    sums += losses.detach().numpy() * len(chunk)
+                    sums += losses.detach().float().cpu().numpy() * len(chunk)
             optim.step()
             seen += len(idx)
-        sums = all_reduce_sum(sums, world) / seen
+        sums = all_reduce_sum(sums, world, device) / seen
         if main:
             row = {"epoch": epoch + 1, "train_loss": sums[0], "train_recon_loss": sums[1], "commit": sums[2]}
             if val is not None:
-                row.update(_vae_validation(model, source, val))
+                row.update(_vae_validation(model, source, val, device))
             row["seconds"] = time.monotonic() - t0
             run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json", "world_size": world.world_size},
                           {"normalization.json": norm.to_json()},
@@ -275,12 +342,12 @@ def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: Wor
 
 
 @torch.no_grad()
-def _vae_validation(model: RQVAE, source: WindowSource, rows: np.ndarray) -> dict:
+def _vae_validation(model: RQVAE, source: WindowSource, rows: np.ndarray, device: torch.device) -> dict:
     """Reconstruction L1 over the validation windows (in chunks) and codebook usage per depth."""
     model.eval()
     total, used = 0.0, None
     for chunk in _chunks(rows):
-        o = model(torch.from_numpy(source.batch(chunk)["features"]))
+        o = model(_to(source.batch(chunk)["features"], device))
         total += o.recon_loss.item() * len(chunk)
         hits = torch.stack([torch.bincount(o.codes[..., d].flatten(), minlength=model.cfg.codebook_size) > 0
                             for d in range(o.codes.shape[-1])])  # (D, N)
@@ -296,8 +363,9 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
     """Train the RQ-Transformer on tokens of the trained RQ-VAE in ``model_dir``; write prior.* + vocab.json.
 
     Data-parallel under torchrun as :func:`train_vae`."""
-    with process_group() as world:
-        return _train_prior(data, Path(model_dir), cfg, opts, fasttext, world)
+    device = training_device(opts, world_from_env())
+    with process_group(device) as world:
+        return _train_prior(data, Path(model_dir), cfg, opts, fasttext, world, device)
 
 
 def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor,
@@ -305,10 +373,12 @@ def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, code
     return model.loss(model.condition(wav, ids, speaker), codes)
 
 
-def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World) -> dict:
+def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World,
+                 device: torch.device) -> dict:
     main = world.is_main
     gen = _seed_all(opts.seed)
     vae, norm = load_vae(model_dir)
+    vae.to(device)
     vcfg = vae.cfg
     corpus = _open(data, opts, world)
     train = _windows(corpus, "train", vcfg.window_frames, opts)
@@ -346,6 +416,7 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
     model = RQTransformer(cfg)
     if vectors is not None:
         model.set_word_vectors(torch.from_numpy(vectors))
+    model.to(device)  # before the optimizer: its state follows the parameters' device
     optim = _optimizer(model, opts)
     first = _start_epoch(model_dir, "prior", model, optim, opts, cfg)
     source = WindowSource(corpus, norm, vcfg.window_frames, audio=True, vocab=vocab, speakers=cfg.speakers)
@@ -354,32 +425,35 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
         """(wav, word ids, codes, speaker) of windows; tokens from the frozen VAE, one batch at a time."""
         b = source.batch(rows)
         with torch.no_grad():
-            codes = vae.encode(torch.from_numpy(b["features"]))                 # (B, T, D)
+            codes = vae.encode(_to(b["features"], device))                      # (B, T, D)
         # (B, S), (B, F), (B, T, D), (B,)
-        return torch.from_numpy(b["wav"]), torch.from_numpy(b["ids"]), codes, torch.from_numpy(b["speaker"])
+        return _to(b["wav"], device), _to(b["ids"], device), codes, _to(b["speaker"], device)
 
     if main:
         log.info("RQ-Transformer: %d training windows, vocabulary %d words, %d speakers, world size %d",
                  len(train), len(vocab), len(cfg.speakers), world.world_size)
-    step = wrap(_Objective(model, _prior_loss), world, torch.device("cpu"), find_unused=True)
+    step = wrap(_Objective(model, _prior_loss), world, device, find_unused=True)
+    per_epoch = _steps_per_epoch(len(train), opts.batch_size, world.world_size)
     run = _Run(model_dir, "prior", opts, first) if main else None
     row: dict = run.last_row() if run else {}
     for epoch in range(first, opts.epochs):
         t0 = time.monotonic()
         model.train()
         total, seen = np.zeros(1), 0
-        for idx in global_batches(len(train), opts.batch_size, gen, world.world_size):
+        for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
+            _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
             optim.zero_grad(set_to_none=True)
             chunks = rank_chunks(idx, world, opts.micro_batch)
             for k, (chunk, weight) in enumerate(chunks):
                 with no_sync(step, k == len(chunks) - 1):
-                    loss = step(*tensors(train[chunk]))
+                    with _autocast(device, opts):
+                        loss = step(*tensors(train[chunk]))
                     (loss * weight).backward()
                 total += loss.item() * len(chunk)
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optim.step()
             seen += len(idx)
-        total = all_reduce_sum(total, world) / seen
+        total = all_reduce_sum(total, world, device) / seen
         if main:
             row = {"epoch": epoch + 1, "train_loss": float(total[0])}
             if val is not None:

@@ -108,12 +108,15 @@ class ResidualQuantizer(nn.Module):
     def nearest(self, vectors: torch.Tensor) -> torch.Tensor:
         """Index of the closest code (squared L2) for each row of ``vectors`` (M, p) -> (M,) long."""
         cb = self.codebook
-        # ||v - c||^2 = ||v||^2 - 2 v.c + ||c||^2, without materialising (M, N, p)
-        dist = (
-            vectors.pow(2).sum(1, keepdim=True)
-            - 2.0 * vectors @ cb.t()
-            + cb.pow(2).sum(1).unsqueeze(0)
-        )  # (M, N)
+        # Always in the codebook's float32: bf16 distances (autocast training) would pick wrong codes.
+        with torch.autocast(device_type=vectors.device.type, enabled=False):
+            vectors = vectors.to(cb.dtype)
+            # ||v - c||^2 = ||v||^2 - 2 v.c + ||c||^2, without materialising (M, N, p)
+            dist = (
+                vectors.pow(2).sum(1, keepdim=True)
+                - 2.0 * vectors @ cb.t()
+                + cb.pow(2).sum(1).unsqueeze(0)
+            )  # (M, N)
         return dist.argmin(dim=1)
 
     def _assign(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

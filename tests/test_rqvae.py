@@ -279,3 +279,13 @@ def test_training_on_real_beat2_motion_reduces_loss(shared_data) -> None:
     model.eval()
     with torch.no_grad():
         assert float(model(x).recon_loss) < 0.7 * losses[0]
+
+
+def test_code_search_stays_float32_under_bf16_autocast():
+    """Training under bf16 autocast (CUDA) must not change which code is nearest."""
+    torch.manual_seed(0)
+    q = ResidualQuantizer(RQVAEConfig(codebook_size=64, latent_dim=16))
+    v = torch.randn(500, 16)
+    want = q.nearest(v)
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        assert torch.equal(q.nearest(v), want)

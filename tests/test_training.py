@@ -118,3 +118,22 @@ def test_prior_resume_without_prior_state_rebuilds_vocabulary_and_vectors(tmp_pa
     (tmp_path / "vocab.json").write_text(json.dumps({"words": ["<pad>", "<unk>", "zzz"]}))
     train_prior(shared_data / "beat2", tmp_path, TINY_PRIOR, TrainOptions(epochs=1, progress=False, resume=True))
     assert len(json.loads((tmp_path / "vocab.json").read_text())["words"]) > 50
+
+
+def test_learning_rate_warm_up_and_cosine_schedule():
+    from speech_gestures.core.train import lr_factor
+    assert [lr_factor(s, 10) for s in range(10)] == [1.0] * 10  # off by default
+    assert [lr_factor(s, 10, warmup=4) for s in range(5)] == [0.25, 0.5, 0.75, 1.0, 1.0]
+    cos = [lr_factor(s, 11, warmup=1, cosine=True) for s in range(11)]
+    assert cos[0] == 1.0 and cos[1] == 1.0 and 0 < cos[-1] < 0.03  # 0 one step after the last
+    assert all(a >= b for a, b in zip(cos[1:], cos[2:]))
+
+
+def test_schedule_reaches_the_optimizer_and_cuda_is_refused_without_a_gpu(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
+              TrainOptions(epochs=1, progress=False, warmup_steps=2, cosine=True, cache=str(tmp_path / "cache")))
+    groups = json.loads((tmp_path / "rqvae.train.json").read_text())["param_groups"]
+    assert 0 < groups[0]["lr"] < 5e-4 * 0.2  # the last step of a cosine run
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="no CUDA GPU"):
+            train_vae(shared_data / "beat2", tmp_path / "gpu", TINY_VAE, TrainOptions(epochs=1, device="cuda"))
