@@ -62,9 +62,11 @@ def process_group(device: torch.device | str = "cpu") -> Iterator[World]:
         log.info("rank %d of %d joined (%s)", world.rank, world.world_size, backend)
     try:
         yield world
+        if owned:
+            dist.barrier()  # finished: wait for every rank. After an error, no barrier: the rank
+                            # exits, and torchrun stops the others instead of all of them hanging.
     finally:
         if owned:
-            dist.barrier()
             dist.destroy_process_group()
 
 

@@ -60,7 +60,9 @@ def pytest_configure(config):
     # this test session, not ~/.cache (core/corpus.py); training subprocesses inherit it.
     import os
     import tempfile
-    os.environ.setdefault("SPEECH_GESTURES_CACHE", tempfile.mkdtemp(prefix="sg-corpus-cache-"))
+    if "SPEECH_GESTURES_CACHE" not in os.environ:
+        config._sg_corpus_cache = tempfile.mkdtemp(prefix="sg-corpus-cache-")
+        os.environ["SPEECH_GESTURES_CACHE"] = config._sg_corpus_cache
     # The test models are tiny: one thread is as fast as two, and it cannot thrash when the
     # machine is shared (two OpenMP pools on two cores slowed tiny training loops ~20x here).
     try:
@@ -68,3 +70,10 @@ def pytest_configure(config):
     except ImportError:
         return
     torch.set_num_threads(1)
+
+
+def pytest_unconfigure(config):
+    cache = getattr(config, "_sg_corpus_cache", None)
+    if cache:
+        import shutil
+        shutil.rmtree(cache, ignore_errors=True)

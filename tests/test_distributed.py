@@ -167,3 +167,11 @@ def test_a_killed_worker_leaves_the_last_complete_checkpoint_to_resume_from(tmp_
     assert 1 <= done < 200
     _run([sys.executable, *base, "--epochs", str(done + 1), "--resume"])
     assert json.loads((model / "rqvae.json").read_text())["epoch"] == done + 1
+
+
+def test_an_error_on_a_rank_ends_the_torchrun_run_instead_of_hanging(tmp_path):
+    r = subprocess.run(TORCHRUN + ["-m", "speech_gestures", "train-vae", "--data", str(tmp_path / "missing"),
+                                   "--out", str(tmp_path / "m"), "--quiet"],
+                       env=_env(), capture_output=True, text=True, timeout=180)
+    assert r.returncode != 0
+    assert "does not exist" in r.stderr
