@@ -124,3 +124,12 @@ def test_at_most_a_few_takes_are_mapped_at_once(beat2_corpus, tmp_path, monkeypa
     src = WindowSource(c, c.normalizer(0.85, False), 64, audio=True)
     src.batch(rows)
     assert len(src._open) == 2
+
+
+def test_each_window_carries_its_takes_speaker(beat2_corpus, tmp_path):
+    c = open_corpus(beat2_corpus, tmp_path / "cache", progress=False)
+    speakers = tuple(c.speakers)
+    rows = c.windows("train", 64, 10, 0.85, mirror=True)
+    got = WindowSource(c, c.normalizer(0.85, True), 64, speakers=speakers).batch(rows)["speaker"]
+    want = [speakers.index(c.takes[i].speaker) for i in rows[:, 0]]
+    assert got.tolist() == want and set(want) == {0, 1, 2}
