@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,12 +31,20 @@ def _overrides(pairs: list[str]) -> dict[str, str]:
     return out
 
 
+def _is_main() -> bool:
+    """Rank 0 of a torchrun launch, or a plain process."""
+    return int(os.environ.get("RANK", 0)) == 0
+
+
 def _train_options(a: argparse.Namespace):
     from .train import TrainOptions
     return TrainOptions(epochs=a.epochs, batch_size=check("batch_size", a.batch_size, "--batch-size"),
                         lr=check("lr", a.lr, "--lr"), seed=check("seed", a.seed, "--seed"),
                         train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"),
-                        mirror=not a.no_mirror, resume=a.resume, progress=not a.quiet)
+                        mirror=not a.no_mirror, resume=a.resume,
+                        cache=a.cache, micro_batch=a.micro_batch, device=a.device, bf16=not a.no_bf16,
+                        warmup_steps=a.warmup_steps, cosine=a.cosine,
+                        progress=not a.quiet)
 
 
 def _config(cfg, pairs: list[str]):
@@ -69,7 +78,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
         if not a.transcript:
             log.warning("no transcript given: generating from the audio alone")
         t_inputs = time.monotonic()
-        gen = Generator(a.model, a.device, threads=threads)
+        gen = Generator(a.model, a.device, threads=threads, speaker=a.speaker)
         for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
             log.warning("%s", msg)
         t_load = time.monotonic()
@@ -85,6 +94,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
             "temperature": settings.temperature, "guidance": takes.guidance, "fps": takes.fps,
             "num_frames": takes.num_frames, "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]),
             "depth": int(takes.tokens.shape[2]), "audio": str(Path(a.audio).resolve()),
+            "speaker": gen.speakers[gen.speaker] if gen.speakers else None,
             "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(settings.candidates)},
         }
         (staging / "tokens.json").write_text(json.dumps(tokens))
@@ -101,7 +111,8 @@ def cmd_train_vae(a: argparse.Namespace) -> int:
 
     opts = _train_options(a)
     row = train_vae(a.data, a.out, _config(RQVAEConfig(), a.set), opts)
-    print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
+    if _is_main():
+        print(f"RQ-VAE trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.out}")
     return 0
 
 
@@ -111,12 +122,16 @@ def cmd_train_prior(a: argparse.Namespace) -> int:
 
     opts = _train_options(a)
     row = train_prior(a.data, a.model, _config(PriorConfig(), a.set), opts, fasttext=a.fasttext)
-    print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
+    if _is_main():
+        print(f"RQ-Transformer trained: {json.dumps({k: round(float(v), 5) for k, v in row.items()})} -> {a.model}")
     return 0
 
 
 def cmd_train_fgd(a: argparse.Namespace) -> int:
     from .train_fgd import train_fgd
+    if not _is_main():  # the FGD autoencoder is small: under torchrun rank 0 trains it alone
+        log.info("train-fgd runs on rank 0 only")
+        return 0
     path = train_fgd(a.data, a.out, epochs=a.epochs, seed=check("seed", a.seed, "--seed"),
                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
     print(f"FGD feature autoencoder -> {path}")
@@ -210,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder (an earlier run's candidate files there are replaced)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument("--speaker", help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: its first)")
     g.set_defaults(func=cmd_generate)
 
     def train_args(q, epochs: int) -> None:
@@ -224,6 +240,17 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field")
+        q.add_argument("--cache", help="preprocessed corpus folder (default: .speech-gestures-cache in the data "
+                                       "folder, or under ~/.cache/speech-gestures when that is read-only)")
+        q.add_argument("--micro-batch", type=int, default=0,
+                       help="most windows per forward and process; gradients accumulate up to --batch-size "
+                            "(default 0: a process's whole share of a batch)")
+        q.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                       help="where to train (default auto: CUDA when available; under torchrun each process "
+                            "takes the GPU of its local rank)")
+        q.add_argument("--no-bf16", action="store_true", help="on CUDA, train in float32 instead of bf16 autocast")
+        q.add_argument("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up steps (default 0)")
+        q.add_argument("--cosine", action="store_true", help="cosine learning-rate decay to 0 over the run")
 
     v = sub.add_parser("train-vae", help="train the RQ-VAE (stage 1)")
     train_args(v, 200)
@@ -278,7 +305,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
+    # Under torchrun only rank 0 logs (and prints results); the other ranks say only what went wrong.
+    rank = int(os.environ.get("RANK", 0))
+    level = logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level if rank == 0 else logging.WARNING, format="%(levelname)s %(message)s",
                         stream=sys.stderr)
     # gensim logs every FastText epoch at INFO; our own log lines say what matters.
     logging.getLogger("gensim").setLevel(logging.WARNING)

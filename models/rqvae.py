@@ -14,10 +14,13 @@ weights; methods that mutate that state end in ``_``. It only ever changes in tr
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass
+from typing import Iterator
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 
@@ -26,6 +29,25 @@ from .blocks import ConvAttnBlock, Downsample, ResnetBlock, Upsample, group_norm
 from .config import RQVAEConfig
 
 log = logging.getLogger(__name__)
+
+def _ranks() -> int:
+    """Processes of a running data-parallel training (torchrun), 1 otherwise."""
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+def _all_reduce_(t: torch.Tensor) -> torch.Tensor:
+    """Sum ``t`` over the ranks in place (data-parallel training); a no-op in one process."""
+    if _ranks() > 1:
+        dist.all_reduce(t)
+    return t
+
+
+def _from_rank0_(t: torch.Tensor) -> torch.Tensor:
+    """Overwrite ``t`` with rank 0's value in place (data-parallel training); a no-op in one process."""
+    if _ranks() > 1:
+        dist.broadcast(t, src=0)
+    return t
+
 
 # Laplace smoothing of the EMA cluster sizes, so a code with a tiny count does not divide by ~0.
 _LAPLACE_EPS = 1e-5
@@ -79,17 +101,22 @@ class ResidualQuantizer(nn.Module):
         self.register_buffer("ema_count", torch.full((cfg.codebook_size,), self.reset_count))
         self.register_buffer("ema_sum", codebook * self.reset_count)
         self.register_buffer("initted", torch.tensor(False))
+        # (counts, sums, candidates) of the forwards inside accumulate_updates(), else None
+        self._pending: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None
 
     # ----------------------------------------------------------------------------------- lookups
     def nearest(self, vectors: torch.Tensor) -> torch.Tensor:
         """Index of the closest code (squared L2) for each row of ``vectors`` (M, p) -> (M,) long."""
         cb = self.codebook
-        # ||v - c||^2 = ||v||^2 - 2 v.c + ||c||^2, without materialising (M, N, p)
-        dist = (
-            vectors.pow(2).sum(1, keepdim=True)
-            - 2.0 * vectors @ cb.t()
-            + cb.pow(2).sum(1).unsqueeze(0)
-        )  # (M, N)
+        # Always in the codebook's float32: bf16 distances (autocast training) would pick wrong codes.
+        with torch.autocast(device_type=vectors.device.type, enabled=False):
+            vectors = vectors.to(cb.dtype)
+            # ||v - c||^2 = ||v||^2 - 2 v.c + ||c||^2, without materialising (M, N, p)
+            dist = (
+                vectors.pow(2).sum(1, keepdim=True)
+                - 2.0 * vectors @ cb.t()
+                + cb.pow(2).sum(1).unsqueeze(0)
+            )  # (M, N)
         return dist.argmin(dim=1)
 
     def _assign(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -161,8 +188,12 @@ class ResidualQuantizer(nn.Module):
 
         if self.training:
             # EMA over the assignments of ALL depths, since all depths share the codebook
-            self.update_ema_(residuals.reshape(-1, p), codes_flat.t().reshape(-1))
-            self.reset_dead_codes_(residuals.reshape(-1, p))
+            vectors, assigned = residuals.reshape(-1, p), codes_flat.t().reshape(-1)
+            if self._pending is not None:  # inside accumulate_updates(): applied once at its end
+                self._pending.append((*self._batch_stats(vectors, assigned), vectors))
+            else:
+                self.update_ema_(vectors, assigned)
+                self.reset_dead_codes_(vectors)
         return QuantizerOutput(quantized=quantized, codes=codes, commit_loss=commit_loss, usage=usage)
 
     @torch.no_grad()
@@ -172,12 +203,34 @@ class ResidualQuantizer(nn.Module):
         N = self.codebook_size
         # without replacement when the batch is large enough, so codes start distinct
         idx = torch.randperm(M, device=vectors.device)[:N] if M >= N else torch.randint(0, M, (N,), device=vectors.device)
-        sample = vectors[idx].to(self.codebook.dtype)  # (N, p)
+        # data-parallel: every rank starts from rank 0's sample, so all hold one codebook
+        sample = _from_rank0_(vectors[idx].to(self.codebook.dtype).contiguous())  # (N, p)
         self.codebook.copy_(sample)
         self.ema_count.fill_(self.reset_count)
         self.ema_sum.copy_(sample * self.reset_count)
         self.initted.fill_(True)
         log.debug("initialised RQ codebook from %d latent vectors", M)
+
+    def _batch_stats(self, vectors: torch.Tensor, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Count (N,) and sum (N, p) of the ``vectors`` (M, p) assigned to each code by ``codes`` (M,)."""
+        counts = torch.bincount(codes, minlength=self.codebook_size).to(self.ema_count.dtype)  # (N,)
+        sums = torch.zeros_like(self.ema_sum).index_add_(0, codes, vectors.to(self.codebook.dtype).detach())  # (N, p)
+        return counts, sums
+
+    @contextlib.contextmanager
+    def accumulate_updates(self) -> Iterator[None]:
+        """Gradient accumulation: the training forwards inside share one codebook update, applied on
+        leaving (EMA step over all their assignments, then dead-code reset), so several
+        micro-batches move the codebook exactly as one batch holding them all."""
+        self._pending = []
+        try:
+            yield
+        finally:
+            pending, self._pending = self._pending, None
+        if pending:
+            with torch.no_grad():
+                self._ema_step_(sum(c for c, _, _ in pending), sum(s for _, s, _ in pending))
+                self.reset_dead_codes_(torch.cat([v for _, _, v in pending]))
 
     @torch.no_grad()
     def update_ema_(self, vectors: torch.Tensor, codes: torch.Tensor) -> None:
@@ -186,10 +239,15 @@ class ResidualQuantizer(nn.Module):
         Codes not assigned in this batch keep their codebook row: their count and sum decay by the
         same factor, so their mean is unchanged (the Laplace smoothing would only nudge it).
         """
+        self._ema_step_(*self._batch_stats(vectors, codes))
+
+    @torch.no_grad()
+    def _ema_step_(self, counts: torch.Tensor, sums: torch.Tensor) -> None:
+        """EMA step from a batch's per-code counts (N,) and vector sums (N, p)."""
         N = self.codebook_size
-        vectors = vectors.to(self.codebook.dtype)
-        counts = torch.bincount(codes, minlength=N).to(self.ema_count.dtype)  # (N,)
-        sums = torch.zeros_like(self.ema_sum).index_add_(0, codes, vectors)  # (N, p)
+        # data-parallel: the statistics of the whole global batch, the same on every rank
+        _all_reduce_(counts)
+        _all_reduce_(sums)
         self.ema_count.mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
         self.ema_sum.mul_(self.decay).add_(sums, alpha=1.0 - self.decay)
         n = self.ema_count.sum()
@@ -211,7 +269,8 @@ class ResidualQuantizer(nn.Module):
         if num_dead == 0 or candidates.shape[0] == 0:
             return dead
         idx = torch.randint(0, candidates.shape[0], (num_dead,), device=candidates.device)
-        sample = candidates[idx].to(self.codebook.dtype)  # (num_dead, p)
+        # data-parallel: the counts (hence ``dead``) agree on every rank; the new codes are rank 0's
+        sample = _from_rank0_(candidates[idx].to(self.codebook.dtype).contiguous())  # (num_dead, p)
         self.codebook[dead] = sample
         self.ema_count[dead] = self.reset_count
         self.ema_sum[dead] = sample * self.reset_count

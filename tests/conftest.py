@@ -56,6 +56,13 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
 
 
 def pytest_configure(config):
+    # The preprocessed corpus of a read-only data folder (../shared/data) goes to a cache folder of
+    # this test session, not ~/.cache (core/corpus.py); training subprocesses inherit it.
+    import os
+    import tempfile
+    if "SPEECH_GESTURES_CACHE" not in os.environ:
+        config._sg_corpus_cache = tempfile.mkdtemp(prefix="sg-corpus-cache-")
+        os.environ["SPEECH_GESTURES_CACHE"] = config._sg_corpus_cache
     # The test models are tiny: one thread is as fast as two, and it cannot thrash when the
     # machine is shared (two OpenMP pools on two cores slowed tiny training loops ~20x here).
     try:
@@ -63,3 +70,10 @@ def pytest_configure(config):
     except ImportError:
         return
     torch.set_num_threads(1)
+
+
+def pytest_unconfigure(config):
+    cache = getattr(config, "_sg_corpus_cache", None)
+    if cache:
+        import shutil
+        shutil.rmtree(cache, ignore_errors=True)
