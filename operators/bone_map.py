@@ -28,7 +28,8 @@ from bpy.props import CollectionProperty, IntProperty, StringProperty
 from ..core.bone_names import detect_bone_map
 from ..core.hands import FINGER_JOINT_NAMES
 from ..core.retarget import RetargetPlan, TargetSkeleton
-from ..core.skeleton import BODY_JOINT_NAMES
+from ..core.body_mask import hands_in
+from ..core.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
 from . import rig
 
@@ -234,6 +235,39 @@ class RigTarget:
     def notes(self) -> list[str]:
         return self.plan.describe() if self.plan is not None else []
 
+    def joint_of_bone(self) -> dict[str, str]:
+        """SMPL-X joint played by each keyed bone (body and fingers); a filler bone plays the joint
+        of the mapped bone it follows, else of its nearest keyed ancestor ('' when neither)."""
+        if self.plan is None:
+            out = dict(zip(self.bones, BODY_JOINT_NAMES))
+            out.update({name: FINGER_JOINT_NAMES[i] for i, name in rig.finger_bones(self.obj)})
+            return out
+        plan = self.plan
+        names = [SMPLX_JOINT_NAMES[j] if j >= 0 else "" for j in plan.joint_of]
+        shared = dict(plan.shared)
+        index = {b: i for i, b in enumerate(plan.bones)}
+        out = {}
+        for i, bone in enumerate(plan.bones):
+            k = index.get(shared.get(bone, ""), i)
+            while not names[k] and plan.parent[k] >= 0:
+                k = plan.parent[k]
+            out[bone] = names[k]
+        return out
+
+    def masked(self, names: list[str], joints: tuple[str, ...]) -> np.ndarray:
+        """Indices into ``names`` (keyed bones) of the bones a mask of body ``joints`` keys: bones of
+        those joints, fingers with their wrist; the pelvis and unplaced fillers only for a full mask."""
+        joints = set(joints)
+        full = joints >= set(BODY_JOINT_NAMES)
+        left, right = hands_in(joints)
+        of = self.joint_of_bone()
+
+        def keyed(joint: str) -> bool:
+            if joint in FINGER_JOINT_NAMES:
+                return left if joint.startswith("left_") else right
+            return joint in joints or (full and joint in ("", "pelvis"))
+        return np.array([i for i, n in enumerate(names) if keyed(of.get(n, ""))], dtype=np.int64)
+
 
 def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
     """The converter for ``obj``: its stored map, else an SMPL-X armature as it is, else a map
@@ -306,6 +340,7 @@ class SPEECH_GESTURES_OT_map_bones(bpy.types.Operator):
 
 
 classes = (SpeechGesturesJointBone, SpeechGesturesRigSettings, SPEECH_GESTURES_OT_map_bones)
+
 
 
 def register_properties() -> None:

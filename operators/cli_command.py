@@ -22,6 +22,8 @@ from typing import Any
 import bpy
 
 from ..core.transcript import TRANSCRIPT_SUFFIXES
+from ..core.body_mask import CUSTOM, MASK_NAMES, mask_joints
+from ..core.skeleton import BODY_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
 from . import export, rig, takes
 
@@ -71,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--temperature", type=float, default=None, help="sampling temperature")
     p.add_argument("--guidance", type=float, default=None, help="follow speech: guidance strength (1 = as trained)")
     p.add_argument("--seed", type=int, default=None, help="seed of the first take")
+    p.add_argument("--mask", default=None, type=str.upper, choices=MASK_NAMES,
+                   help="body mask: the joints the takes key (default: the scene's setting, UPPER in a new scene)")
+    p.add_argument("--joints", default=None,
+                   help="comma-separated SMPL-X body joints of a CUSTOM mask (implies --mask CUSTOM)")
+    p.add_argument("--influence", type=float, default=None,
+                   help="take influence over the rig's own animation, 0-1 (default: the scene's setting)")
     p.add_argument("--model", default=None,
                    help="model folder for this run (default: the preferences' folder, else the bundled model)")
     p.add_argument("--format", default="fbx", type=str.lower, choices=("fbx", "bvh", "npz"),
@@ -169,13 +177,21 @@ def _transcript_setting(value: str) -> str:
 
 def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
     settings = scene.speech_gestures
+    if a.joints is not None:
+        chosen = mask_joints(CUSTOM, [j.strip() for j in a.joints.split(",") if j.strip()])  # InputError if bad
+        if a.mask not in (None, CUSTOM):
+            raise InputError(f"--joints sets a custom mask, but --mask is {a.mask}.", "Drop one of them.")
+        settings.custom_joints = [j in chosen for j in BODY_JOINT_NAMES]
+        settings.mask = CUSTOM
+    elif a.mask is not None:
+        settings.mask = a.mask
     if a.strip is not None:
         settings.strip = a.strip
     if a.transcript is not None:
         settings.transcript = _transcript_setting(a.transcript)
     # Values outside the properties' limits would be clamped silently; refuse them instead.
     for arg, prop in (("candidates", "candidates"), ("top_k", "top_k"), ("temperature", "temperature"),
-                      ("seed", "seed"), ("guidance", "guidance")):
+                      ("seed", "seed"), ("guidance", "guidance"), ("influence", "influence")):
         value = getattr(a, arg)
         if value is None:
             continue

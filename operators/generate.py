@@ -19,8 +19,9 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, StringProperty
 
+from ..core.body_mask import DEFAULT_MASK, mask_joints as resolve_mask
 from ..errors import EngineError, InputError
 from ..sampling_settings import SamplingSettings
 from . import takes as tk
@@ -31,7 +32,8 @@ from .engine_session import engine_params
 from .job_operator import EngineJobOperator
 from .bone_map import rig_target
 from .rig import active_armature_or_error
-from .properties import sampling_property
+from . import layers
+from .properties import custom_joint_names, influence_property, mask_property, sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
 
@@ -50,12 +52,20 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
-                     guidance: float = SamplingSettings.guidance) -> EngineJob:
-    """Validate the inputs and build the generate job; changes nothing in the scene."""
+                     guidance: float = SamplingSettings.guidance, mask: str = DEFAULT_MASK, mask_joints: str = "",
+                     influence: float = 1.0, layer: bool = True) -> EngineJob:
+    """Validate the inputs and build the generate job; changes nothing in the scene.
+
+    ``mask`` UPPER / FULL / ARMS / CUSTOM (``mask_joints``: comma-separated SMPL-X body joints) picks
+    the joints keyed; ``layer`` keeps the rig's playing action underneath through the NLA
+    (operators/layers.py) with the take on top at ``influence``."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
                                 guidance=guidance)
     arm = active_armature_or_error(context)
+    joints = resolve_mask(mask, [j.strip() for j in mask_joints.split(",") if j.strip()])
+    if layer:
+        layers.check_layerable(arm)
     target = rig_target(arm)  # any rig: an SMPL-X armature as it is, else its (detected) bone map
     bone_names = target.bones
     strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
@@ -65,7 +75,8 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
                             end=strip_span.sound_end, words=words, settings=settings, fps=strip_span.fps,
                             num_frames=strip_span.num_frames)
     state = {"armature": arm.name, "bones": bone_names, "range": strip_span, "generation": uuid.uuid4().hex,
-             "transcript": source}
+             "transcript": source, "mask": str(mask).upper(), "joints": joints, "influence": float(influence),
+             "layer": bool(layer)}
     k = settings.candidates
     job = EngineJob("generate", params, f"Generating {k} take{'s' if k > 1 else ''}",
                     lambda result: apply_generate(state, params, result))
@@ -102,10 +113,17 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                           "The extension and engine versions differ; restart Blender.")
     frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
+    previous_state = _play_state(arm)
+    # The body mask: only its joints' bones are keyed; the others keep what plays under the take.
+    keep = target.masked(bones, state["joints"])
+    bones, bone_quats = [bones[i] for i in keep], bone_quats[:, :, keep]
     # Fingers: the engine's finger motion on the relaxed hand, or the relaxed hand held (core/hands.py).
     finger_names, finger_q = target.finger_keys(result_finger_offsets(result, k, n))  # (F,), (K|1, N|1, F, 4)
+    fkeep = target.masked(finger_names, state["joints"])
+    finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
     made = []
     protect = False
+    track = None
     try:
         for c in range(k):
             act = new_action(f"{arm.name} take {c + 1}", arm)
@@ -126,26 +144,46 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
-                guidance=float(result.get("guidance", 1.0)), words=result.get("words", [])).write(act)
+                guidance=float(result.get("guidance", 1.0)), words=result.get("words", []), mask=state["mask"],
+                mask_joints=tuple(state["joints"])).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user)
         if protect:
             # The artist's action would lose its only user and vanish on save: keep it.
             previous.use_fake_user = True
+        if state["layer"]:
+            track = layers.push_base(arm, (strip_span.frame_start, strip_span.frame_end - 1))
         assign_action(arm, made[0])
+        layers.play_take_on_top(arm, state["influence"])
     except BaseException:
+        if track is not None:
+            layers.drop_track(arm, track)
         if arm.animation_data is not None and arm.animation_data.action != previous:
             if previous is not None:
                 assign_action(arm, previous)
             else:
                 arm.animation_data.action = None
+        _restore_play_state(arm, previous_state)
         if protect:
             previous.use_fake_user = False
         for act in made:
             bpy.data.actions.remove(act)
         raise
+    under = layers.base_action(arm) if state["layer"] else None
     return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"
-            f"{strip_span.frame_end - 1} ({state['transcript']}); playing {made[0].name!r}")
+            f"{strip_span.frame_end - 1} ({state['transcript']}, {state['mask'].lower()} body mask); playing "
+            f"{made[0].name!r}" + (f" over {under.name!r}" if under is not None else ""))
+
+
+def _play_state(arm: Any) -> tuple | None:
+    adt = arm.animation_data
+    return None if adt is None else (adt.action_blend_type, adt.action_extrapolation, adt.action_influence)
+
+
+def _restore_play_state(arm: Any, state: tuple | None) -> None:
+    if state is not None and arm.animation_data is not None:
+        adt = arm.animation_data
+        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = state
 
 
 class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
@@ -168,6 +206,14 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    mask: mask_property()
+    mask_joints: StringProperty(name="Custom Joints",
+                                description="Comma-separated SMPL-X body joints of a Custom mask (unset: the scene's)",
+                                default="", options=set())
+    influence: influence_property()
+    layer: BoolProperty(name="Layer Over Animation",
+                        description="Keep the rig's playing action underneath (NLA) and put the take on top",
+                        default=True, options=set())
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -177,6 +223,11 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
         return cls.engine_poll(context)
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
-        return prepare_generate(context, **{n: _setting(self, context, n) for n in
-                                            ("strip", "transcript", "candidates", "top_k", "temperature", "seed",
-                                             "guidance")})
+        values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
+                                                          "seed", "guidance", "mask", "influence")}
+        settings = getattr(context.scene, "speech_gestures", None)
+        if self.properties.is_property_set("mask_joints") or settings is None:
+            values["mask_joints"] = self.mask_joints
+        else:
+            values["mask_joints"] = custom_joint_names(settings.custom_joints)
+        return prepare_generate(context, layer=self.layer, **values)

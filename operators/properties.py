@@ -10,8 +10,10 @@ from __future__ import annotations
 from typing import Any
 
 import bpy
-from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolVectorProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
+from ..core.body_mask import DEFAULT_MASK
+from ..core.skeleton import BODY_JOINT_NAMES
 from ..sampling_settings import LIMITS, SamplingSettings
 
 _DEFAULTS = SamplingSettings()
@@ -39,6 +41,30 @@ def sampling_property(field: str, **overrides) -> Any:
     return IntProperty(**{**kw, **overrides})
 
 
+MASK_ITEMS = [
+    ("UPPER", "Upper Body", "Spine, chest, neck, head, collars, arms and hands (legs and root stay the artist's)"),
+    ("FULL", "Full Body", "Every body joint (the root stays the artist's)"),
+    ("ARMS", "Arms", "Collars, arms and hands only"),
+    ("CUSTOM", "Custom", "The joints ticked in the Body Mask list"),
+]
+
+
+def mask_property() -> Any:
+    return EnumProperty(name="Body Mask", description="Which joints the takes key; the others keep the rig's own "
+                                                      "animation (or rest pose)",
+                        items=MASK_ITEMS, default=DEFAULT_MASK, options=set())
+
+
+def influence_property() -> Any:
+    return FloatProperty(name="Take Influence", description="How much the take replaces the animation under it "
+                                                            "on the joints it keys (1 = fully)",
+                         default=1.0, min=0.0, max=1.0, subtype="FACTOR", options=set())
+
+
+def custom_joint_names(flags: Any) -> str:
+    """The scene's ticked custom joints as the operator's comma-separated ``mask_joints``."""
+    return ",".join(j for j, on in zip(BODY_JOINT_NAMES, flags) if on)
+
 
 class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     """What to generate from: a sound strip, its transcript, and the sampling settings."""
@@ -63,3 +89,11 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    mask: mask_property()
+    custom_joints: BoolVectorProperty(
+        name="Custom Joints", description="Body joints a Custom mask keys (SMPL-X joint order)",
+        size=len(BODY_JOINT_NAMES), default=[j in ("spine3", "neck", "head", "left_shoulder", "right_shoulder",
+                                                   "left_elbow", "right_elbow", "left_wrist", "right_wrist")
+                                             for j in BODY_JOINT_NAMES],
+        options=set())
+    influence: influence_property()

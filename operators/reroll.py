@@ -171,10 +171,14 @@ def apply_reroll(state: dict, result: dict) -> str:
     bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
                                        (tags.num_slots, tags.depth),
                                        "The take's audio range or model changed; generate new takes.", target=target)
-    bones, new_q = state["bones"], bone_q[0]  # (M, B, 4)
+    # The take's body mask: only the bones it keys are spliced (the others play what is under it).
+    keep = target.masked(state["bones"], tags.joints)
+    bones, new_q = [state["bones"][i] for i in keep], bone_q[0][:, keep]  # (M, B, 4)
     offsets = result_finger_offsets(result, 1, end - first)
     if offsets is not None and not target.retargeted:  # the fingers follow the new arm motion too
         finger_names, finger_q = target.finger_keys(offsets)  # (1, M, F, 4)
+        fkeep = target.masked(finger_names, tags.joints)
+        finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
         if finger_names:
             bones, new_q = bones + finger_names, np.concatenate([new_q, finger_q[0]], axis=1)
     first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"])

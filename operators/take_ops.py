@@ -12,6 +12,7 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 
 from ..errors import InputError, SpeechGesturesError
+from . import layers
 from . import takes as tk
 from .actions import assign_action
 from .errors_text import error_report
@@ -64,6 +65,10 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
         else:
             obj.animation_data.action = None
     bpy.data.actions.remove(act)
+    if not tk.list_takes(obj):
+        # The last take is gone: the artist's action plays again as before Generate (operators/layers.py).
+        if layers.remove_stack(obj) is None and obj.animation_data is not None:
+            obj.animation_data.action_influence = 1.0
     return name
 
 

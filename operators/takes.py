@@ -24,6 +24,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ..errors import InputError, MotionError
+from ..core.skeleton import BODY_JOINT_NAMES
 from ..core.windows import SLOT_SECONDS
 
 TAG = "speech_gestures"
@@ -58,6 +59,9 @@ class TakeTags:
     rerolls: int = 0
     created: float = 0.0         # seconds since the epoch: orders generations
     guidance: float = 1.0        # "Follow speech" the take was sampled with (takes made before it existed: 1)
+    # Body mask (core/body_mask.py): the joints the take keys. Takes made before masks keyed every joint: FULL.
+    mask: str = "FULL"
+    mask_joints: tuple[str, ...] = ()  # the body joints keyed, BODY_JOINT_NAMES order (() = all of them)
 
     @classmethod
     def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,
@@ -102,6 +106,7 @@ class TakeTags:
         d = asdict(self)
         d["tokens"] = list(self.tokens)
         d["words"] = json.dumps([list(w) for w in self.words])
+        d["mask_joints"] = ",".join(self.mask_joints)  # IDProperties hold no string lists
         action[TAG] = d
 
     def token_array(self) -> np.ndarray:
@@ -117,6 +122,11 @@ class TakeTags:
         return replace(self, tokens=tuple(int(v) for v in np.asarray(tokens).reshape(-1)), rerolls=self.rerolls + 1)
 
     @property
+    def joints(self) -> tuple[str, ...]:
+        """The SMPL-X body joints this take keys (its mask)."""
+        return self.mask_joints or BODY_JOINT_NAMES
+
+    @property
     def last_frame(self) -> int:
         return self.frame_start + self.num_frames - 1
 
@@ -124,6 +134,7 @@ class TakeTags:
 _TYPES: dict[str, Any] = {f.name: {"int": int, "float": float, "str": str}.get(f.type, lambda v: v)
                           for f in fields(TakeTags)}
 _TYPES["tokens"] = lambda v: tuple(int(x) for x in v)
+_TYPES["mask_joints"] = lambda v: tuple(j for j in (v.split(",") if isinstance(v, str) else v) if j)
 
 
 def _raw_tags(action: Any) -> dict | None:

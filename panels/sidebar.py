@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, bone_map, engine_jobs, sequencer
+from ..operators import actions, bone_map, engine_jobs, layers, sequencer
 from ..operators import takes as tk
 from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -346,6 +346,23 @@ class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):
         layout.prop(settings, "guidance", slider=True)
 
 
+class VIEW3D_PT_speech_gestures_body(_GesturesPanel, bpy.types.Panel):
+    """Which joints the takes key, and how they sit over the rig's own animation."""
+
+    bl_idname = "VIEW3D_PT_speech_gestures_body"
+    bl_label = "Body Mask"
+    bl_parent_id = "VIEW3D_PT_speech_gestures"
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout, settings = _settings_layout(self, context)
+        layout.prop(settings, "mask", text="Mask")
+        if settings.mask == "CUSTOM":
+            grid = layout.grid_flow(columns=2, even_columns=True, align=True)
+            for i, joint in enumerate(BODY_JOINT_NAMES):
+                grid.prop(settings, "custom_joints", index=i, text=joint.replace("_", " ").title(), toggle=True)
+        layout.prop(settings, "influence", slider=True)
+
+
 class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):
     bl_idname = "VIEW3D_PT_speech_gestures_generate"
     bl_label = "Generate"
@@ -382,6 +399,10 @@ class VIEW3D_PT_speech_gestures_takes(_GesturesPanel, bpy.types.Panel):
         if tk.active_take(obj) is None:
             layout.label(text="No take playing" if tk.list_takes(obj) else "No takes yet: Generate", icon="INFO")
             return
+        under = layers.base_action(obj)
+        if under is not None:
+            layout.label(text=f"Over {under.name}", icon="NLA")
+        layout.prop(obj.animation_data, "action_influence", text="Take Influence", slider=True)
         layout.operator("speech_gestures.export", icon="EXPORT")
 
 
@@ -433,6 +454,7 @@ classes = (
     VIEW3D_PT_speech_gestures_rig,
     VIEW3D_PT_speech_gestures_source,
     VIEW3D_PT_speech_gestures_sampling,
+    VIEW3D_PT_speech_gestures_body,
     VIEW3D_PT_speech_gestures_generate,
     VIEW3D_PT_speech_gestures_takes,
     VIEW3D_PT_speech_gestures_slots,

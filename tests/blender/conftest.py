@@ -101,6 +101,8 @@ INTERNALS = {
     "rig": "operators.rig",
     "sequencer": "operators.sequencer",
     "takes": "operators.takes",
+    "layers": "operators.layers",
+    "body_mask": "core.body_mask",
     "preferences": "operators.preferences",
     "sidebar": "panels.sidebar",
     "errors": "errors",

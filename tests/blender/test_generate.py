@@ -95,6 +95,7 @@ def generate_scene(src: StripSource, fps: int, folder: Path, use_text: bool):
     else:
         shutil.copy(TEXTGRID, audio.with_suffix(".TextGrid"))  # found beside the audio
     cube, cube_action = artist_object()
+    scene.speech_gestures.mask = "FULL"  # these tests check every body joint (masks: test_scene.py)
     ret = bpy.ops.speech_gestures.add_armature(name="SMPLX")
     assert ret == {"FINISHED"}, ret
     return scene, strip, bpy.context.active_object, cube, cube_action

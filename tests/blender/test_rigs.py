@@ -337,7 +337,10 @@ def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_p
     scene, _ = scene_with_strip(tmp_path)
     arm, measure = mixamo_armature(ext)
     take, tags0, _ = generate_on(ext, arm, tmp_path)
-    bones = ext.bone_map.rig_target(arm).bones
+    target = ext.bone_map.rig_target(arm)
+    bones = [target.bones[i] for i in target.masked(target.bones, tags0.joints)]  # the UPPER mask's bones
+    assert tags0.mask == "UPPER" and 8 <= len(bones) < len(target.bones), bones
+    assert not any("Leg" in b or "Foot" in b for b in bones), bones
     slot = 10
     a, b = ext.takes.slot_frame_range(tags0, slot)
     scene.frame_set(a + 1)
@@ -439,3 +442,4 @@ def test_rig_panel_shows_and_edits_the_map(ext, tmp_path: Path) -> None:
     # an unknown bone is reported by name when the map is used, not skipped
     with pytest.raises(Exception, match="Nope"):
         ext.bone_map.rig_target(arm)
+

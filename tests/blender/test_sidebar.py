@@ -13,6 +13,7 @@ import pytest
 from blender_support import SilentEngine, clear_scene, synthetic_take
 
 PANELS = ["VIEW3D_PT_speech_gestures", "VIEW3D_PT_speech_gestures_source", "VIEW3D_PT_speech_gestures_sampling",
+          "VIEW3D_PT_speech_gestures_body",
           "VIEW3D_PT_speech_gestures_generate", "VIEW3D_PT_speech_gestures_takes",
           "VIEW3D_PT_speech_gestures_slots", "SPEECH_GESTURES_UL_takes", "SPEECH_GESTURES_UL_slots"]
 
