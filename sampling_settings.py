@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
-from .limits import LIMITS, check, range_text  # noqa: F401  (LIMITS, range_text: re-exported for callers)
+from .limits import check
 
 
 @dataclass(frozen=True)

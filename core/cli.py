@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from ..errors import InputError, SpeechGesturesError
-from ..limits import check, check_config
-from ..sampling_settings import SamplingSettings, range_text
+from ..limits import check, check_config, range_text
+from ..sampling_settings import SamplingSettings
 
 log = logging.getLogger("speech_gestures")
 

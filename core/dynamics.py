@@ -24,44 +24,55 @@ MODEL_FPS = 20.0
 QUIET_GAIN = 0.35       # motion amplitude in silence relative to speech (0 = frozen, 1 = off)
 _FLOOR_DB = 28.0        # a frame this far below the clip's speech level is silence
 _WIDTH_DB = 4.0         # softness of that threshold
+_REF_FRAMES = 4000       # frames (200 s at 20 fps) the reference level is measured on, at most
 _QUIETEST_SPEECH_DB = -50.0  # dBFS: a clip whose loud frames are below this holds no speech
 _HOLD_S = 0.25          # gaps shorter than this (between syllables) stay "speaking"
 _SMOOTH_S = 0.2         # std of the Gaussian that smooths the gain (no jerk at its changes)
 
 
-def _frame_db(wav: np.ndarray, fps: float) -> np.ndarray:
+def _frame_db(frames: np.ndarray) -> np.ndarray:
+    """(n, hop) samples -> (n,) frame energy in dB (sum of squares in one float64 pass, no copy)."""
+    return 10.0 * np.log10(np.einsum("ij,ij->i", frames, frames, dtype=np.float64) / frames.shape[1] + 1e-10)
+
+
+def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
+                    frames: tuple[int, int] | None = None) -> np.ndarray:
+    """Speech activity in [0, 1] at ``fps`` for 16 kHz ``wav`` (frame i at i / fps): of frames
+    ``[first, end)`` (default all ``num_frames``), (end - first,).
+
+    The reference level is the clip's loud speech (95th percentile of frame energy, from at most
+    _REF_FRAMES frames spread over the clip), so the same recording at another gain gives the same
+    activity; digital silence is about 0. Only the frames asked for and the hold and smoothing
+    margin around them are analysed, and they get exactly the values of the whole clip's analysis:
+    a reroll's activity costs the same on a 10 s or a 20 min clip.
+    """
     hop = int(round(SAMPLE_RATE / fps))
     n = len(wav) // hop
-    frames = np.asarray(wav[: n * hop], np.float64).reshape(n, hop)
-    return 10.0 * np.log10(np.mean(frames ** 2, axis=1) + 1e-10)  # (n,)
-
-
-def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS) -> np.ndarray:
-    """(num_frames,) speech activity in [0, 1] at ``fps`` for 16 kHz ``wav`` (frame i at i / fps).
-
-    The reference level is the clip's loud speech (95th percentile of frame energy), so the same
-    recording at another gain gives the same activity; digital silence is about 0.
-    """
-    db = _frame_db(wav, fps)
-    if len(db) == 0:
-        return np.zeros(num_frames)
+    first, end = frames if frames is not None else (0, num_frames)
+    out = np.zeros(end - first)
+    if n == 0:
+        return out
+    by_frame = np.asarray(wav[: n * hop]).reshape(n, hop)  # a view of the recording
     # The clip's speech level, but never below that of quiet speech: silence alone stays silent.
-    ref = max(float(np.percentile(db, 95)), _QUIETEST_SPEECH_DB)
-    act = 1.0 / (1.0 + np.exp(-(db - (ref - _FLOOR_DB)) / _WIDTH_DB))
-    # Hold: a frame counts as speaking if any frame within _HOLD_S does (syllable gaps are speech).
+    ref = max(float(np.percentile(_frame_db(by_frame[:: max(1, -(-n // _REF_FRAMES))]), 95)), _QUIETEST_SPEECH_DB)
     h = max(1, int(round(_HOLD_S * fps)))
+    sigma = _SMOOTH_S * fps
+    k = np.arange(-int(3 * sigma), int(3 * sigma) + 1)
+    # Frame i depends on the energy of frames i +- (h + k.max()); pads are applied at the clip's ends only.
+    lo, hi = max(0, first - h - k.max()), min(n, end + h + k.max())
+    if lo >= hi:
+        return out
+    act = 1.0 / (1.0 + np.exp(-(_frame_db(by_frame[lo:hi]) - (ref - _FLOOR_DB)) / _WIDTH_DB))
+    # Hold: a frame counts as speaking if any frame within _HOLD_S does (syllable gaps are speech).
     padded = np.pad(act, h, mode="edge")
     act = np.max(np.lib.stride_tricks.sliding_window_view(padded, 2 * h + 1), axis=1)
     # Smooth, so the gain itself adds no jerk.
-    sigma = _SMOOTH_S * fps
-    k = np.arange(-int(3 * sigma), int(3 * sigma) + 1)
     kernel = np.exp(-0.5 * (k / sigma) ** 2)
     act = np.convolve(np.pad(act, len(k) // 2, mode="edge"), kernel / kernel.sum(), mode="valid")
-    out = np.zeros(num_frames)
-    m = min(num_frames, len(act))
-    out[:m] = act[:m]
-    if m < num_frames:  # frames past the audio: silence
-        out[m:] = 0.0
+    # act[j] is frame lo + j; frames past the audio stay silent (0).
+    a, b = max(first, lo), min(end, hi)
+    if a < b:
+        out[a - first:b - first] = act[a - lo:b - lo]
     return np.clip(out, 0.0, 1.0)
 
 

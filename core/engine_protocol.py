@@ -24,7 +24,7 @@ audio (path), start / end (seconds in the file; end null = to the end), words ([
 ...] in file time) or transcript (path) or transcript_text (string), the sampling settings
 (candidates, top_k, temperature, seed, guidance: ``sampling_settings.SamplingSettings``, whose limits
 apply),
-fps, num_frames (optional), out (.npz path). reroll also takes tokens (num_slots x D), slots, and
+fps, num_frames (optional), out (absolute .npz path). reroll also takes tokens (num_slots x D), slots, and
 optionally frames ([first, end) output frames to return, e.g. the slot and its cross-fade; default
 the whole take): only the windows holding the slots are sampled and only those covering ``frames``
 decoded, so a reroll costs the same on any clip length.

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from ..errors import EngineError, InputError
@@ -105,7 +106,7 @@ def parse_take_request(req: dict, reroll: bool) -> TakeRequest:
         settings=SamplingSettings.from_mapping(req, **({"candidates": 1} if reroll else {})),
         fps=check("fps", req.get("fps", 30.0)),
         num_frames=_whole(req, "num_frames", lo=0, default=None),
-        out=_text(req, "out", default=None) or None,
+        out=_out_path(req),
         tokens=_int_grid(req, "tokens") if reroll else None,
         slots=_int_list(req, "slots", min_len=1) if reroll else None,
         frames=_frames(req.get("frames")) if reroll else None,
@@ -138,6 +139,15 @@ def _text(req: dict, name: str, default: Any, hint: str = "") -> Any:
         return default
     if not isinstance(value, str) or "\0" in value:
         raise _bad(name, "a string", value, hint)
+    return value
+
+
+def _out_path(req: dict) -> str | None:
+    """``out``: an absolute .npz path, or None (a temporary file). A relative path would land in the
+    engine's working folder, which is not the client's (a fuzzed request once wrote a file there)."""
+    value = _text(req, "out", default=None) or None
+    if value is not None and not Path(value).is_absolute():
+        raise _bad("out", "an absolute path", value, "Send the full path of the .npz the engine should write.")
     return value
 
 

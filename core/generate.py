@@ -25,10 +25,9 @@ from __future__ import annotations
 import logging
 import os
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 import torch
@@ -158,7 +157,8 @@ class Generator:
     # -- 2. tokens ------------------------------------------------------------------------------
     @torch.no_grad()
     def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
-               locked: np.ndarray | None = None, progress: Progress | None = None) -> np.ndarray:
+               locked: np.ndarray | None = None, progress: Progress | None = None,
+               cancelled: Cancelled | None = None) -> np.ndarray:
         """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free.
 
         Only windows that hold a free slot are conditioned and sampled, each chunk up to its last
@@ -184,11 +184,12 @@ class Generator:
                 if progress:
                     progress(0.1 + 0.7 * (i + n / len(chunks)) / len(passes),
                              f"sampling tokens (pass {i + 1}/{len(passes)}, part {n + 1}/{len(chunks)})")
-                self._sample_chunk(wav, words, plan, settings, tokens, chunk, free, gen)
+                self._sample_chunk(wav, words, plan, settings, tokens, chunk, free, gen, cancelled)
         return tokens[:, : plan.num_slots].numpy()
 
     def _sample_chunk(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
-                      tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator) -> None:
+                      tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator,
+                      cancelled: Cancelled | None = None) -> None:
         """Sample the free tokens of windows ``wins`` (one batch) into ``tokens`` (K, padded_slots, D).
 
         ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
@@ -204,7 +205,7 @@ class Generator:
         # cond (Wc, F, C): one condition per window, its prefix run once and shared by the k candidates.
         codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
                              temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
-                             candidates=k, guidance=settings.guidance).cpu().reshape(k, len(wins), run, d)
+                             candidates=k, guidance=settings.guidance, stop=cancelled).cpu().reshape(k, len(wins), run, d)
         for j, s in enumerate(starts):
             tokens[:, s:s + run] = codes[:, j]
 
@@ -253,16 +254,16 @@ class Generator:
                locked: np.ndarray | None, progress: Progress | None,
                cancelled: Cancelled | None) -> GeneratedMotion:
         """Steps 1-4 of the module docstring; output frames ``span`` = [first, end) at ``fps``."""
-        with self._stoppable(cancelled):
-            _report(progress, 0.02, "encoding speech")
-            tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress)
-            quats, hands = self._decode_span(wav, tokens, plan, fps, span, progress)
+        _report(progress, 0.02, "encoding speech")
+        tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress, cancelled=cancelled)
+        quats, hands = self._decode_span(wav, tokens, plan, fps, span, progress, cancelled)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],
                                guidance=self.effective_guidance(settings), hands=hands)
 
     def _decode_span(self, wav: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,
-                     span: tuple[int, int], progress: Progress | None) -> tuple[np.ndarray, np.ndarray | None]:
+                     span: tuple[int, int], progress: Progress | None,
+                     cancelled: Cancelled | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """Steps 3-4 for output frames ``span`` = [first, end): (K, end - first, 21, 4) float32, and
         the finger offsets (K, end - first, 30, 3) float32 when the model has a finger model.
 
@@ -279,12 +280,13 @@ class Generator:
         total = plan.num_slots * SLOT_FRAMES  # model frames of the clip
         out = np.empty((k, end - first, 21, 4), np.float32)
         hands = None if self.hands is None else np.empty((k, end - first, 30, 3), np.float32)
-        activity = speech_activity(wav, total, MODEL_FPS)  # (total,) for the whole clip: cheap, and local
-                                                           # frames then get exactly the whole take's
+
         # Output frames per chunk: the model frames of chunk_windows(k) window strides, at fps.
         step = max(1, int(chunk_windows(k) * plan.stride * SLOT_FRAMES * fps / MODEL_FPS))
         prev: tuple[int, np.ndarray] | None = None  # (first model frame, its sign-continuous rotations)
         for a in range(first, end, step):
+            if cancelled is not None and cancelled():  # between decode chunks (a chunk takes < 0.1 s)
+                raise CancelledError("Cancelled.", "")
             b = min(a + step, end)
             _report(progress, 0.85 + 0.14 * (a - first) / (end - first), "decoding motion")
             m0, m1, pos = output_positions(a, b, fps, total)
@@ -293,7 +295,8 @@ class Generator:
                 pos, m0 = pos + m0 - (prev[0] + prev[1].shape[1] - 1), prev[0] + prev[1].shape[1] - 1
             # (K, M, 21, 4); ref (K, 21, 4): model frame m0 as the chunk before decoded it.
             decoded = _finite(self.decode(tokens, plan, (m0, m1)))  # (K, M, 21, 4)
-            decoded = apply_speech_dynamics(decoded, self.mean_pose, activity[m0:m1], self.quiet_gain)
+            activity = speech_activity(wav, total, MODEL_FPS, frames=(m0, m1))  # (M,): local, as the whole clip's
+            decoded = apply_speech_dynamics(decoded, self.mean_pose, activity, self.quiet_gain)
             q20 = continuous_takes(decoded, None if prev is None else prev[1][:, m0 - prev[0]])
             out[:, a - first:b - first] = np.stack([quats_at(q, pos) for q in q20])
             if hands is not None:  # fingers follow the (final) arm motion, at the model rate
@@ -302,28 +305,6 @@ class Generator:
                                                           for h in h20])
             prev = (m0, q20)
         return out, hands
-
-    @contextmanager
-    def _stoppable(self, cancelled: Cancelled | None) -> Iterator[None]:
-        """While inside, every forward step of the networks raises CancelledError once
-        ``cancelled()`` is true: a chunk of a long clip takes too long to wait for (issue 10:
-        a cancel is seen within 0.5 s). A forward pre-hook on each submodule does it without
-        touching the sampling loop (models/sampling.py); it costs one call per module step."""
-        if cancelled is None:
-            yield
-            return
-
-        def hook(_module, _inputs) -> None:
-            if cancelled():
-                raise CancelledError("Cancelled.", "")
-
-        handles = [m.register_forward_pre_hook(hook) for net in (self.prior, self.vae)
-                   for m in net.modules() if m is not net]
-        try:
-            yield
-        finally:
-            for h in handles:
-                h.remove()
 
     def generate(self, wav: np.ndarray, words: list[Word], settings: SamplingSettings = SamplingSettings(),
                  fps: float = 30.0, num_frames: int | None = None,

@@ -251,7 +251,6 @@ def evaluate_listening(model_dir: str | Path | None, clips: Sequence[Clip], real
                          "another clip's audio).", "Pass two or more --audio files.")
     gen = Generator(model_dir)
     real = _real_reference(real_motion)
-    real_joints = joint_positions(real["poses"])
     per_clip = {}
     for i, clip in enumerate(clips):
         per_clip[clip.name] = evaluate_clip(gen, clip, clips[(i + 1) % len(clips)], real, settings, guidance)
@@ -261,7 +260,7 @@ def evaluate_listening(model_dir: str | Path | None, clips: Sequence[Clip], real
     # here, so only the motion-only measures).
     reference = {"seam_ratio": seam_ratio(real["poses"], MODEL_FPS),
                  "arm_speed_ratio": 1.0, "jitter_ratio": 1.0, "finger_speed_ratio": 1.0,
-                 "arm_speed_m_s": real["arm_speed"], "real_frames": int(len(real_joints))}
+                 "arm_speed_m_s": real["arm_speed"], "real_frames": int(len(real["poses"]))}
     return {"model": gen.id, "settings": settings.to_dict(), "guidance": guidance, "clips": per_clip,
             "mean": mean, "real_motion": str(real_motion), "real_reference": reference,
             "wanted": {k: list(v) if isinstance(v, tuple) else v for k, v in WANTED.items()}}

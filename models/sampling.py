@@ -16,10 +16,12 @@ reference the cached path is tested against, token for token.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor
 
-from ..errors import InputError
+from ..errors import CancelledError, InputError
 from .attention import KVCache, empty_caches
 from .rq_transformer import RQTransformer
 
@@ -64,12 +66,15 @@ def _repeat(x: Tensor, k: int) -> Tensor:
 def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = None,
                  top_k: int | None = 10, temperature: float = 1.0,
                  generator: torch.Generator | None = None, use_cache: bool = True,
-                 candidates: int = 1, guidance: float = 1.0) -> Tensor:
+                 candidates: int = 1, guidance: float = 1.0,
+                 stop: Callable[[], bool] | None = None) -> Tensor:
     """Sample ``candidates`` (K) takes of each of the Wp windows of ``cond``.
 
     ``guidance`` s != 1: classifier-free guidance, logits = uncond + s * (cond - uncond), with the
     model's learned "no speech" condition as uncond (a model trained with condition dropout);
     s > 1 follows the speech more than as trained, 0 ignores it. Costs a second batch.
+    ``stop``: polled before every slot step; True raises CancelledError (a long request stops
+    within one step, not at the end of its batch).
 
     cond (Wp, F, C) condition of each window (``model.condition``), shared by its K candidates;
     the batch is B = K * Wp rows, row k * Wp + j being candidate k of window j. locked (B, T, D)
@@ -108,7 +113,7 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     try:
         with torch.inference_mode():  # less per-op bookkeeping than no_grad (measured: 4%)
             codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates,
-                            guidance if guided else None)
+                            guidance if guided else None, stop)
         if guided:
             codes = codes.view(candidates, 2, wp, *codes.shape[1:])[:, 0].reshape(b, *codes.shape[1:])
         return codes.clone()  # an ordinary tensor again, which callers may change in place
@@ -118,7 +123,8 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
 
 def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | None,
             temperature: float, generator: torch.Generator | None, use_cache: bool,
-            candidates: int, guidance: float | None = None) -> Tensor:
+            candidates: int, guidance: float | None = None,
+            stop: Callable[[], bool] | None = None) -> Tensor:
     """The sampling loop of ``sample_codes`` (arguments checked there, model in eval mode).
 
     With ``guidance`` the windows of ``cond`` are Wp speech windows then the same Wp without speech
@@ -147,6 +153,8 @@ def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | Non
     else:
         prefix = _repeat(prefix, candidates)  # (B, F, W)
     for t in range(t_stop):
+        if stop is not None and stop():
+            raise CancelledError("Cancelled.", "")
         # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
         if use_cache:
             u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position

@@ -14,7 +14,8 @@ from bpy.props import BoolVectorProperty, EnumProperty, FloatProperty, IntProper
 
 from ..core.body_mask import DEFAULT_MASK
 from ..core.skeleton import BODY_JOINT_NAMES
-from ..sampling_settings import LIMITS, SamplingSettings
+from ..limits import LIMITS
+from ..sampling_settings import SamplingSettings
 
 _DEFAULTS = SamplingSettings()
 _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings field

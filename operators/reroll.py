@@ -23,7 +23,8 @@ from bpy.props import FloatProperty, IntProperty
 from ..errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
 from ..core.motion import key_positions, quats_at
 from ..core.rotations import quat_normalize, quat_slerp
-from ..sampling_settings import LIMITS, SamplingSettings
+from ..limits import LIMITS
+from ..sampling_settings import SamplingSettings
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob

@@ -100,7 +100,8 @@ def test_bad_parameter_types_are_input_errors_naming_the_field(client, tiny_mode
     for params, field in ((dict(candidates="many"), "candidates"), (dict(words=[["hello", 0.5]]), "words"),
                           (dict(fps=None), "fps"), (dict(start="later"), "start"), (dict(num_frames=-2), "num_frames"),
                           (dict(words=[["a", float("nan"), 1.0]]), "words"), (dict(device=7), "device"),
-                          (dict(audio=["a.wav"]), "audio"), (dict(out=3), "out")):
+                          (dict(audio=["a.wav"]), "audio"), (dict(out=3), "out"),
+                          (dict(out="relative.npz"), "out")):
         with pytest.raises(InputError, match=field):
             client.request("generate", timeout=120, **{**base, **params})
     first = client.request("generate", timeout=120, **base, candidates=1)
@@ -210,7 +211,10 @@ def test_any_generate_or_reroll_gets_a_result_or_a_typed_error(harness, take_fie
         names |= {"tokens", "slots"}  # without them a reroll is always refused: explore further
     req = {"id": 1, "cmd": cmd, "model": take_fields["model"][0], "audio": take_fields["audio"][0]}
     for name in sorted(names):
-        req[name] = data.draw(_field_values(take_fields[name]), label=name)
+        values = _field_values(take_fields[name])
+        if name == "out":  # a random string is a path the engine would write: only the test's own, or non-strings
+            values = st.one_of(st.sampled_from(take_fields["out"]), json_values.filter(lambda v: not isinstance(v, str)))
+        req[name] = data.draw(values, label=name)
     line = json.dumps(req).encode()
     events = harness.feed(line)
     check_answer(line, events)

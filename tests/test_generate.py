@@ -9,7 +9,8 @@ from speech_gestures.core.audio import load_audio
 from speech_gestures.core.cli import main
 from speech_gestures.errors import InputError, ModelError
 from speech_gestures.core.generate import Generator
-from speech_gestures.sampling_settings import SamplingSettings as S, range_text
+from speech_gestures.limits import range_text
+from speech_gestures.sampling_settings import SamplingSettings as S
 from speech_gestures.core.metrics import mean_wrist_speed
 from speech_gestures.core.motion import load_motion
 from speech_gestures.core.skeleton import joint_positions

@@ -106,7 +106,7 @@ INTERNALS = {
     "preferences": "operators.preferences",
     "sidebar": "panels.sidebar",
     "errors": "errors",
-    "sampling_settings": "sampling_settings",
+    "limits": "limits",
     "motion": "core.motion",
     "rotations": "core.rotations",
     "skeleton": "core.skeleton",

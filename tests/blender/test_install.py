@@ -78,7 +78,7 @@ def test_scene_settings_defaults_and_limits(ext) -> None:
                         "temperature": 1.0, "seed": 0}, f"unexpected defaults {defaults}"
     s.candidates, s.top_k, s.temperature, s.seed = 100, 5000, 0.0, -3
     clamped = (s.candidates, s.top_k, round(s.temperature, 6), s.seed)
-    lim = ext.sampling_settings.LIMITS  # the one definition the CLI and the engine use too
+    lim = ext.limits.LIMITS  # the one definition the CLI and the engine use too
     want = (lim["candidates"][1], lim["top_k"][1], lim["temperature"][0], lim["seed"][0])
     assert clamped == want == (32, 1024, 0.05, 0), f"limits not applied: {clamped}"
     prefs = bpy.context.preferences.addons[MODULE].preferences
