@@ -32,6 +32,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "temperature": (0.05, 5.0),
     "seed": (0, 2**31 - 1),
     "guidance": (0.0, 5.0),  # "Follow speech": classifier-free guidance; 1 = as trained
+    "beat_choices": (1, 16),  # samples per window and take for beat-aware sampling; 1 = off (cost grows with it)
     # Output of a generate / reroll request.
     "fps": (1, 240),
     # Seconds of audio one request may cover: 3 hours (a long lecture); the memory budget
@@ -46,7 +47,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "train_fraction": (0.1, 1.0),
 }
 
-WHOLE = {"candidates", "top_k", "seed", "threads", "batch_size"}  # the rest are real numbers
+WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size"}  # the rest are real numbers
 
 HINTS: dict[str, str] = {
     "candidates": "Ask for fewer takes per request, or run several requests with other seeds.",
@@ -54,6 +55,7 @@ HINTS: dict[str, str] = {
     "temperature": "1.0 samples as trained; lower is calmer, higher livelier.",
     "seed": "Use any whole number in the range; the same seed gives the same takes.",
     "guidance": "1 samples as trained, higher follows the speech more closely, 0 ignores it.",
+    "beat_choices": "1 samples each window once (fastest); 4 is the default; 8 lands more beats on the speech, slower.",
     "fps": "Use the scene's frame rate, e.g. 24 or 30.",
     "seconds": "Generate a long recording in parts (e.g. one request per chapter).",
     "threads": f"Use 1 (steady on a busy machine) up to this machine's {_cores()} cores; 0 = torch's default.",

@@ -24,6 +24,7 @@ class SamplingSettings:
     temperature: float = 1.0    # logits are divided by this before top-k and softmax
     seed: int = 0               # seeds one torch.Generator for the whole request
     guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
+    beat_choices: int = 4       # "Beat search": samples per window and take, the best on the speech's beats kept
 
     def __post_init__(self) -> None:
         for f in fields(self):

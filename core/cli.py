@@ -187,7 +187,7 @@ def cmd_engine(a: argparse.Namespace) -> int:
 def _settings(a: argparse.Namespace) -> SamplingSettings:
     """The SamplingSettings of the command line."""
     return SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed,
-                            guidance=a.guidance)
+                            guidance=a.guidance, beat_choices=a.beat_choices)
 
 
 def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
@@ -206,6 +206,10 @@ def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None 
     parser.add_argument("--guidance", type=float, default=d.guidance,
                         help=f"follow speech: classifier-free guidance strength ({rng('guidance')}; 1 = as "
                              f"trained; default {d.guidance:g}; models trained without condition dropout use 1)")
+    parser.add_argument("--beat-choices", type=int, default=d.beat_choices,
+                        help=f"beat search: samples drawn of each window per take, the one whose motion beats land "
+                             f"best on the speech's onsets kept ({rng('beat_choices')}; 1 = off; default "
+                             f"{d.beat_choices}; time grows with it)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,11 +38,13 @@ from .audio import SAMPLE_RATE, slice_audio
 from ..errors import CancelledError, InputError, ModelError
 from ..limits import check
 from ..sampling_settings import SamplingSettings
+from .beats import Onsets, beat_scores
 from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity
 from .motion import Motion, continuous_quats, output_positions, quats_at
 from . import hand_model
-from .rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
+from .rotations import aa_to_quat, matrix_to_quat, quat_to_aa, quat_to_matrix, sixd_to_matrix
 from .model_folder import load_prior, load_vae
+from .skeleton import forward_kinematics
 from .words import Word, words_to_frames
 from .windows import (MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, blend_windows, num_slots_for,
                       plan_windows)
@@ -123,6 +125,7 @@ class Generator:
         # The model's mean pose (its feature normalisation) for core/dynamics.py, (21, 4) wxyz.
         self.mean_pose = matrix_to_quat(sixd_to_matrix(self.norm.mean.reshape(21, 6).astype(np.float64)))
         self.quiet_gain = QUIET_GAIN
+        self._onsets = Onsets()  # the last recording's onsets, for beat-aware sampling (core/beats.py)
         self.depth = cfg.depth
         self.window_samples = int(round(cfg.frames / MODEL_FPS * SAMPLE_RATE))
 
@@ -173,7 +176,7 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
-        per_chunk = chunk_windows(k)
+        per_chunk = chunk_windows(k * settings.beat_choices)  # rows = takes x beat choices x windows
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
             # Windows of this pass with a free slot, recomputed: the pass before filled some.
@@ -194,20 +197,66 @@ class Generator:
 
         ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
         windows of one pass never share a slot, so it holds for every chunk of the pass).
+        Each take's window is sampled ``settings.beat_choices`` times and the sample whose beats
+        best fit the speech's onsets is kept (:meth:`_best_by_beats`).
         """
         k, t, d = settings.candidates, self.window_slots, self.depth
+        n = settings.beat_choices
         # Slots to run in each window: up to the last free one of the chunk.
         run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
         cond = self.condition(wav, words, plan, wins)  # (Wc, F, C)
-        # Batch = candidates x windows of this chunk: (K * Wc, ...), row k * Wc + j.
+        # Batch = (candidates x choices) x windows of this chunk: (K * n * Wc, ...), row c * Wc + j
+        # with c = take * n + choice.
         starts = [plan.starts[w] for w in wins]
-        lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
+        lock = torch.stack([tokens[:, s:s + run] for s in starts], 1)  # (K, Wc, run, D)
+        lock = lock.repeat_interleave(n, 0).reshape(k * n * len(wins), run, d)
         # cond (Wc, F, C): one condition per window, its prefix run once and shared by the k candidates.
         codes = sample_codes(self.prior, cond, lock.to(self.device), top_k=settings.top_k,
                              temperature=settings.temperature, generator=gen, use_cache=self.use_cache,
-                             candidates=k, guidance=settings.guidance, stop=cancelled).cpu().reshape(k, len(wins), run, d)
+                             candidates=k * n, guidance=settings.guidance,
+                             stop=cancelled).cpu().reshape(k, n, len(wins), run, d)
+        if n > 1:
+            best = self._best_by_beats(wav, plan, tokens, codes, starts, free, run)  # (K, Wc)
+            codes = codes[torch.arange(k)[:, None], best, torch.arange(len(wins))[None]]  # (K, Wc, run, D)
+        else:
+            codes = codes[:, 0]
         for j, s in enumerate(starts):
             tokens[:, s:s + run] = codes[:, j]
+
+    def _best_by_beats(self, wav: np.ndarray, plan: WindowPlan, tokens: torch.Tensor, codes: torch.Tensor,
+                       starts: list[int], free: torch.Tensor, run: int) -> torch.Tensor:
+        """(K, Wc) index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of each
+        take's window (core/beats.py).
+
+        Each sample is decoded alone (its window's tokens: the sample, then the locked slots after
+        ``run``) and scored on the frames of the window's free slots, two frames wider on each
+        side, against the recording's onsets. Deterministic given the tokens and the audio, so a
+        local reroll chooses as the whole take's reroll does.
+        """
+        k, n, wc = codes.shape[:3]
+        t, fpw = self.window_slots, self.window_slots * SLOT_FRAMES
+        rest = torch.stack([tokens[:, s + run:s + t] for s in starts], 1)  # (K, Wc, t - run, D), locked
+        full = torch.cat([codes, rest[:, None].expand(k, n, wc, t - run, self.depth)], 3)  # (K, n, Wc, t, D)
+        x = self.vae.decode(full.reshape(-1, t, self.depth).to(self.device)).cpu().numpy()  # (R, F, 126)
+        x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)  # as decode() smooths the take
+        # The take's speech dynamics, as _decode_span applies them (they set which minima pass
+        # the beat threshold in quiet stretches), then the body into an otherwise resting skeleton.
+        q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, wc, fpw, 21, 6).astype(np.float32)))  # (kn, Wc, F, 21, 4)
+        total = plan.num_slots * SLOT_FRAMES
+        for j, s in enumerate(starts):
+            act = speech_activity(wav, total, MODEL_FPS, frames=(s * SLOT_FRAMES, s * SLOT_FRAMES + fpw))  # (F,)
+            q[:, j] = apply_speech_dynamics(q[:, j], self.mean_pose, act, self.quiet_gain)
+        local = np.broadcast_to(np.eye(3, dtype=np.float32), (k * n * wc, fpw, 55, 3, 3)).copy()
+        local[:, :, 1:22] = quat_to_matrix(q.reshape(k * n * wc, fpw, 21, 4))
+        joints = forward_kinematics(local)  # (R, F, 55, 3)
+        onsets = self._onsets.of(wav)
+        scores = np.empty(k * n * wc)
+        for j, s in enumerate(starts):
+            slots = np.flatnonzero(free[s:s + run].numpy())
+            span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(fpw, (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
+            rows = np.arange(k * n) * wc + j  # row (take * n + choice) * Wc + j
+            scores[rows] = beat_scores(joints[rows], MODEL_FPS, onsets - s * SLOT_SECONDS, span)
+        return torch.from_numpy(scores.reshape(k, n, wc).argmax(1))
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
     @torch.no_grad()

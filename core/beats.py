@@ -1,0 +1,78 @@
+"""Beat-aware sampling: of several samples of each window, keep the one whose kinematic beats land
+on the speech's onsets.
+
+One minute of training motion teaches the prior almost nothing about *when* a beat gesture lands:
+its takes score the same beat consistency with their own audio as with another clip's (listening
+evaluation, ``beat_gain`` about 0). Distorting the motion towards the onsets (a time warp that
+slows the arms at every onset) raises the score but adds jerk (1.5-2x). Choosing does not: the
+prior's samples of a window differ in where their speed minima fall, so sampling ``n`` of each
+window and keeping the best aligned moves beats onto onsets without changing how any of the
+motion moves.
+
+The score of a sample is the listening measure itself, restricted to the frames the window
+decides: for each upper-body joint, the beat consistency (``core.metrics``: speed minima vs
+onsets, sigma 0.1 s) summed over the onsets in those frames, minus what the same number of beats
+would score at random (so a jittery sample with many minima does not win). Onsets are librosa's,
+as EMAGE defines audio beats, found once per recording (:class:`Onsets`).
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+
+from .metrics import EMAGE_UPPER_BODY_JOINTS, audio_beats, beat_alignment_score, motion_beats
+
+BEAT_SIGMA_S = 0.1      # tolerance of a beat landing on an onset (the listening evaluation's)
+
+
+class Onsets:
+    """The onset times of a recording, detected once per audio array and reused (a reroll on a
+    20-minute clip then costs no onset detection; detecting costs about 30 ms per minute).
+
+    Detection runs on the whole recording (librosa normalises the onset strength by its maximum
+    over the signal), so a reroll's window sees exactly the onsets of the whole take's.
+    """
+
+    def __init__(self) -> None:
+        self._wav: weakref.ref | None = None  # the array the times belong to
+        self._times = np.zeros(0)
+
+    def of(self, wav: np.ndarray) -> np.ndarray:
+        """(O,) sorted onset times in seconds of the 16 kHz recording ``wav``."""
+        if self._wav is None or self._wav() is not wav:
+            self._times = audio_beats(wav) if len(wav) else np.zeros(0)
+            self._wav = weakref.ref(wav)
+        return self._times
+
+
+def beat_scores(joints: np.ndarray, fps: float, onsets: np.ndarray, span: tuple[int, int]) -> np.ndarray:
+    """How well each sample's beats land on the onsets in frames ``span`` = [f0, f1).
+
+    Args:
+        joints: (R, T, J, 3) world joint positions of R samples of one window, frame 0 at time 0.
+        fps: frame rate of ``joints``.
+        onsets: (O,) onset times in seconds relative to frame 0 (any; only those in ``span`` count).
+        span: the frames whose onsets are scored (the frames this window's free slots decide).
+    Returns:
+        (R,) score: summed over the span's onsets, mean over joints, of the beat consistency
+        minus its value for beats at random times (rate-matched). 0 for every sample when the
+        span holds no onset.
+    """
+    r, t = joints.shape[:2]
+    lo, hi = span[0] / fps, span[1] / fps
+    inside = np.asarray(onsets)[(onsets >= lo) & (onsets < hi)]
+    scores = np.zeros(r)
+    if inside.size == 0:
+        return scores
+    duration = t / fps
+    chance_per_beat = BEAT_SIGMA_S * math.sqrt(2.0 * math.pi) / duration  # P(a random onset is "hit")
+    for i in range(r):
+        per_joint = []
+        for beats in motion_beats(joints[i], fps, EMAGE_UPPER_BODY_JOINTS):
+            hit = beat_alignment_score(inside, beats, BEAT_SIGMA_S)  # mean over the onsets
+            per_joint.append(hit - min(1.0, len(beats) * chance_per_beat))
+        scores[i] = inside.size * float(np.mean(per_joint))
+    return scores
