@@ -5,6 +5,10 @@ its ranges live with every other option's in ``limits.py``: the command line (ar
 engine protocol (parsing a request), ``core/generate.py`` and the Blender properties (their
 ``min`` / ``max``). A value outside its range is refused where it enters, with the range in the
 message, and never checked again.
+
+``speaker`` is the one field without a range: which names are valid depends on the model, so here
+it is only checked to be a name (or None, the model's first speaker); the model checks the name
+(``Generator.speaker_index``, and the engine before any work: ``core/engine_request.check_speaker``).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
+from .errors import InputError
 from .limits import check
 
 
@@ -24,10 +29,14 @@ class SamplingSettings:
     temperature: float = 1.0    # logits are divided by this before top-k and softmax
     seed: int = 0               # seeds one torch.Generator for the whole request
     guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
+    speaker: str | None = None  # speaker (style) name of a multi-speaker model; None = the model's first
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, check(f.name, getattr(self, f.name), whole=f.type in ("int", int)))
+            if f.name == "speaker":
+                object.__setattr__(self, "speaker", check_speaker_name(self.speaker))
+            else:
+                object.__setattr__(self, f.name, check(f.name, getattr(self, f.name), whole=f.type in ("int", int)))
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], **overrides: Any) -> "SamplingSettings":
@@ -44,3 +53,18 @@ class SamplingSettings:
 
     def replace(self, **changes: Any) -> "SamplingSettings":
         return SamplingSettings(**{**self.to_dict(), **changes})
+
+
+MAX_SPEAKER_NAME = 200  # characters; BEAT2's are like "2_scott"
+
+
+def check_speaker_name(value: Any) -> str | None:
+    """A speaker name as given, None for None or "" (the model's first speaker); InputError for
+    anything that is no name (a number, a list, control characters, a very long string)."""
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str) or len(value) > MAX_SPEAKER_NAME or not value.isprintable():
+        shown = repr(value)
+        raise InputError(f"speaker must be a speaker name (text), not {shown if len(shown) <= 40 else shown[:37] + '...'}.",
+                         "Leave it empty for the model's first speaker, or give one of the model's speaker names.")
+    return value

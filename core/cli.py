@@ -78,7 +78,8 @@ def cmd_generate(a: argparse.Namespace) -> int:
         if not a.transcript:
             log.warning("no transcript given: generating from the audio alone")
         t_inputs = time.monotonic()
-        gen = Generator(a.model, a.device, threads=threads, speaker=a.speaker)
+        gen = Generator(a.model, a.device, threads=threads)
+        gen.speaker_name(settings.speaker)  # an unknown --speaker fails now, naming the model's speakers
         for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
             log.warning("%s", msg)
         t_load = time.monotonic()
@@ -94,7 +95,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
             "temperature": settings.temperature, "guidance": takes.guidance, "fps": takes.fps,
             "num_frames": takes.num_frames, "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]),
             "depth": int(takes.tokens.shape[2]), "audio": str(Path(a.audio).resolve()),
-            "speaker": gen.speakers[gen.speaker] if gen.speakers else None,
+            "speaker": takes.speaker,
             "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(settings.candidates)},
         }
         (staging / "tokens.json").write_text(json.dumps(tokens))
@@ -187,12 +188,13 @@ def cmd_engine(a: argparse.Namespace) -> int:
 def _settings(a: argparse.Namespace) -> SamplingSettings:
     """The SamplingSettings of the command line."""
     return SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed,
-                            guidance=a.guidance)
+                            guidance=a.guidance, speaker=a.speaker)
 
 
 def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
-    """--candidates, --top-k, --temperature, --seed with the defaults and ranges of SamplingSettings
-    (the values are checked when the settings are built, with the range in the message)."""
+    """--candidates, --top-k, --temperature, --seed, --guidance, --speaker with the defaults and
+    ranges of SamplingSettings (the values are checked when the settings are built, with the range
+    in the message; a speaker name by the model it is used with)."""
     d = SamplingSettings()
 
     rng = range_text
@@ -206,6 +208,9 @@ def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None 
     parser.add_argument("--guidance", type=float, default=d.guidance,
                         help=f"follow speech: classifier-free guidance strength ({rng('guidance')}; 1 = as "
                              f"trained; default {d.guidance:g}; models trained without condition dropout use 1)")
+    parser.add_argument("--speaker", default=d.speaker,
+                        help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: the model's first; "
+                             "an unknown name is an error that lists the model's speakers)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -225,7 +230,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder (an earlier run's candidate files there are replaced)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.add_argument("--speaker", help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: its first)")
     g.set_defaults(func=cmd_generate)
 
     def train_args(q, epochs: int) -> None:

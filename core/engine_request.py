@@ -90,6 +90,20 @@ def model_and_device(req: dict) -> tuple[str, str]:
     return _text(req, "model", default=""), _choice(req, "device", _DEVICES, default="cpu")
 
 
+def check_speaker(name: str | None, generator: Any) -> str | None:
+    """The speaker a request's ``speaker`` field samples with ``generator`` (a loaded
+    core.generate.Generator: its ``speaker_name`` and ``speakers``), checked before any work: None /
+    absent is the model's first (protocol 2 clients send none). An unknown name is an InputError
+    naming the field and listing the model's speakers."""
+    try:
+        return generator.speaker_name(name)
+    except InputError:
+        known = ", ".join(generator.speakers) or "none (it was trained before speakers)"
+        raise InputError(f"Request field 'speaker' names no speaker of this model: {_clip(json.dumps(name))}. "
+                         f"The model's speakers: {known}.",
+                         "Send one of them, or leave 'speaker' out (or null) for the model's first.") from None
+
+
 def parse_take_request(req: dict, reroll: bool) -> TakeRequest:
     """Check every field of a generate / reroll request; InputError naming the first bad one."""
     words = req.get("words")

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CancelledError, EngineError, InputError, SpeechGesturesError
-from .engine_request import MAX_LINE_BYTES, model_and_device, parse_line, parse_take_request, request_id
+from .engine_request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request,
+                             request_id)
 
 log = logging.getLogger(__name__)
 
@@ -124,10 +125,17 @@ class _Server:
                     "cuda": torch.cuda.is_available()}
         if cmd == "load":
             g = self.generator(*model_and_device(req))
-            return {"model_id": g.id, "depth": g.depth, "window_slots": g.window_slots, "slot_seconds": 0.2}
+            return {"model_id": g.id, "depth": g.depth, "window_slots": g.window_slots, "slot_seconds": 0.2,
+                    **self.speaker_info(g)}
         if cmd in ("generate", "reroll"):
             return self.generate(req, cmd == "reroll")
         raise EngineError(f"Unknown engine command '{cmd}'.", "The extension and engine versions may differ.")
+
+    @staticmethod
+    def speaker_info(g) -> dict:
+        """What a client shows of the model's speakers: ``speakers`` (names, [] for a model from
+        before speakers) and ``default_speaker`` (the one used without a ``speaker`` field)."""
+        return {"speakers": list(g.speakers), "default_speaker": g.speaker_name(None)}
 
     def generator(self, model: str, device: str):
         from .generate import Generator
@@ -181,6 +189,7 @@ class _Server:
 
         progress(0.0, "loading model")
         g = self.generator(p.model, p.device)
+        check_speaker(p.settings.speaker, g)  # one loaded model serves every speaker: no reload
         wav_full, audio_hash = self.audio(p.audio)
         start = p.start
         end = len(wav_full) / SAMPLE_RATE if p.end is None else p.end
@@ -219,6 +228,7 @@ class _Server:
                 "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
                 "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,
                 "frames": takes.num_frames, "seed": takes.seed, "guidance": takes.guidance, "duration": takes.duration,
+                "speaker": takes.speaker, **self.speaker_info(g),
                 "warnings": warnings,
                 "words": [[w.text, w.start + start, w.end + start] for w in local]}
 

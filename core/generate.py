@@ -74,6 +74,7 @@ class GeneratedMotion:
     words: list[Word] = field(default_factory=list)
     first_frame: int = 0       # output frame index of quats[:, 0] (a local reroll returns a span)
     guidance: float = 1.0      # the guidance sampling used (Generator.effective_guidance)
+    speaker: str | None = None  # the speaker (style) sampled (Generator.speaker_name); None: no speakers
     hands: np.ndarray | None = None  # (K, N, 30, 3) float32 finger offsets from the relaxed hand
                                      # (SMPL-X joints 25-54, axis-angle), None for a model without hands.json
 
@@ -93,7 +94,7 @@ class Generator:
     """A loaded model (RQ-VAE + RQ-Transformer + vocabulary + normalisation), ready to sample."""
 
     def __init__(self, model_dir: str | Path | None = None, device: str = "cpu", use_cache: bool = True,
-                 threads: int | None = 1, speaker: str | None = None) -> None:
+                 threads: int | None = 1) -> None:
         self.use_cache = use_cache  # KV cache in sampling; False only to benchmark against
         # Sampling runs many small sequential steps. One CPU thread never thrashes when Blender or
         # another process shares the cores; several do (measured on this 2-core machine, 60 s of
@@ -115,9 +116,9 @@ class Generator:
         self.hands = hand_model.load(self.model_dir)  # finger motion from the arms, or None
         self.id = model_id(self.model_dir)
         cfg = self.prior.cfg
-        # The speaker (style) the takes are conditioned on: one of cfg.speakers, the first by default.
+        # Speaker (style) names, one embedding row each ([] for a model from before speakers). Which
+        # one a request uses is its settings.speaker, so one loaded model serves every speaker.
         self.speakers: list[str] = list(cfg.speakers)
-        self.speaker = self.prior.speaker_index(speaker)
         self.window_slots = cfg.slots
         self.decode_overlap = cfg.slots // 2  # see decode()
         # The model's mean pose (its feature normalisation) for core/dynamics.py, (21, 4) wxyz.
@@ -128,8 +129,10 @@ class Generator:
 
     # -- 1. condition ---------------------------------------------------------------------------
     @torch.no_grad()
-    def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, windows: list[int]) -> torch.Tensor:
-        """(len(windows), F, C) speech condition of the given windows of ``plan``."""
+    def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, windows: list[int],
+                  speaker: int = 0) -> torch.Tensor:
+        """(len(windows), F, C) speech condition of the given windows of ``plan``, as spoken by
+        speaker row ``speaker`` (:meth:`speaker_index`)."""
         frames = self.window_slots * SLOT_FRAMES
         # Only the words the chunk can hear: words_to_frames scans its whole list per window.
         t_a = plan.starts[windows[0]] * SLOT_SECONDS
@@ -142,8 +145,18 @@ class Generator:
             ids.append(self.vocab.encode(words_to_frames(words, frames, MODEL_FPS, start=t0)))
         wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W', S)
         ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
-        speaker = torch.full((len(windows),), self.speaker, dtype=torch.long, device=self.device)  # (W',)
-        return self.prior.condition(wav_t, ids_t, speaker)
+        speakers = torch.full((len(windows),), speaker, dtype=torch.long, device=self.device)  # (W',)
+        return self.prior.condition(wav_t, ids_t, speakers)
+
+    def speaker_index(self, name: str | None) -> int:
+        """Embedding row of speaker ``name`` (None: the first); InputError naming the known ones."""
+        return self.prior.speaker_index(name)
+
+    def speaker_name(self, name: str | None) -> str | None:
+        """The speaker a request for ``name`` samples (None: the model's first), None for a model
+        without speakers; InputError for a name the model does not know."""
+        index = self.speaker_index(name)
+        return self.speakers[index] if self.speakers else None
 
     def effective_guidance(self, settings: SamplingSettings) -> float:
         """The guidance sampling uses: the asked one, or 1 (none) for a model trained without
@@ -198,7 +211,7 @@ class Generator:
         k, t, d = settings.candidates, self.window_slots, self.depth
         # Slots to run in each window: up to the last free one of the chunk.
         run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
-        cond = self.condition(wav, words, plan, wins)  # (Wc, F, C)
+        cond = self.condition(wav, words, plan, wins, self.speaker_index(settings.speaker))  # (Wc, F, C)
         # Batch = candidates x windows of this chunk: (K * Wc, ...), row k * Wc + j.
         starts = [plan.starts[w] for w in wins]
         lock = torch.stack([tokens[:, s:s + run] for s in starts], 1).reshape(k * len(wins), run, d)
@@ -254,12 +267,13 @@ class Generator:
                locked: np.ndarray | None, progress: Progress | None,
                cancelled: Cancelled | None) -> GeneratedMotion:
         """Steps 1-4 of the module docstring; output frames ``span`` = [first, end) at ``fps``."""
+        speaker = self.speaker_name(settings.speaker)  # an unknown name fails here, before any work
         _report(progress, 0.02, "encoding speech")
         tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress, cancelled=cancelled)
         quats, hands = self._decode_span(wav, tokens, plan, fps, span, progress, cancelled)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],
-                               guidance=self.effective_guidance(settings), hands=hands)
+                               guidance=self.effective_guidance(settings), hands=hands, speaker=speaker)
 
     def _decode_span(self, wav: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,
                      span: tuple[int, int], progress: Progress | None,

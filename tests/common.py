@@ -42,6 +42,34 @@ def tiny_model(default: Path, train: Callable[[list[str]], None]) -> Path:
     return folder
 
 
+# A tiny multi-speaker model: the tiny model's sizes and epochs on a BEAT2-layout corpus of the real
+# clip under three speaker ids (tests/synthetic_beat2.py), so its prior has a trained speaker
+# embedding row per speaker. Trained in seconds, once per session.
+SPEAKER_TAKES = 3  # 16 s takes of 2_scott, 4_lawrence, 6_carla
+SPEAKERS = ["2_scott", "4_lawrence", "6_carla"]
+
+
+def speaker_model(default: Path, train: Callable[[list[str]], None], build: Callable[[Path], None]) -> Path:
+    """The tiny multi-speaker model's folder (beside ``SG_TEST_TINY_MODEL`` when that is set, so
+    scripts/test.sh trains it once too, else ``default``); ``build(data)`` writes the corpus
+    (synthetic_beat2.build_corpus with SPEAKER_TAKES takes), ``train(argv)`` runs a command line."""
+    shared = os.environ.get("SG_TEST_TINY_MODEL")
+    folder = Path(shared).with_name(Path(shared).name + "_speakers") if shared else Path(default)
+    done = folder / ".trained"
+    if done.is_file():
+        return folder
+    folder.mkdir(parents=True, exist_ok=True)
+    if any(p.name != "corpus" for p in folder.iterdir()):
+        raise RuntimeError(f"{folder} holds files but no finished speaker model ({done.name}): empty it")
+    data = folder / "corpus"
+    if not data.is_dir():
+        build(data)
+    for argv in tiny_model_commands(data, folder):
+        train(argv)
+    done.write_text("complete\n")
+    return folder
+
+
 def long_speech(folder: Path, minutes: float, source: str = "2_scott_0_1_1") -> tuple[Path, Path]:
     """(wav, TextGrid) of ``minutes`` of real speech in ``folder``: the BEAT2 recording ``source``
     repeated end to end, its words shifted with it (for memory and cancel checks on long clips)."""

@@ -55,6 +55,19 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
     return common.tiny_model(tmp_path_factory.mktemp("tiny_model"), train)
 
 
+@pytest.fixture(scope="session")
+def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
+    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/common.py)."""
+    from speech_gestures.core.cli import main
+    from synthetic_beat2 import build_corpus
+
+    def train(argv: list[str]) -> None:
+        assert main(argv) == 0, argv
+
+    return common.speaker_model(tmp_path_factory.mktemp("speaker_model"), train,
+                                lambda data: build_corpus(data, shared_data / "beat2", common.SPEAKER_TAKES, split=None))
+
+
 def pytest_configure(config):
     # The preprocessed corpus of a read-only data folder (../shared/data) goes to a cache folder of
     # this test session, not ~/.cache (core/corpus.py); training subprocesses inherit it.

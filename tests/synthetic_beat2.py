@@ -86,3 +86,9 @@ def build_corpus(root: Path, source: Path, takes: int, seconds: float = 16.0,
             for k, name in enumerate(names):
                 w.writerow([name, split.get(k, "train")])
     return names
+
+
+if __name__ == "__main__":  # python tests/synthetic_beat2.py ROOT SOURCE TAKES (no split file)
+    import sys
+
+    build_corpus(Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), split=None)
