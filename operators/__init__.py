@@ -13,6 +13,7 @@ from . import bone_map, cli_command, engine_jobs
 from .add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
 from .generate import SPEECH_GESTURES_OT_generate
+from .model_info import SPEECH_GESTURES_OT_load_model
 from .preferences import SpeechGesturesPreferences
 from .properties import SpeechGesturesSceneSettings
 from .reroll import SPEECH_GESTURES_OT_reroll_slot
@@ -25,6 +26,7 @@ classes = (
     *bone_map.classes,
     SPEECH_GESTURES_OT_generate,
     SPEECH_GESTURES_OT_reroll_slot,
+    SPEECH_GESTURES_OT_load_model,
     SPEECH_GESTURES_OT_use_candidate,
     SPEECH_GESTURES_OT_delete_take,
     SPEECH_GESTURES_OT_add_armature,

@@ -32,7 +32,7 @@ from .engine_session import engine_params
 from .job_operator import EngineJobOperator
 from .bone_map import rig_target
 from .rig import active_armature_or_error
-from . import layers
+from . import layers, model_info
 from .properties import custom_joint_names, influence_property, mask_property, sampling_property
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
@@ -52,16 +52,18 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
-                     guidance: float = SamplingSettings.guidance, mask: str = DEFAULT_MASK, mask_joints: str = "",
-                     influence: float = 1.0, layer: bool = True) -> EngineJob:
+                     guidance: float = SamplingSettings.guidance, speaker: str | None = None,
+                     mask: str = DEFAULT_MASK, mask_joints: str = "", influence: float = 1.0,
+                     layer: bool = True) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene.
 
     ``mask`` UPPER / FULL / ARMS / CUSTOM (``mask_joints``: comma-separated SMPL-X body joints) picks
     the joints keyed; ``layer`` keeps the rig's playing action underneath through the NLA
-    (operators/layers.py) with the take on top at ``influence``."""
+    (operators/layers.py) with the take on top at ``influence``. ``speaker``: a speaker (style) of the
+    model, None its first (the engine refuses a name the model does not know, listing its speakers)."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
-                                guidance=guidance)
+                                guidance=guidance, speaker=speaker)
     arm = active_armature_or_error(context)
     joints = resolve_mask(mask, [j.strip() for j in mask_joints.split(",") if j.strip()])
     if layer:
@@ -103,6 +105,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     bones = state["bones"]
     if target.bones != bones:
         raise InputError(f"The bone map of {arm.name!r} changed while the takes were generated.", "Generate again.")
+    model_info.remember(params["model"], result)  # the Speaker menu follows the model the engine loaded
     k, n = params["candidates"], strip_span.num_frames
     bone_quats, tokens = result_bone_quats(result, arm, bones, k, n, None,
                                            "The extension and engine versions may differ.",
@@ -144,7 +147,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
-                guidance=float(result.get("guidance", 1.0)), words=result.get("words", []), mask=state["mask"],
+                guidance=float(result.get("guidance", 1.0)), speaker=str(result.get("speaker") or ""),
+                words=result.get("words", []), mask=state["mask"],
                 mask_joints=tuple(state["joints"])).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user)
@@ -206,6 +210,10 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    speaker: StringProperty(name="Speaker",
+                            description="Speaker (style) of a multi-speaker model (unset: the Sampling panel's "
+                                        "Speaker menu; empty: the model's first)",
+                            default="", options=set())
     mask: mask_property()
     mask_joints: StringProperty(name="Custom Joints",
                                 description="Comma-separated SMPL-X body joints of a Custom mask (unset: the scene's)",
@@ -226,6 +234,10 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
         values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
                                                           "seed", "guidance", "mask", "influence")}
         settings = getattr(context.scene, "speech_gestures", None)
+        if self.properties.is_property_set("speaker") or settings is None:
+            values["speaker"] = self.speaker or None
+        else:
+            values["speaker"] = model_info.request_speaker(context, settings)
         if self.properties.is_property_set("mask_joints") or settings is None:
             values["mask_joints"] = self.mask_joints
         else:

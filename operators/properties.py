@@ -16,6 +16,7 @@ from ..core.body_mask import DEFAULT_MASK
 from ..core.skeleton import BODY_JOINT_NAMES
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
+from .model_info import get_speaker_menu, set_speaker_menu, speaker_items
 
 _DEFAULTS = SamplingSettings()
 _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings field
@@ -90,6 +91,15 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    # The speaker (style) is a name, saved as it is: the menu over it is rebuilt from the model the
+    # engine reports (operators/model_info.py), so a file keeps its choice across models and sessions.
+    speaker: StringProperty(
+        name="Speaker", description="Speaker (style) of a multi-speaker model the takes are sampled in "
+                                    "(empty: the model's first)", default="", options=set())
+    speaker_menu: EnumProperty(
+        name="Speaker", description="Whose gesture style the takes are sampled in (models trained on several "
+                                    "speakers; each take remembers its speaker for its rerolls)",
+        items=speaker_items, get=get_speaker_menu, set=set_speaker_menu, options=set())
     mask: mask_property()
     custom_joints: BoolVectorProperty(
         name="Custom Joints", description="Body joints a Custom mask keys (SMPL-X joint order)",

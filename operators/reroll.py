@@ -25,7 +25,7 @@ from ..core.motion import key_positions, quats_at
 from ..core.rotations import quat_normalize, quat_slerp
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
-from . import takes as tk
+from . import model_info, takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats, result_finger_offsets
@@ -98,14 +98,15 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     fade = float(min(max(fade, 0.0), MAX_FADE_S))
     seed = reroll_seed(tags) if seed < 0 else int(seed)
     span = splice_span(tags, int(slot), fade)
+    # The take's own speaker, whatever the Speaker menu shows now: a reroll continues the take.
     settings = SamplingSettings(candidates=1, top_k=tags.top_k, temperature=tags.temperature, seed=seed,
-                                guidance=tags.guidance)
+                                guidance=tags.guidance, speaker=tags.speaker or None)
     params = request_params(context, audio=audio, start=tags.sound_start, end=tags.sound_end,
                             words={"words": tags.word_list()}, settings=settings, fps=tags.fps,
                             num_frames=tags.num_frames, tokens=tags.token_array().tolist(), slots=[int(slot)],
                             frames=list(span))
     state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
-             "seed": seed, "fade": fade, "span": span}
+             "seed": seed, "fade": fade, "span": span, "model": params["model"]}
     job = EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
     job.info["warning"] = strip_drift(context.scene, tags)
     return job
@@ -149,6 +150,7 @@ def apply_reroll(state: dict, result: dict) -> str:
     action = bpy.data.actions.get(state["action"])
     if arm is None or action is None:
         raise InputError("The armature or take of this reroll is gone.", "Reroll again.")
+    model_info.remember(state["model"], result)
     try:
         tags = tk.TakeTags.read(action)
     except MotionError:

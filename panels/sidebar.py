@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, bone_map, engine_jobs, layers, sequencer
+from ..operators import actions, bone_map, engine_jobs, layers, model_info, sequencer
 from ..operators import takes as tk
 from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -344,6 +344,13 @@ class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):
         col.prop(settings, "temperature")
         col.prop(settings, "seed")
         layout.prop(settings, "guidance", slider=True)
+        # Speaker (style): a menu only for a model with several; while the engine has not said
+        # which speakers the model has, a button asks it (draw code never calls the engine).
+        speakers = model_info.known_speakers(context)
+        if speakers is None and model_info.current_model(context) is not None:
+            layout.operator("speech_gestures.load_model", text="Load Model (Speakers)", icon="FILE_REFRESH")
+        elif speakers is not None and len(speakers) > 1:
+            layout.prop(settings, "speaker_menu")
 
 
 class VIEW3D_PT_speech_gestures_body(_GesturesPanel, bpy.types.Panel):

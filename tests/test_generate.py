@@ -115,9 +115,9 @@ def test_local_reroll_returns_exactly_the_full_rerolls_frames(gen, shared_data):
     conditioned = []
     real_condition = gen.condition
 
-    def counting_condition(wav_, words_, plan, windows):
+    def counting_condition(wav_, words_, plan, windows, speaker=0):
         conditioned.append(list(windows))
-        return real_condition(wav_, words_, plan, windows)
+        return real_condition(wav_, words_, plan, windows, speaker)
 
     gen.condition = counting_condition
     try:

@@ -89,6 +89,7 @@ INTERNALS = {
     "cli_command": "operators.cli_command",
     "engine_session": "operators.engine_session",
     "engine_jobs": "operators.engine_jobs",
+    "model_info": "operators.model_info",
     "job_operator": "operators.job_operator",
     "errors_text": "operators.errors_text",
     "engine_result": "operators.engine_result",
@@ -256,29 +257,46 @@ def ext(installed: Install) -> Extension:
     return extension
 
 
-def _tiny_model(install: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _engine_run(install: Install):
+    """``run(argv, what)``: a command line in the engine's Python with the installed package on its
+    path (its folder is named speech_gestures): never torch in this process."""
     if not (common.SHARED_DATA / "beat2").is_dir():
         pytest.skip(f"real data folder not found: {common.SHARED_DATA / 'beat2'}")
     root = Extension(install).root
     python = install.preferences.get("engine_python") or sys.executable
-
-    # The installed package (its folder is named speech_gestures) run as `python -m speech_gestures`
-    # in the engine's Python: never torch in this process.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root.parent), os.environ.get("PYTHONPATH")]))}
 
-    def train(argv: list[str]) -> None:
-        proc = subprocess.run([python, "-m", "speech_gestures", *argv], capture_output=True, text=True,
-                              timeout=900, env=env, cwd=root.parent)
+    def run(argv: list[str], what: str) -> None:
+        proc = subprocess.run([python, *argv], capture_output=True, text=True, timeout=900, env=env, cwd=root.parent)
         if proc.returncode != 0:
-            pytest.fail(f"training the tiny model failed: {argv}\n{proc.stderr[-4000:]}", pytrace=False)
+            pytest.fail(f"{what} failed: {argv}\n{proc.stderr[-4000:]}", pytrace=False)
 
-    return common.tiny_model(tmp_path_factory.mktemp("tiny_model"), train)
+    return run
+
+
+def _tiny_model(install: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = _engine_run(install)
+    return common.tiny_model(tmp_path_factory.mktemp("tiny_model"),
+                             lambda argv: run(["-m", "speech_gestures", *argv], "training the tiny model"))
 
 
 @pytest.fixture(scope="session")
 def tiny_model(installed: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A model folder trained for a few epochs with tiny sizes (tests/common.py): seconds."""
     return _tiny_model(installed, tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def speaker_model(installed: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/common.py), the
+    corpus written by tests/synthetic_beat2.py in the engine's Python (numpy + soundfile)."""
+    run = _engine_run(installed)
+    build = str(REPO / "tests" / "synthetic_beat2.py")
+    return common.speaker_model(
+        tmp_path_factory.mktemp("speaker_model"),
+        lambda argv: run(["-m", "speech_gestures", *argv], "training the speaker model"),
+        lambda data: run([build, str(data), str(common.SHARED_DATA / "beat2"), str(common.SPEAKER_TAKES)],
+                         "building the speaker corpus"))
 
 
 @pytest.fixture(scope="session")

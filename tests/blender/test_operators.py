@@ -16,12 +16,12 @@ import pytest
 
 from blender_support import SilentEngine, artist_object, run_op
 
-OPERATORS = ["add_armature", "delete_take", "export", "generate", "jump_to_slot", "map_bones", "pick_transcript_file",
-             "reroll_slot",
-             "use_candidate"]
-# Every edit is one undo step; moving the playhead (navigation) and writing a file push none; the file
-# picker is internal (only the sidebar calls it).
-NO_UNDO = {"jump_to_slot": {"REGISTER"}, "export": {"REGISTER"}, "pick_transcript_file": {"REGISTER", "UNDO", "INTERNAL"}}
+OPERATORS = ["add_armature", "delete_take", "export", "generate", "jump_to_slot", "load_model", "map_bones",
+             "pick_transcript_file", "reroll_slot", "use_candidate"]
+# Every edit is one undo step; moving the playhead (navigation), writing a file and loading the model
+# push none; the file picker is internal (only the sidebar calls it).
+NO_UNDO = {"jump_to_slot": {"REGISTER"}, "export": {"REGISTER"}, "load_model": {"REGISTER"},
+           "pick_transcript_file": {"REGISTER", "UNDO", "INTERNAL"}}
 
 
 def fresh(ext, fps: int = 24):

@@ -212,3 +212,41 @@ def test_disable_unregisters_sidebar_and_command(ext) -> None:
         left.append("cli command handle")
     left += [f"ops.{op}" for op in dir(bpy.ops.speech_gestures)]
     assert not left, f"left after disable: {left}"
+
+
+def test_speaker_menu(ext, speaker_model, tiny_model) -> None:
+    """The Sampling panel's Speaker menu: listed from the engine's model info for a multi-speaker
+    model, hidden for a single-speaker one; until the engine has said, a Load Model button asks it."""
+    mi, sb = ext.model_info, ext.sidebar
+    clear_scene()
+    settings = bpy.context.scene.speech_gestures
+    panel = [sb.VIEW3D_PT_speech_gestures_sampling]
+    mi.forget()
+    ext.prefs.model_dir = str(speaker_model)
+    drawn = _draw_all(panel)
+    assert ("operator", "Load Model (Speakers)") in drawn and ("prop", "speaker_menu") not in drawn, drawn
+    assert settings.speaker_menu == "DEFAULT" and mi.request_speaker(bpy.context, settings) is None
+    ret = bpy.ops.speech_gestures.load_model()
+    assert ret == {"FINISHED"}, ret
+    names = ["2_scott", "4_lawrence", "6_carla"]
+    assert mi.known_speakers(bpy.context) == names
+    drawn = _draw_all(panel)
+    assert ("prop", "speaker_menu") in drawn and ("operator", "Load Model (Speakers)") not in drawn, drawn
+    assert [item[0] for item in mi.speaker_items(settings, bpy.context)] == names
+    # The menu's first entry is the model's default; choosing one stores its name (saved in the .blend).
+    assert settings.speaker_menu == "2_scott" and mi.request_speaker(bpy.context, settings) == "2_scott"
+    settings.speaker_menu = "6_carla"
+    assert settings.speaker == "6_carla" and mi.request_speaker(bpy.context, settings) == "6_carla"
+    with pytest.raises(TypeError, match="4_lawrence"):  # Blender lists the menu's items
+        settings.speaker_menu = "9_nobody"
+    # A single-speaker model: after its model info arrives, neither a menu nor the button.
+    ext.prefs.model_dir = str(tiny_model)
+    assert ("operator", "Load Model (Speakers)") in _draw_all(panel)
+    assert bpy.ops.speech_gestures.load_model() == {"FINISHED"}
+    assert mi.known_speakers(bpy.context) == ["2_scott"]
+    drawn = _draw_all(panel)
+    assert not any(text in ("speaker_menu", "Load Model (Speakers)") for _, text in drawn), drawn
+    # The stored choice stays for when the multi-speaker model comes back, but is not sent to this one.
+    assert settings.speaker == "6_carla" and mi.request_speaker(bpy.context, settings) is None
+    ext.prefs.model_dir = str(speaker_model)
+    assert settings.speaker_menu == "6_carla"
