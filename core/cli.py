@@ -21,6 +21,10 @@ from ..sampling_settings import SamplingSettings
 log = logging.getLogger("speech_gestures")
 
 
+CACHE_HELP = ("preprocessed corpus folder (default: .speech-gestures-cache in the data folder, or under "
+              "~/.cache/speech-gestures when that is read-only)")
+
+
 def _overrides(pairs: list[str]) -> dict[str, str]:
     out = {}
     for p in pairs or []:
@@ -134,7 +138,7 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
         log.info("train-fgd runs on rank 0 only")
         return 0
     path = train_fgd(a.data, a.out, epochs=a.epochs, seed=check("seed", a.seed, "--seed"),
-                     train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
+                     train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
     print(f"FGD feature autoencoder -> {path}")
     return 0
 
@@ -172,7 +176,7 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     settings = _settings(a)
     result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd,
-                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
+                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
     print(format_table(result))
     out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
     out.write_text(json.dumps(result, indent=2))
@@ -244,8 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field")
-        q.add_argument("--cache", help="preprocessed corpus folder (default: .speech-gestures-cache in the data "
-                                       "folder, or under ~/.cache/speech-gestures when that is read-only)")
+        q.add_argument("--cache", help=CACHE_HELP)
         q.add_argument("--micro-batch", type=int, default=0,
                        help="most windows per forward and process; gradients accumulate up to --batch-size "
                             "(default 0: a process's whole share of a batch)")
@@ -273,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--epochs", type=int, default=300)
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--train-fraction", type=float, default=0.85)
+    f.add_argument("--cache", help=CACHE_HELP)
     f.set_defaults(func=cmd_train_fgd)
 
     e = sub.add_parser("evaluate", help="evaluate a model on the validation part of a data folder")
@@ -281,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--fgd", help="FGD autoencoder folder (default: <model>/fgd, trained if missing)")
     _sampling_arguments(e, candidates=5)
     e.add_argument("--train-fraction", type=float, default=0.85)
+    e.add_argument("--cache", help=CACHE_HELP)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
     e.set_defaults(func=cmd_evaluate)
 

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import DataError
 from .audio import SAMPLE_RATE, load_audio, slice_audio
-from .dataset import Normalizer, find_triplets, take_warnings
+from .dataset import Clip, Normalizer, find_triplets, take_warnings
 from .motion import body_features, load_motion, mirror_poses, resample_motion
 from .progress import ProgressBar
 from .transcript import load_transcript, transcript_span
@@ -317,6 +317,19 @@ class Corpus:
 
     def frame_vocab(self, take: Take) -> list[str]:
         return json.loads((self.take_dir(take) / "words.json").read_text())["frame_vocab"]
+
+    def clip(self, index: int, first: int, end: int) -> Clip:
+        """Frames ``[first, end)`` of take ``index`` as an in-memory clip (features, the audio and
+        words from ``first`` on, times from there), the part of one take that evaluation holds at
+        a time; the same clip core.dataset.split_clip makes of a whole take."""
+        take = self.takes[index]
+        d = self.take_dir(take)
+        t0, t1 = first / MODEL_FPS, end / MODEL_FPS
+        s0, s1 = int(round(t0 * SAMPLE_RATE)), int(round(t1 * SAMPLE_RATE))
+        feats = np.array(np.load(d / "features.npy", mmap_mode="r")[first:end])
+        wav = np.array(np.load(d / "wav.npy", mmap_mode="r")[s0:s1])
+        words = [Word(w.text, w.start - t0, w.end - t0) for w in self.take_words(take) if w.end > t0 and w.start < t1]
+        return Clip(take.name, feats, wav, words)
 
     def sentences(self, train_fraction: float, mirror: bool) -> list[list[str]]:
         """Words of the training part of each take, once per training copy (plain and mirrored), as
