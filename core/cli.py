@@ -21,6 +21,10 @@ from ..sampling_settings import SamplingSettings
 log = logging.getLogger("speech_gestures")
 
 
+CACHE_HELP = ("preprocessed corpus folder (default: .speech-gestures-cache in the data folder, or under "
+              "~/.cache/speech-gestures when that is read-only)")
+
+
 def _overrides(pairs: list[str]) -> dict[str, str]:
     out = {}
     for p in pairs or []:
@@ -78,7 +82,8 @@ def cmd_generate(a: argparse.Namespace) -> int:
         if not a.transcript:
             log.warning("no transcript given: generating from the audio alone")
         t_inputs = time.monotonic()
-        gen = Generator(a.model, a.device, threads=threads, speaker=a.speaker)
+        gen = Generator(a.model, a.device, threads=threads)
+        gen.speaker_name(settings.speaker)  # an unknown --speaker fails now, naming the model's speakers
         for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
             log.warning("%s", msg)
         t_load = time.monotonic()
@@ -94,7 +99,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
             "temperature": settings.temperature, "guidance": takes.guidance, "fps": takes.fps,
             "num_frames": takes.num_frames, "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]),
             "depth": int(takes.tokens.shape[2]), "audio": str(Path(a.audio).resolve()),
-            "speaker": gen.speakers[gen.speaker] if gen.speakers else None,
+            "speaker": takes.speaker,
             "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(settings.candidates)},
         }
         (staging / "tokens.json").write_text(json.dumps(tokens))
@@ -133,7 +138,7 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
         log.info("train-fgd runs on rank 0 only")
         return 0
     path = train_fgd(a.data, a.out, epochs=a.epochs, seed=check("seed", a.seed, "--seed"),
-                     train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
+                     train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
     print(f"FGD feature autoencoder -> {path}")
     return 0
 
@@ -171,7 +176,7 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     settings = _settings(a)
     result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd,
-                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"))
+                      train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
     print(format_table(result))
     out = Path(a.json) if a.json else Path(a.model) / "evaluation.json"
     out.write_text(json.dumps(result, indent=2))
@@ -187,12 +192,13 @@ def cmd_engine(a: argparse.Namespace) -> int:
 def _settings(a: argparse.Namespace) -> SamplingSettings:
     """The SamplingSettings of the command line."""
     return SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed,
-                            guidance=a.guidance, beat_choices=a.beat_choices)
+                            guidance=a.guidance, beat_choices=a.beat_choices, speaker=a.speaker)
 
 
 def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
-    """--candidates, --top-k, --temperature, --seed with the defaults and ranges of SamplingSettings
-    (the values are checked when the settings are built, with the range in the message)."""
+    """--candidates, --top-k, --temperature, --seed, --guidance, --speaker with the defaults and
+    ranges of SamplingSettings (the values are checked when the settings are built, with the range
+    in the message; a speaker name by the model it is used with)."""
     d = SamplingSettings()
 
     rng = range_text
@@ -210,6 +216,9 @@ def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None 
                         help=f"beat search: samples drawn of each window per take, the one whose motion beats land "
                              f"best on the speech's onsets kept ({rng('beat_choices')}; 1 = off; default "
                              f"{d.beat_choices}; time grows with it)")
+    parser.add_argument("--speaker", default=d.speaker,
+                        help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: the model's first; "
+                             "an unknown name is an error that lists the model's speakers)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -229,7 +238,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder (an earlier run's candidate files there are replaced)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.add_argument("--speaker", help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: its first)")
     g.set_defaults(func=cmd_generate)
 
     def train_args(q, epochs: int) -> None:
@@ -244,8 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--resume", action="store_true", help="continue from the checkpoint in the folder")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a config field")
-        q.add_argument("--cache", help="preprocessed corpus folder (default: .speech-gestures-cache in the data "
-                                       "folder, or under ~/.cache/speech-gestures when that is read-only)")
+        q.add_argument("--cache", help=CACHE_HELP)
         q.add_argument("--micro-batch", type=int, default=0,
                        help="most windows per forward and process; gradients accumulate up to --batch-size "
                             "(default 0: a process's whole share of a batch)")
@@ -273,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--epochs", type=int, default=300)
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--train-fraction", type=float, default=0.85)
+    f.add_argument("--cache", help=CACHE_HELP)
     f.set_defaults(func=cmd_train_fgd)
 
     e = sub.add_parser("evaluate", help="evaluate a model on the validation part of a data folder")
@@ -281,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--fgd", help="FGD autoencoder folder (default: <model>/fgd, trained if missing)")
     _sampling_arguments(e, candidates=5)
     e.add_argument("--train-fraction", type=float, default=0.85)
+    e.add_argument("--cache", help=CACHE_HELP)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
     e.set_defaults(func=cmd_evaluate)
 
