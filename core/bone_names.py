@@ -24,6 +24,12 @@ import re
 from dataclasses import dataclass
 from typing import Sequence
 
+from .hands import FINGER_JOINT_NAMES
+from .skeleton import BODY_JOINT_NAMES
+
+# The rows of a bone map: the joints a take keys (pelvis, 21 body joints, 30 finger joints).
+MAP_JOINTS: tuple[str, ...] = ("pelvis",) + BODY_JOINT_NAMES + FINGER_JOINT_NAMES
+
 _FINGERS = {"thumb": "thumb", "index": "index", "middle": "middle", "ring": "ring", "pinky": "pinky",
             "little": "pinky", "pinkie": "pinky"}
 
@@ -38,6 +44,8 @@ _SIDED = {
     "foot": "ankle", "ankle": "ankle",
     "toebase": "foot", "toe": "foot", "toes": "foot", "toe0": "foot", "ball": "foot",
 }
+_PHALANX = {"proximal": 1, "intermediate": 2, "distal": 3}  # Unity's finger segments
+_BIPED_FINGERS = ("thumb", "index", "middle", "ring", "pinky")  # Biped's Finger0 .. Finger4
 _CENTRE = {"hips": "pelvis", "hip": "pelvis", "pelvis": "pelvis", "head": "head"}
 _NECK = re.compile(r"^neck\d*$")
 
@@ -92,11 +100,16 @@ def split_side(name: str) -> tuple[str, str]:
 
 
 def _finger(base: str) -> tuple[str, int] | None:
-    """(finger, 1..3) of a finger bone base name (``handindex1``, ``index``, ``index02``), else None."""
-    m = re.match(r"^(?:hand|finger|f)?(thumb|index|middle|ring|pinky|pinkie|little)(?:finger)?0?(\d)?$", base)
+    """(finger, 1..3) of a finger bone base name (``handindex1``, ``index``, ``index02``,
+    ``indexproximal``, ``finger12``), else None."""
+    m = re.match(r"^finger([0-4])([12])?$", base)  # Biped: Finger<finger><segment - 1>, no digit = segment 1
+    if m:
+        return _BIPED_FINGERS[int(m.group(1))], 1 + int(m.group(2) or 0)
+    m = re.match(r"^(?:hand|finger|f)?(thumb|index|middle|ring|pinky|pinkie|little)(?:finger)?"
+                 r"(?:0?(\d)|(proximal|intermediate|distal))?$", base)
     if not m:
         return None
-    k = int(m.group(2)) if m.group(2) else 1
+    k = int(m.group(2)) if m.group(2) else _PHALANX.get(m.group(3) or "", 1)
     return (_FINGERS[m.group(1)], k) if 1 <= k <= 3 else None
 
 
