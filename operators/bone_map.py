@@ -3,7 +3,10 @@
 The map lives on the Armature data block (``armature.speech_gestures``, saved with the .blend): one
 row per SMPL-X joint (pelvis, the 21 body joints, 30 finger joints) naming the bone that plays it,
 empty where the rig has none. ``bpy.ops.speech_gestures.map_bones()`` fills it from the bone names
-(core/bone_names.py); the panel edits it.
+(core/bone_names.py); the panel edits it. ``save_bone_map`` / ``load_bone_map`` write it to a JSON
+file and apply one to another rig with the same bone names, ``apply_bone_map_preset`` applies a
+bundled naming scheme (core/bone_map_file.py). On a linked armature the map is only read
+(operators/linked.py): one stored in the character's file is used, else one is detected each time.
 
 :func:`rig_target` is what generate, reroll and export call: an SMPL-X armature (SMPL-X bone names,
 bones along the SMPL-X axes, as ours and the official add-on's) keeps the exact per-bone change of
@@ -18,24 +21,26 @@ their parents) through Rigify's own properties, since its DEF bones follow const
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from typing import Any
 
 import bpy
 import numpy as np
-from bpy.props import CollectionProperty, IntProperty, StringProperty
+from bpy.props import CollectionProperty, EnumProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..core.bone_names import detect_bone_map
+from ..core.bone_map_file import BoneMapFile, match_bones, preset, presets, read_bone_map_file, save_bone_map_file
+from ..core.bone_names import MAP_JOINTS, detect_bone_map
 from ..core.hands import FINGER_JOINT_NAMES
 from ..core.retarget import RetargetPlan, TargetSkeleton
 from ..core.body_mask import hands_in
 from ..core.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
-from . import rig
+from . import linked, rig
 
 log = logging.getLogger(__name__)
 
-MAP_JOINTS: tuple[str, ...] = ("pelvis",) + BODY_JOINT_NAMES + FINGER_JOINT_NAMES  # the rows of a map
 SMPLX_SCHEME = "SMPL-X"
 MANUAL_SCHEME = "Manual"
 
@@ -131,16 +136,28 @@ def _check_armature(obj: Any) -> None:
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
 
 
+_ARM_JOINTS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")  # a map needs these
+
+
+def _missing_arms(obj: Any, bones: dict[str, str], hint: str) -> InputError | None:
+    missing = [j for j in _ARM_JOINTS if j not in bones]
+    if not missing:
+        return None
+    return InputError(f"Could not recognise the bones of {obj.name!r} (no bone found for {', '.join(missing)}).", hint)
+
+
 def map_bones(obj: Any) -> tuple[dict[str, str], str]:
     """Detect and store the armature's map (replacing any); switch a Rigify rig to FK. Raises
-    InputError naming the missing arm joints when the names are not recognised."""
+    InputError naming the missing arm joints when the names are not recognised, and when the
+    armature data is linked (nothing is stored then)."""
+    _check_armature(obj)
+    linked.check_map_editable(obj)
     bones, scheme = detect(obj)
-    missing = [j for j in ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow") if j not in bones]
-    if missing:
+    err = _missing_arms(obj, bones, "Pick the bones in the Gestures panel's Bone Map (Rig), one per joint.")
+    if err is not None:
         # Keep what was found as rows to complete by hand in the panel.
         store_map(obj, bones, MANUAL_SCHEME)
-        raise InputError(f"Could not recognise the bones of {obj.name!r} (no bone found for {', '.join(missing)}).",
-                         "Pick the bones in the Gestures panel's Bone Map (Rig), one per joint.")
+        raise err
     store_map(obj, bones, scheme)
     if scheme == "Rigify":
         use_rigify_fk(obj)
@@ -282,10 +299,18 @@ def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
             found = None
         if found is not None:
             return RigTarget(obj, [found[j].name for j in BODY_JOINT_NAMES], None, SMPLX_SCHEME)
-        if not detect_missing:
+        if not linked.map_is_local(obj):
+            # Linked bones and no map from their file: detected each time, never stored (linked.py).
+            bones, scheme = detect(obj)
+            err = _missing_arms(obj, bones, f"Map the bones in the file {obj.name!r} is linked from; the map is "
+                                            "saved with the armature there.")
+            if err is not None:
+                raise err
+        elif not detect_missing:
             raise InputError(f"Armature {obj.name!r} has no bone map.", "Run Map Bones in the Gestures panel.")
-        bones, scheme = map_bones(obj)
-        log.info("Mapped %d joints of %s (%s)", len(bones), obj.name, scheme)
+        else:
+            bones, scheme = map_bones(obj)
+            log.info("Mapped %d joints of %s (%s)", len(bones), obj.name, scheme)
     if scheme == SMPLX_SCHEME and all(bones.get(j) == n for j, n in _smplx_names(obj).items()):
         return RigTarget(obj, [bones[j] for j in BODY_JOINT_NAMES], None, SMPLX_SCHEME)
     if scheme == "Rigify":
@@ -305,12 +330,8 @@ def _smplx_names(obj: Any) -> dict[str, str]:
 
 # ---------------------------------------------------------------- operator
 
-class SPEECH_GESTURES_OT_map_bones(bpy.types.Operator):
-    """Detect which bone of the active armature plays each SMPL-X joint (SMPL-X, Mixamo, Rigify, .L/.R, _l/_r, Unreal, Unity names) and store the map on the armature"""
-
-    bl_idname = "speech_gestures.map_bones"
-    bl_label = "Map Bones"
-    bl_options = {"REGISTER", "UNDO"}
+class _RigMapOperator:
+    """Shared poll of the operators on the active armature's bone map."""
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -322,6 +343,14 @@ class SPEECH_GESTURES_OT_map_bones(bpy.types.Operator):
             cls.poll_message_set("Leave Edit mode first")
             return False
         return True
+
+
+class SPEECH_GESTURES_OT_map_bones(_RigMapOperator, bpy.types.Operator):
+    """Detect which bone of the active armature plays each SMPL-X joint (SMPL-X, Mixamo, Rigify, .L/.R, _l/_r, Unreal, Unity names) and store the map on the armature"""
+
+    bl_idname = "speech_gestures.map_bones"
+    bl_label = "Map Bones"
+    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
@@ -339,7 +368,142 @@ class SPEECH_GESTURES_OT_map_bones(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (SpeechGesturesJointBone, SpeechGesturesRigSettings, SPEECH_GESTURES_OT_map_bones)
+# ---------------------------------------------------------------- saved maps and presets
+
+def map_to_save(obj: Any) -> BoneMapFile:
+    """The armature's map as a file holds it: the stored map, else the one detection finds (not
+    stored: saving changes nothing in the scene). InputError when there is none."""
+    _check_armature(obj)
+    bones = stored_map(obj)
+    scheme = _settings(obj).scheme or MANUAL_SCHEME if bones is not None else ""
+    if bones is None:
+        bones, scheme = detect(obj)
+    if not bones:
+        raise InputError(f"{obj.name!r} has no bone map to save.", "Map its bones first (Gestures panel > Rig).")
+    return BoneMapFile(joints=bones, scheme=scheme, armature=obj.name)
+
+
+def save_bone_map(obj: Any, filepath: str) -> tuple[str, BoneMapFile]:
+    """Write ``obj``'s map (:func:`map_to_save`) to ``filepath`` (blend-relative ``//`` allowed)."""
+    bone_map = map_to_save(obj)
+    return str(save_bone_map_file(bpy.path.abspath(filepath), bone_map)), bone_map
+
+
+def apply_map(obj: Any, bone_map: BoneMapFile) -> tuple[dict[str, str], list[str]]:
+    """Store ``bone_map`` on ``obj`` as Map Bones would (a Rigify map switches the limbs to FK).
+
+    Returns (joint -> bone stored, the map's bone names ``obj`` lacks). Nothing changes when the
+    armature data is linked or none of the map's bones is there (InputError)."""
+    _check_armature(obj)
+    linked.check_map_editable(obj)
+    found, missing = match_bones(bone_map, list(obj.data.bones.keys()))
+    if not found:
+        shown = ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
+        raise InputError(f"None of the bones of this bone map is in {obj.name!r} (looked for {shown}).",
+                         "Pick the map or preset made for this rig's bone names.")
+    store_map(obj, found, bone_map.scheme or MANUAL_SCHEME)
+    if bone_map.scheme == "Rigify":
+        use_rigify_fk(obj)
+    return found, missing
+
+
+def load_bone_map(obj: Any, filepath: str) -> tuple[dict[str, str], list[str]]:
+    """Apply the bone map file ``filepath`` to ``obj`` (:func:`apply_map`); a missing, damaged or
+    foreign file raises InputError before anything changes."""
+    _check_armature(obj)
+    return apply_map(obj, read_bone_map_file(bpy.path.abspath(filepath)))
+
+
+def applied_report(obj: Any, found: dict[str, str], missing: list[str], source: str) -> tuple[set[str], str]:
+    """(report level, text) after a map was applied: WARNING naming what the rig lacks."""
+    text = f"{obj.name}: {len(found)} joints mapped from {source}"
+    arms = [j for j in _ARM_JOINTS if j not in found]
+    if not missing and not arms:
+        return {"INFO"}, text
+    if missing:
+        text += f"; bones not found: {', '.join(missing)}"
+    if arms:
+        text += f"; Generate needs bones for {', '.join(arms)} (pick them in the Bone Map list)"
+    return {"WARNING"}, text
+
+
+class SPEECH_GESTURES_OT_save_bone_map(_RigMapOperator, bpy.types.Operator, ExportHelper):
+    """Save the active armature's bone map as a JSON file, to load on other rigs with the same bone names"""
+
+    bl_idname = "speech_gestures.save_bone_map"
+    bl_label = "Save Bone Map"
+    bl_options = {"REGISTER"}  # writes a file, changes nothing in the scene
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"}, maxlen=255)
+
+    def invoke(self, context: bpy.types.Context, event: Any) -> set[str]:
+        if not self.filepath:  # beside the .blend, named after the armature
+            folder = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else ""
+            self.filepath = os.path.join(folder, bpy.path.clean_name(context.active_object.name) + "_bone_map.json")
+        return ExportHelper.invoke(self, context, event)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.active_object
+        try:
+            path, bone_map = save_bone_map(obj, self.filepath)
+        except SpeechGesturesError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Saved the bone map of {obj.name} ({len(bone_map.joints)} joints, "
+                              f"{bone_map.scheme}) to {path}")
+        return {"FINISHED"}
+
+
+class SPEECH_GESTURES_OT_load_bone_map(_RigMapOperator, bpy.types.Operator, ImportHelper):
+    """Apply a saved bone map (JSON) to the active armature; bones it lacks are reported and left unmapped"""
+
+    bl_idname = "speech_gestures.load_bone_map"
+    bl_label = "Load Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"}, maxlen=255)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.active_object
+        try:
+            found, missing = load_bone_map(obj, self.filepath)
+        except SpeechGesturesError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.report(*applied_report(obj, found, missing, os.path.basename(self.filepath)))
+        return {"FINISHED"}
+
+
+# Built once from the bundled files (tests/test_bone_map_file.py checks them): Blender keeps the strings.
+_PRESET_ITEMS = [(pid, p.name, p.description) for pid, p in presets().items()]
+
+
+class SPEECH_GESTURES_OT_apply_bone_map_preset(_RigMapOperator, bpy.types.Operator):
+    """Map the active armature's bones by a naming scheme's standard names; bones the rig lacks are reported"""
+
+    bl_idname = "speech_gestures.apply_bone_map_preset"
+    bl_label = "Apply Bone Map Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="Preset", description="Naming scheme whose standard bone names the rig uses",
+                         items=_PRESET_ITEMS)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.active_object
+        try:
+            chosen = preset(self.preset)
+            found, missing = apply_map(obj, chosen)
+        except SpeechGesturesError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.report(*applied_report(obj, found, missing, f"the {chosen.name} preset"))
+        return {"FINISHED"}
+
+
+classes = (SpeechGesturesJointBone, SpeechGesturesRigSettings, SPEECH_GESTURES_OT_map_bones,
+           SPEECH_GESTURES_OT_save_bone_map, SPEECH_GESTURES_OT_load_bone_map, SPEECH_GESTURES_OT_apply_bone_map_preset)
 
 
 

@@ -30,6 +30,7 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats, result_finger_offsets
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
+from .linked import local_object
 from .bone_map import rig_target
 from .rig import active_armature_or_error
 from . import layers
@@ -95,7 +96,7 @@ def request_params(context: bpy.types.Context | None, *, audio: str, start: floa
 
 def apply_generate(state: dict, params: dict, result: dict) -> str:
     """One new tagged Action per candidate, keyed on the strip's visible frames; the first assigned."""
-    arm = bpy.data.objects.get(state["armature"])
+    arm = local_object(state["armature"])
     if arm is None or arm.type != "ARMATURE":
         raise InputError(f"The armature {state['armature']!r} is gone.", "Generate again with an armature selected.")
     strip_span: StripRange = state["range"]
@@ -147,7 +148,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 guidance=float(result.get("guidance", 1.0)), words=result.get("words", []), mask=state["mask"],
                 mask_joints=tuple(state["joints"])).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
-                   and not previous.use_fake_user)
+                   and not previous.use_fake_user and previous.library is None)  # never write linked data
         if protect:
             # The artist's action would lose its only user and vanish on save: keep it.
             previous.use_fake_user = True

@@ -31,6 +31,7 @@ from .engine_jobs import EngineJob
 from .engine_result import result_bone_quats, result_finger_offsets
 from .generate import request_params
 from .job_operator import EngineJobOperator
+from .linked import local_object
 from .bone_map import rig_target
 from .rig import find_armature
 from .sequencer import sound_strips, strip_range
@@ -145,7 +146,7 @@ def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, sl
 
 def apply_reroll(state: dict, result: dict) -> str:
     """Splice the engine's new motion into the take and update its tokens and reroll count."""
-    arm = bpy.data.objects.get(state["armature"])
+    arm = local_object(state["armature"])
     action = bpy.data.actions.get(state["action"])
     if arm is None or action is None:
         raise InputError("The armature or take of this reroll is gone.", "Reroll again.")

@@ -23,6 +23,7 @@ import bpy
 import numpy as np
 
 from ..errors import InputError
+from .linked import check_animatable
 from ..core.rotations import matrix_to_quat, quat_conjugate, quat_mul
 from ..core.hands import FINGER_JOINT_NAMES, finger_quats
 from ..core.skeleton import BODY_JOINT_NAMES, REST_JOINTS, SMPLX_JOINT_NAMES, SMPLX_PARENTS
@@ -271,12 +272,14 @@ def smplx_to_bone_quats(armature_obj: Any, bone_names: Sequence[str], quats: np.
 
 
 def active_armature_or_error(context: bpy.types.Context) -> Any:
-    """The active armature object; InputError saying what is active instead."""
+    """The active armature object, one that can get takes (local, or an editable library override:
+    operators/linked.py); InputError saying what is active instead."""
     obj = context.active_object
     if obj is None or obj.type != "ARMATURE":
         what = "Nothing is active" if obj is None else f"The active object {obj.name!r} is a {obj.type.lower()}"
         raise InputError(f"{what}; Speech Gestures animates an armature.",
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
+    check_animatable(obj)
     return obj
 
 

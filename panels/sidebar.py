@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, bone_map, engine_jobs, layers, sequencer
+from ..operators import actions, bone_map, engine_jobs, layers, linked, sequencer
 from ..operators import takes as tk
 from ..errors import SpeechGesturesError
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -262,6 +262,16 @@ class VIEW3D_PT_speech_gestures(_GesturesPanel, bpy.types.Panel):
         layout.label(text=obj.name, icon="ARMATURE_DATA")
 
 
+def _draw_map_files(layout: Any, editable: bool) -> None:
+    """Presets and saved bone maps: apply a preset or load a file (when the map can be stored), save."""
+    row = layout.row(align=True)
+    if editable:
+        row.operator_menu_enum("speech_gestures.apply_bone_map_preset", "preset", text="Apply Preset",
+                               icon="PRESET")
+        row.operator("speech_gestures.load_bone_map", text="Load", icon="FILE_FOLDER")
+    row.operator("speech_gestures.save_bone_map", text="Save", icon="FILE_TICK")
+
+
 class VIEW3D_PT_speech_gestures_rig(_GesturesPanel, bpy.types.Panel):
     """Which bone plays each SMPL-X joint (any rig: Mixamo, Rigify, game-engine or your own)"""
 
@@ -279,12 +289,20 @@ class VIEW3D_PT_speech_gestures_rig(_GesturesPanel, bpy.types.Panel):
         layout = self.layout
         obj = active_armature(context)
         settings = obj.data.speech_gestures
+        local = linked.map_is_local(obj)
+        if not local:
+            layout.label(text="Bones linked from another file:", icon="LINKED")
+            layout.label(text="its bone map is used; none there: detected", icon="BLANK1")
         if not len(settings.joints):
-            layout.label(text="No bone map yet: Generate detects one", icon="INFO")
-            layout.operator("speech_gestures.map_bones", icon="BONE_DATA")
+            if local:
+                layout.label(text="No bone map yet: Generate detects one", icon="INFO")
+                layout.operator("speech_gestures.map_bones", icon="BONE_DATA")
+            _draw_map_files(layout, local)
             return
         layout.label(text=f"Bone map: {settings.scheme or 'Manual'}", icon="BONE_DATA")
-        layout.operator("speech_gestures.map_bones", text="Detect Again", icon="FILE_REFRESH")
+        if local:
+            layout.operator("speech_gestures.map_bones", text="Detect Again", icon="FILE_REFRESH")
+        _draw_map_files(layout, local)
         layout.template_list("SPEECH_GESTURES_UL_bone_map", "", settings, "joints", settings, "active_index", rows=8)
         mapped = {row.joint for row in settings.joints if row.bone}
         missing = [j for j in BODY_JOINT_NAMES if j not in mapped]
