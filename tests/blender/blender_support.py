@@ -215,6 +215,29 @@ def artist_keys(obj) -> list:
     return out
 
 
+def rig_snapshot(arm) -> dict:
+    """What the artist owns on a rig and the extension must never change: the rest pose (bone
+    matrices, which hold the rolls, heads, tails, parents, deform flags), bone and object constraints,
+    the object transform, and the modifiers of the meshes it deforms."""
+    def matrix(m) -> tuple:
+        return tuple(round(v, 7) for row in m for v in row)
+
+    def constraints(owner) -> list:
+        return [(c.type, c.name, c.influence, c.mute, getattr(getattr(c, "target", None), "name", None))
+                for c in owner.constraints]
+
+    meshes = [o for o in bpy.data.objects if any(m.type == "ARMATURE" and m.object == arm for m in o.modifiers)]
+    return {
+        "bones": {b.name: (matrix(b.matrix_local), tuple(b.head_local), tuple(b.tail_local),
+                           b.parent.name if b.parent else "", b.use_deform) for b in arm.data.bones},
+        "pose_position": arm.data.pose_position,
+        "bone_constraints": {pb.name: constraints(pb) for pb in arm.pose.bones if len(pb.constraints)},
+        "object": (matrix(arm.matrix_basis), constraints(arm)),  # (matrix_world is evaluated, not data)
+        "modifiers": {o.name: [(m.type, m.name, getattr(getattr(m, "object", None), "name", None), m.show_viewport)
+                               for m in o.modifiers] for o in meshes},
+    }
+
+
 class FakeEvent:
     """An event for a modal() call (background mode delivers none)."""
 
