@@ -14,7 +14,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from blender_support import run_op
+from blender_support import rig_snapshot, run_op
 from test_rigs import SEED, generate_on, make_active, mixamo_armature, scene_with_strip
 
 
@@ -27,6 +27,11 @@ def _numbered_rig(ext):
     for bone in list(arm.data.bones):
         bone.name = renamed[bone.name]
     make_active(arm)
+    bpy.ops.object.mode_set(mode="EDIT")
+    for i, eb in enumerate(arm.data.edit_bones):  # rolled bones, as a rigger leaves them
+        eb.roll = 0.15 * (i % 7)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    arm.pose.bones["jnt_01"].constraints.new("LIMIT_SCALE")  # the artist's; must stay
     ret, out = run_op(bpy.ops.speech_gestures.map_bones)
     assert ret == {"CANCELLED"} and "left_shoulder" in out, out  # nothing recognised
     mapping = {j: renamed[b] for j, b in detected.items()}
@@ -73,6 +78,7 @@ def test_saved_bone_map_on_a_copy_moves_the_same(ext, tmp_path: Path) -> None:
     assert ret == {"FINISHED"} and "Warning:" not in out, out
     assert ext.bone_map.stored_map(copy) == mapping and copy.data.speech_gestures.scheme == "Manual"
 
+    rig = rig_snapshot(copy)
     take_a, tags_a, _ = generate_on(ext, arm, tmp_path)
     take_b, tags_b, _ = generate_on(ext, copy, tmp_path)
     assert (tags_a.seed, tags_b.seed) == (SEED, SEED)
@@ -80,7 +86,12 @@ def test_saved_bone_map_on_a_copy_moves_the_same(ext, tmp_path: Path) -> None:
     frames = tags_a.frame_start + np.arange(0, tags_a.num_frames, 6)
     a, b = _pose_matrices(arm, names, frames), _pose_matrices(copy, names, frames)
     assert np.abs(a - np.eye(4)).max() > 0.05  # the take moves the rig: the comparison means something
-    np.testing.assert_allclose(b, a, atol=1e-5)
+    np.testing.assert_allclose(b, a, atol=1e-4)  # float32 keys; translations in centimetres
+    # Rest pose, rolls and constraints of the rig are its own, also after its take is deleted.
+    assert rig_snapshot(copy) == rig
+    make_active(copy)
+    assert run_op(bpy.ops.speech_gestures.delete_take)[0] == {"FINISHED"}
+    assert rig_snapshot(copy) == rig and copy.animation_data.action is None
 
 
 def test_a_map_with_bones_the_rig_lacks_is_reported(ext, tmp_path: Path) -> None:

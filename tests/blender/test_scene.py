@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_support import FIXTURE, TEXTGRID, artist_keys, run_op
+from blender_support import FIXTURE, TEXTGRID, artist_keys, rig_snapshot, run_op
 
 LEGS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")
 ARMS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")
@@ -75,6 +75,8 @@ def test_upper_mask_layers_over_the_walk(ext, tmp_path: Path) -> None:
     are unchanged; use take / reroll keep the stack; deleting the takes restores the scene."""
     tk, layers = ext.takes, ext.layers
     scene, strip, arm, walk = walking_rig(tmp_path)
+    arm.pose.bones["head"].constraints.new("LIMIT_ROTATION")  # the artist's (no limit ticked: no effect)
+    rig = rig_snapshot(arm)  # rest pose, rolls, constraints, the mannequin's modifiers: never ours to change
     walk_keys = artist_keys(arm)
     frames = np.arange(int(strip.frame_final_start), int(strip.frame_final_end))
     legs_before = evaluated(arm, frames, LEGS)
@@ -130,6 +132,7 @@ def test_upper_mask_layers_over_the_walk(ext, tmp_path: Path) -> None:
     assert arm.animation_data.action_influence == 1.0
     assert artist_keys(arm) == walk_keys
     np.testing.assert_allclose(evaluated(arm, frames[::5], LEGS), legs_before[::5], atol=1e-6)
+    assert rig_snapshot(arm) == rig
 
 
 @pytest.mark.parametrize("mask", ["FULL", "ARMS"])
