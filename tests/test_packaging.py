@@ -75,6 +75,8 @@ def test_light_build_validates_and_ships_only_the_package(extension_build: dict)
     model = REPO / "models" / "pretrained" / "default"
     assert {f"models/pretrained/default/{n}" for n in ("rqvae.safetensors", "prior.safetensors", "vocab.json")} <= set(names)
     assert not [n for n in names if n.endswith(".train.safetensors")], "optimizer state is not shipped"
+    presets = sorted(p.relative_to(REPO).as_posix() for p in (REPO / "core" / "bone_map_presets").glob("*.json"))
+    assert len(presets) >= 7 and set(presets) <= set(names), "the bone map presets ship"
     model_bytes = sum(f.stat().st_size for f in model.iterdir())
     assert extension_build["size_bytes"] < model_bytes + 2_000_000
     log.info("light build: %.3f MB, timings %s", extension_build["size_bytes"] / 1e6, extension_build["timings"])

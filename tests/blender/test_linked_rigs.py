@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 from blender_support import FIXTURE, TEXTGRID, rig_snapshot, run_op
-from test_rigs import SEED, engine_take, make_active
+from test_rigs import SEED, engine_take, make_active, mixamo_armature
 
 CHARACTER = "Character"
-LEGS = ("left_knee", "right_knee")
 
 
 def _action_keys(ext, action, slot_or_obj) -> list:
@@ -34,9 +33,24 @@ def _action_keys(ext, action, slot_or_obj) -> list:
     return out
 
 
-def character_library(ext, tmp_path: Path) -> Path:
+def _smplx_hero(ext):
+    """Our SMPL-X armature ``Hero`` with its mannequin."""
+    assert bpy.ops.speech_gestures.add_armature(name="Hero") == {"FINISHED"}
+    arm = bpy.context.active_object
+    assert any(c.type == "MESH" for c in arm.children)
+    return arm, "root", [f"{s}_knee" for s in ("left", "right")]
+
+
+def _mixamo_hero(ext):
+    """A Mixamo-named armature ``Hero`` (no stored bone map: detected in the shot file)."""
+    arm, _ = mixamo_armature(ext, name="Hero")
+    return arm, "mixamorig:Hips", ["mixamorig:LeftLeg", "mixamorig:RightLeg"]
+
+
+def character_library(ext, tmp_path: Path, make_rig=_smplx_hero) -> Path:
     """The shot's scene with its sound strip, and ``character.blend`` beside it holding the
-    collection ``Character``: SMPL-X armature ``Hero`` + mannequin, a constraint, the artist's action."""
+    collection ``Character``: the armature ``Hero`` ``make_rig`` builds, a constraint, the artist's
+    action keying its legs."""
     scene, strip = FIXTURE.open(25, tmp_path)
     audio = Path(bpy.path.abspath(strip.sound.filepath))
     audio.with_suffix(".TextGrid").write_bytes(TEXTGRID.read_bytes())
@@ -44,13 +58,16 @@ def character_library(ext, tmp_path: Path) -> Path:
     scene.collection.children.link(coll)
     layer_coll = bpy.context.view_layer.layer_collection.children[CHARACTER]
     bpy.context.view_layer.active_layer_collection = layer_coll
-    assert bpy.ops.speech_gestures.add_armature(name="Hero") == {"FINISHED"}
-    arm = bpy.context.active_object
-    assert arm.users_collection[0] == coll and any(c.type == "MESH" for c in arm.children)
-    limit = arm.pose.bones["root"].constraints.new("LIMIT_ROTATION")  # no limit ticked: changes nothing
+    arm, root, legs = make_rig(ext)
+    for obj in [arm, *arm.children]:
+        if coll not in obj.users_collection:
+            coll.objects.link(obj)
+            scene.collection.objects.unlink(obj)
+    limit = arm.pose.bones[root].constraints.new("LIMIT_ROTATION")  # no limit ticked: changes nothing
     limit.name = "Artist's limit"
     for f, angle in ((1, 0.0), (40, 0.4), (80, 0.0)):
-        for name in LEGS:
+        for name in legs:
+            arm.pose.bones[name].rotation_mode = "QUATERNION"
             arm.pose.bones[name].rotation_quaternion = (np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0)
             arm.pose.bones[name].keyframe_insert("rotation_quaternion", frame=f)
     arm.animation_data.action.name = "Idle legs"
@@ -123,6 +140,8 @@ def test_override_generates_rerolls_and_exports_like_a_local_rig(ext, tmp_path: 
     npz = ext.export.export_take(bpy.context, arm, tmp_path / "take.npz", "NPZ")
     with np.load(npz) as data:
         assert data["poses"].shape == (tags.num_frames, 165) and np.abs(data["poses"][:, 3:66]).max() > 0.05
+    fbx = ext.export.export_take(bpy.context, arm, tmp_path / "take.fbx", "FBX")
+    assert fbx.stat().st_size > 10_000 and arm.animation_data.action == take
 
     # Saved and reloaded, the override still plays its take over the linked action; reroll again.
     shot = tmp_path / "shot.blend"
@@ -184,3 +203,25 @@ def test_system_override_needs_making_editable(ext, tmp_path: Path, how: str) ->
         assert not any(ext.takes.is_take(a) for a in bpy.data.actions)
     else:
         assert ret == {"FINISHED"}, out
+
+
+def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
+    """A Mixamo-named character without a stored map: the map is detected on the override each time
+    and never written into the linked armature data; generate and reroll work."""
+    arm = _override(link_character(character_library(ext, tmp_path, _mixamo_hero)))
+    assert arm.data.library is not None and len(arm.data.speech_gestures.joints) == 0
+    rig = rig_snapshot(arm)
+    make_active(arm)
+    ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED)
+    assert ret == {"FINISHED"}, out
+    take = arm.animation_data.action
+    assert ext.takes.is_take(take) and ext.bone_map.rig_target(arm).retargeted
+    fcurves = ext.actions.action_fcurves(take, arm, ensure=False)
+    assert fcurves.find(ext.actions.bone_data_path("mixamorig:LeftForeArm"), index=0) is not None
+    bpy.context.scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 5)[0])
+    ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
+    assert ret == {"FINISHED"}, out
+    assert len(arm.data.speech_gestures.joints) == 0  # nothing stored on the linked armature
+    ret, out = run_op(bpy.ops.speech_gestures.map_bones)
+    assert ret == {"CANCELLED"} and "linked from character.blend" in out and "Map the bones in" in out, out
+    assert rig_snapshot(arm) == rig

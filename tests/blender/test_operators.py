@@ -16,12 +16,12 @@ import pytest
 
 from blender_support import SilentEngine, artist_object, run_op
 
-OPERATORS = ["add_armature", "delete_take", "export", "generate", "jump_to_slot", "map_bones", "pick_transcript_file",
-             "reroll_slot",
-             "use_candidate"]
+OPERATORS = ["add_armature", "apply_bone_map_preset", "delete_take", "export", "generate", "jump_to_slot",
+             "load_bone_map", "map_bones", "pick_transcript_file", "reroll_slot", "save_bone_map", "use_candidate"]
 # Every edit is one undo step; moving the playhead (navigation) and writing a file push none; the file
 # picker is internal (only the sidebar calls it).
-NO_UNDO = {"jump_to_slot": {"REGISTER"}, "export": {"REGISTER"}, "pick_transcript_file": {"REGISTER", "UNDO", "INTERNAL"}}
+NO_UNDO = {"jump_to_slot": {"REGISTER"}, "export": {"REGISTER"}, "save_bone_map": {"REGISTER"},
+           "pick_transcript_file": {"REGISTER", "UNDO", "INTERNAL"}}
 
 
 def fresh(ext, fps: int = 24):
