@@ -16,21 +16,10 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_support import FIXTURE, TEXTGRID, rig_snapshot, run_op
+from blender_support import FIXTURE, TEXTGRID, artist_keys, rig_snapshot, run_op
 from test_rigs import SEED, engine_take, make_active, mixamo_armature
 
 CHARACTER = "Character"
-
-
-def _action_keys(ext, action, slot_or_obj) -> list:
-    acts = ext.actions
-    fcurves = action.fcurves if not acts.SLOTTED else acts.action_fcurves(action, slot_or_obj, ensure=False)
-    out = []
-    for fc in fcurves:
-        co = np.empty(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        out.append((fc.data_path, fc.array_index, co.tolist()))
-    return out
 
 
 def _smplx_hero(ext):
@@ -108,7 +97,7 @@ def _library_state(ext, arm) -> dict:
     return {"ref_anim": (ref.animation_data.action.name, len(ref.animation_data.nla_tracks)),
             "pose": {pb.name: (pb.rotation_mode, tuple(pb.rotation_quaternion)) for pb in ref.pose.bones},
             "map_rows": len(ref.data.speech_gestures.joints),
-            "action": (action.library is not None, action.use_fake_user, _action_keys(ext, action, ref)),
+            "action": (action.library is not None, action.use_fake_user, artist_keys(ref)),
             "rig": rig_snapshot(ref)}
 
 
