@@ -27,6 +27,7 @@ from ..core.body_mask import CUSTOM, MASK_NAMES, mask_joints
 from ..core.skeleton import BODY_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
 from . import export, rig, takes
+from .linked import named_object, overridden
 
 log = logging.getLogger(__name__)
 
@@ -131,13 +132,14 @@ def _pick_armature(context: Any, name: str | None) -> Any:
     """The named armature, else the scene's only SMPL-X armature, else a new one (add_armature)."""
     scene = context.scene
     if name:
-        obj = scene.objects.get(name)
+        obj = named_object(scene.objects, name)  # an override before the linked object it overrides
         if obj is None:
             raise InputError(f"No object named {name!r} in scene {scene.name!r}.", "Check the --armature name.")
         if obj.type != "ARMATURE":
             raise InputError(f"{name!r} is a {obj.type.lower()}, not an armature.", "Name the armature object.")
         return obj
-    rigs = [o for o in scene.objects if o.type == "ARMATURE" and _is_smplx(o)]
+    skip = overridden(scene.objects)
+    rigs = [o for o in scene.objects if o.type == "ARMATURE" and o not in skip and _is_smplx(o)]
     if len(rigs) > 1:
         raise InputError(f"Scene {scene.name!r} has several SMPL-X armatures ({', '.join(o.name for o in rigs)}).",
                          "Choose one with --armature NAME.")

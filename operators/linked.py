@@ -13,8 +13,9 @@ file: Blender reloads it from there, so anything written to it is lost on reload
   override: it is only read. A map stored in the character's own file is used as it is; without
   one, the map is detected anew each time (operators/bone_map.py) and editing it is refused by
   :func:`check_map_editable`.
-- Objects are looked up by name with :func:`local_object`: an override has the same name as the
-  linked object it overrides.
+- Objects are looked up by name with :func:`local_object` / :func:`named_object`: an override has
+  the same name as the linked object it overrides, and both can be in the scene
+  (``override_hierarchy_create`` leaves a linked collection where it was).
 """
 
 from __future__ import annotations
@@ -68,3 +69,15 @@ def check_map_editable(obj: Any) -> None:
 def local_object(name: str) -> Any | None:
     """The object of this file named ``name`` (an override, never the linked object it overrides)."""
     return bpy.data.objects.get((name, None))
+
+
+def named_object(objects: Any, name: str) -> Any | None:
+    """The object named ``name`` among ``objects`` (e.g. a scene's): the local one (an override)
+    when a linked object has the same name, else the linked one, else None."""
+    same = [o for o in objects if o.name == name]
+    return next((o for o in same if o.library is None), same[0] if same else None)
+
+
+def overridden(objects: Any) -> set:
+    """The linked objects among ``objects`` that a library override among them stands in for."""
+    return {o.override_library.reference for o in objects if o.override_library is not None}

@@ -135,6 +135,12 @@ def test_override_generates_rerolls_and_exports_like_a_local_rig(ext, tmp_path: 
     # Saved and reloaded, the override still plays its take over the linked action; reroll again.
     shot = tmp_path / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+    # The batch command on the shot file picks the override, not the linked object it stands in for
+    # (both are in the scene: override_hierarchy_create leaves the linked collection there).
+    assert {o.library is None for o in bpy.context.scene.objects if o.name == "Hero"} == {True, False}
+    assert ext.cli_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--candidates", "1",
+                                    "--format", "npz"]) == 0
+    assert len(list((tmp_path / "batch").glob("*.npz"))) == 1
     bpy.ops.wm.open_mainfile(filepath=str(shot))
     arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE" and o.library is None)
     assert arm.override_library is not None and ext.takes.is_take(arm.animation_data.action)
@@ -157,6 +163,8 @@ def test_override_generates_rerolls_and_exports_like_a_local_rig(ext, tmp_path: 
 
 
 def test_linked_rig_without_override_is_refused(ext, tmp_path: Path) -> None:
+    from test_sidebar import _draw_all
+
     path = character_library(ext, tmp_path)
     coll = link_character(path)
     arm = coll.all_objects["Hero"]
@@ -174,6 +182,9 @@ def test_linked_rig_without_override_is_refused(ext, tmp_path: Path) -> None:
     assert len(arm.data.speech_gestures.joints) == 0
     ret, out = run_op(bpy.ops.speech_gestures.save_bone_map, filepath=str(tmp_path / "hero.json"))
     assert ret == {"FINISHED"} and (tmp_path / "hero.json").is_file(), out
+    drawn = _draw_all([ext.sidebar.VIEW3D_PT_speech_gestures_rig])
+    assert ("label", "Bones linked from another file:") in drawn and ("operator", "Save") in drawn, drawn
+    assert ("operator_menu_enum", "Apply Preset") not in drawn and ("operator", "Load") not in drawn, drawn
 
 
 @pytest.mark.parametrize("how", ["system override", "made editable"])
@@ -214,3 +225,9 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.map_bones)
     assert ret == {"CANCELLED"} and "linked from character.blend" in out and "Map the bones in" in out, out
     assert rig_snapshot(arm) == rig
+    # The batch command with the override named (a linked object of the same name is in the scene).
+    shot = tmp_path / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+    assert ext.cli_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--armature", "Hero",
+                                    "--candidates", "1", "--format", "npz"]) == 0
+    assert len(list((tmp_path / "batch").glob("*.npz"))) == 1
