@@ -153,3 +153,29 @@ def test_presets(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.apply_bone_map_preset, preset="smplx")
     assert ret == {"FINISHED"} and "Warning:" not in out, out
     assert smplx.data.speech_gestures.scheme == "SMPL-X" and not ext.bone_map.rig_target(smplx).retargeted
+
+
+def test_file_browser_from_the_ui(ext, tmp_path: Path) -> None:
+    """From the UI both open Blender's file browser (ExportHelper / ImportHelper) on .json files;
+    Save suggests a name after the armature, beside the .blend. Headless Blender has no file
+    browser (INVOKE_DEFAULT runs execute), so Save's invoke runs with a window manager that records
+    the browser it would open."""
+    import types
+
+    from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+    bm = ext.bone_map
+    save, load = bm.SPEECH_GESTURES_OT_save_bone_map, bm.SPEECH_GESTURES_OT_load_bone_map
+    assert issubclass(save, ExportHelper) and issubclass(load, ImportHelper)
+    for op in (bpy.ops.speech_gestures.save_bone_map, bpy.ops.speech_gestures.load_bone_map):
+        props = op.get_rna_type().properties
+        assert props["filter_glob"].default == "*.json" and "filepath" in props
+    assert save.filename_ext == load.filename_ext == ".json"
+    scene_with_strip(tmp_path)
+    arm, _ = mixamo_armature(ext, name="Hero Rig")
+    opened: list = []
+    context = types.SimpleNamespace(active_object=arm, blend_data=bpy.data,
+                                    window_manager=types.SimpleNamespace(fileselect_add=opened.append))
+    op = types.SimpleNamespace(filepath="", filename_ext=".json")
+    assert save.invoke(op, context, None) == {"RUNNING_MODAL"} and opened == [op]
+    assert Path(op.filepath) == tmp_path / "Hero_Rig_bone_map.json"
