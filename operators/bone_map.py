@@ -328,7 +328,7 @@ def _smplx_names(obj: Any) -> dict[str, str]:
     return {j: found[j].name for j in BODY_JOINT_NAMES}
 
 
-# ---------------------------------------------------------------- operator
+# ---------------------------------------------------------------- operators
 
 class _RigMapOperator:
     """Shared poll of the operators on the active armature's bone map."""
@@ -375,8 +375,9 @@ def map_to_save(obj: Any) -> BoneMapFile:
     stored: saving changes nothing in the scene). InputError when there is none."""
     _check_armature(obj)
     bones = stored_map(obj)
-    scheme = _settings(obj).scheme or MANUAL_SCHEME if bones is not None else ""
-    if bones is None:
+    if bones is not None:
+        scheme = _settings(obj).scheme or MANUAL_SCHEME
+    else:
         bones, scheme = detect(obj)
     if not bones:
         raise InputError(f"{obj.name!r} has no bone map to save.", "Map its bones first (Gestures panel > Rig).")
