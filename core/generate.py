@@ -39,7 +39,7 @@ from ..errors import CancelledError, InputError, ModelError
 from ..limits import check
 from ..sampling_settings import SamplingSettings
 from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity
-from .motion import Motion, continuous_quats, output_positions, quats_at
+from .motion import Motion, continuous_quats, output_positions, quats_at, smooth_frames
 from . import hand_model
 from .rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
 from .model_folder import load_prior, load_vae
@@ -353,21 +353,6 @@ class Generator:
 
 SMOOTH_SIGMA = 1.0   # frames at 20 fps: the decoder's frame-to-frame noise, not gestures (0.05 s)
 SMOOTH_FRAMES = 3    # the smoothing kernel's half width
-
-
-def smooth_frames(x: np.ndarray, sigma: float, half: int = SMOOTH_FRAMES) -> np.ndarray:
-    """Gaussian smoothing along time of (K, M, C) features (edges held); sigma 0 returns x.
-
-    Decoded 6D features carry frame-level noise (jerk about 2.7x that of mocap on held-out speech);
-    a one-frame Gaussian removes it and leaves the 0.2 s-and-longer gesture strokes alone.
-    """
-    if sigma <= 0 or x.shape[1] < 2:
-        return x
-    k = np.arange(-half, half + 1)
-    w = np.exp(-0.5 * (k / sigma) ** 2)
-    w /= w.sum()
-    padded = np.pad(x, ((0, 0), (half, half), (0, 0)), mode="edge")
-    return sum(w[i] * padded[:, i: i + x.shape[1]] for i in range(len(k))).astype(x.dtype)
 
 
 def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:

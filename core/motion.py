@@ -333,3 +333,19 @@ def mirror_trans(trans: np.ndarray) -> np.ndarray:
     """Root translation of the mirrored motion: x negated. (..., 3) -> (..., 3)."""
     trans = np.asarray(trans)
     return trans * _TRANS_REFLECT.astype(trans.dtype)
+
+
+def smooth_frames(x: np.ndarray, sigma: float, half: int = 3) -> np.ndarray:
+    """Gaussian smoothing along time of (K, M, C) features (edges held); sigma 0 returns x.
+
+    Used on decoded 6D features (core/generate.py: a one-frame Gaussian removes the decoder's frame
+    noise) and on slow motion signals (core/weight_shift.py); here, torch-free, so the Blender side
+    can use it too. ``half`` is the kernel's half width in frames.
+    """
+    if sigma <= 0 or x.shape[1] < 2:
+        return x
+    k = np.arange(-half, half + 1)
+    w = np.exp(-0.5 * (k / sigma) ** 2)
+    w /= w.sum()
+    padded = np.pad(x, ((0, 0), (half, half), (0, 0)), mode="edge")
+    return sum(w[i] * padded[:, i: i + x.shape[1]] for i in range(len(k))).astype(x.dtype)

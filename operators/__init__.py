@@ -10,6 +10,7 @@ from __future__ import annotations
 import bpy
 
 from . import bone_map, cli_command, engine_jobs
+from .bake import SPEECH_GESTURES_OT_bake_to_action
 from .add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
 from .generate import SPEECH_GESTURES_OT_generate
@@ -30,6 +31,7 @@ classes = (
     SPEECH_GESTURES_OT_add_armature,
     SPEECH_GESTURES_OT_jump_to_slot,
     SPEECH_GESTURES_OT_export,
+    SPEECH_GESTURES_OT_bake_to_action,
     SPEECH_GESTURES_OT_pick_transcript_file,
 )
 

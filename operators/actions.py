@@ -257,3 +257,48 @@ def _use_quaternions(obj: Any, bone_name: str) -> None:
     pb = obj.pose.bones.get(bone_name) if getattr(obj, "pose", None) is not None else None
     if pb is not None and pb.rotation_mode != "QUATERNION":
         pb.rotation_mode = "QUATERNION"
+
+
+# ---- any channel (the bake of operators/bake.py) ----------------------------------------------
+
+
+def fcurve_channels(action: Any, obj_or_slot: Any) -> dict[tuple[str, int], Any]:
+    """Every F-curve of ``action`` for ``obj_or_slot`` (Object or ActionSlot), by (data path, index)."""
+    fcurves = action_fcurves(action, obj_or_slot, ensure=False)
+    return {} if fcurves is None else {(fc.data_path, fc.array_index): fc for fc in fcurves}
+
+
+def fcurve_values(fc: Any, frames: np.ndarray) -> np.ndarray:
+    """(N,) float64 values of ``fc`` at ``frames`` (its keys, interpolation, extrapolation and modifiers)."""
+    return np.fromiter((fc.evaluate(float(f)) for f in frames), dtype=np.float64, count=len(frames))
+
+
+def write_channel(action: Any, obj: Any, data_path: str, index: int, group: str, frames: np.ndarray,
+                  values: np.ndarray) -> Any:
+    """Key one channel of ``action`` for ``obj``: ``values`` (N,) on ``frames`` (N,), LINEAR, replacing
+    any keys; one ``keyframe_points.add`` + ``foreach_set``. Returns the F-curve."""
+    fc = _fcurve_ensure(action_fcurves(action, obj, ensure=True), data_path, index, group)
+    _set_keys(fc, np.stack([np.asarray(frames, np.float64), np.asarray(values, np.float64)], axis=1))
+    return fc
+
+
+def copy_channel(src: Any, action: Any, obj: Any, group: str) -> Any:
+    """Copy the keys of F-curve ``src`` (co, handles, interpolation, easing, key type) and its
+    extrapolation into the same channel of ``action`` for ``obj``, in bulk. ``src`` must have no
+    modifiers (they are not copied). Returns the new F-curve."""
+    fc = _fcurve_ensure(action_fcurves(action, obj, ensure=True), src.data_path, src.array_index, group)
+    keys = _get_keys(src)
+    co, interpolation = keys.pop("co"), keys.pop("interpolation")
+    _set_keys(fc, co, interpolation, keys)
+    fc.extrapolation = src.extrapolation
+    return fc
+
+
+def copyable(fc: Any) -> bool:
+    """Whether :func:`copy_channel` reproduces ``fc`` exactly: no modifiers, and only CONSTANT, LINEAR
+    or BEZIER keys (the easing curves' back / amplitude / period are not copied)."""
+    if len(fc.modifiers):
+        return False
+    interpolation = np.empty(len(fc.keyframe_points), dtype=np.int32)
+    fc.keyframe_points.foreach_get("interpolation", interpolation)
+    return bool(np.all(interpolation <= 2))

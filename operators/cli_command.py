@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated SMPL-X body joints of a CUSTOM mask (implies --mask CUSTOM)")
     p.add_argument("--influence", type=float, default=None,
                    help="take influence over the rig's own animation, 0-1 (default: the scene's setting)")
+    p.add_argument("--weight-shift", action="store_true", default=None,
+                   help="add small weight shifts from the model to the pelvis rotation, on top of the rig's own "
+                        "root motion (default: the scene's setting, off in a new scene)")
     p.add_argument("--model", default=None,
                    help="model folder for this run (default: the preferences' folder, else the bundled model)")
     p.add_argument("--format", default="fbx", type=str.lower, choices=("fbx", "bvh", "npz"),
@@ -186,6 +189,8 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
         settings.mask = CUSTOM
     elif a.mask is not None:
         settings.mask = a.mask
+    if a.weight_shift:
+        settings.weight_shift = True
     if a.strip is not None:
         settings.strip = a.strip
     if a.transcript is not None:

@@ -7,8 +7,10 @@ as the project's exceptions and reported by the operator.
 - FBX: Blender's exporter on the armature and its mannequin only, the animation baked over the
   take's frames (not the scene range), no leaf bones (they would add 55 bones nobody animates).
 - BVH: Blender's exporter over the take's frames.
-- NPZ: the take's keys read back, the rest correction of :func:`rig.smplx_to_bone_quats` undone, so
-  the file holds SMPL-X local rotations whatever the rig's bone orientations; at the scene rate. On a
+- NPZ: the rig's pose over the take's frames as it plays (the take over the artist's action under
+  it, so joints outside the take's body mask are the artist's, not the identity), the rest correction
+  of :func:`rig.smplx_to_bone_quats` undone, so the file holds SMPL-X local rotations whatever the
+  rig's bone orientations; at the scene rate. On a
   retargeted rig (operators/bone_map.py) the retargeting is undone (exact for joints mapped one to
   one; a joint the rig lacks comes back as the identity).
 
@@ -29,9 +31,10 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from ..errors import InputError, MotionError, SpeechGesturesError
-from ..core.motion import Motion, key_positions, quats_at, save_motion
+from ..core.motion import Motion, save_motion
 from ..core.rotations import quat_conjugate, quat_mul, quat_normalize
-from . import actions, rig, sequencer, takes
+from . import rig, sequencer, takes
+from .bake import stack_bone_quats
 
 log = logging.getLogger(__name__)
 
@@ -185,24 +188,27 @@ def bone_to_smplx_quats(armature_obj: Any, bone_names: list[str], quats: np.ndar
 
 
 def take_motion(context: Any, arm: Any, action: Any) -> Motion:
-    """The take's body rotations as SMPL-X ``Motion`` (poses (N, 55, 3)) at the scene rate.
+    """The rig's body rotations over the take's frames as SMPL-X ``Motion`` (poses (N, 55, 3)) at the scene rate.
 
-    One pose per frame of the take's range; joints other than the 21 body joints (root, jaw, eyes,
-    hands) and the translation are zero, as the model generates none of them.
+    One pose per frame of the take's range, as the rig plays it (operators/bake.evaluate_stack): the
+    take's joints at the take influence over what is under them, and the joints outside its body
+    mask as the artist's action under the take moves them (or their pose, when nothing animates
+    them), as the FBX and BVH exports bake them. Joints other than the 21 body joints (root, jaw,
+    eyes, hands) and the translation are zero, as the model generates none of them.
     """
     from .bone_map import rig_target  # bone_map imports this module
 
     target = rig_target(arm, detect_missing=False)
-    names = target.bones
-    frames, bone_q = actions.read_bone_quaternions(action, arm, names)  # (K,), (K, 21, 4)
+    if takes.active_take(arm) != action:
+        raise InputError(f"{action.name!r} is not the take {arm.name!r} plays.", "Pick it in the Takes list first.")
     first, last = take_frame_range(action)
     grid = np.arange(first, last + 1, dtype=np.float64)  # (N,)
     if len(grid) == 0:
         raise MotionError(f"Take {action.name!r} has no frames.", "Generate the take again.")
-    # Takes are keyed on every frame, so this is normally a plain selection; an artist who deleted or
-    # moved keys still gets one pose per frame (held before the first and after the last key).
-    bone_q = quats_at(bone_q, key_positions(frames, grid))
-    q = quat_normalize(target.to_smplx(bone_q))  # (N, 21, 4); a retargeted rig's is approximate (folded joints)
+    # The F-curves evaluated on every frame: an artist who deleted or moved keys still gets one pose
+    # per frame (interpolated as Blender does, held before the first and after the last key).
+    bone_q = stack_bone_quats(arm, target.bones, grid)  # (N, B, 4)
+    q = quat_normalize(target.to_smplx(quat_normalize(bone_q)))  # (N, 21, 4); a retargeted rig's is approximate
     # betas / gender / model as the engine writes its own .npz takes.
     return Motion.from_body_quats(q, sequencer.scene_fps(context.scene))
 

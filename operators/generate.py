@@ -22,18 +22,21 @@ import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
 from ..core.body_mask import DEFAULT_MASK, mask_joints as resolve_mask
+from ..core.weight_shift import torso_center
 from ..errors import EngineError, InputError
 from ..sampling_settings import SamplingSettings
 from . import takes as tk
 from .actions import assign_action, new_action, write_bone_quaternions
 from .engine_jobs import EngineJob
-from .engine_result import result_bone_quats, result_finger_offsets
+from .engine_result import load_result_npz, result_bone_quats, result_finger_offsets
 from .engine_session import engine_params
 from .job_operator import EngineJobOperator
 from .bone_map import rig_target
+from .pelvis import pelvis_bone, pelvis_keys
 from .rig import active_armature_or_error
 from . import layers
-from .properties import custom_joint_names, influence_property, mask_property, sampling_property
+from .properties import (custom_joint_names, influence_property, mask_property, sampling_property,
+                         weight_shift_property)
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
 
@@ -53,12 +56,13 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
                      guidance: float = SamplingSettings.guidance, mask: str = DEFAULT_MASK, mask_joints: str = "",
-                     influence: float = 1.0, layer: bool = True) -> EngineJob:
+                     influence: float = 1.0, layer: bool = True, weight_shift: bool = False) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene.
 
     ``mask`` UPPER / FULL / ARMS / CUSTOM (``mask_joints``: comma-separated SMPL-X body joints) picks
     the joints keyed; ``layer`` keeps the rig's playing action underneath through the NLA
-    (operators/layers.py) with the take on top at ``influence``."""
+    (operators/layers.py) with the take on top at ``influence``; ``weight_shift`` also keys the pelvis
+    rotation with small weight shifts from the model (operators/pelvis.py)."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
                                 guidance=guidance)
@@ -68,6 +72,8 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
         layers.check_layerable(arm)
     target = rig_target(arm)  # any rig: an SMPL-X armature as it is, else its (detected) bone map
     bone_names = target.bones
+    if weight_shift:
+        pelvis_bone(target)  # InputError now, before any work, when the rig has no pelvis bone
     strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
     words, source = resolve_transcript(transcript, strip_span.name, strip_span.filepath)
@@ -76,7 +82,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
                             num_frames=strip_span.num_frames)
     state = {"armature": arm.name, "bones": bone_names, "range": strip_span, "generation": uuid.uuid4().hex,
              "transcript": source, "mask": str(mask).upper(), "joints": joints, "influence": float(influence),
-             "layer": bool(layer)}
+             "layer": bool(layer), "weight_shift": bool(weight_shift)}
     k = settings.candidates
     job = EngineJob("generate", params, f"Generating {k} take{'s' if k > 1 else ''}",
                     lambda result: apply_generate(state, params, result))
@@ -121,6 +127,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     finger_names, finger_q = target.finger_keys(result_finger_offsets(result, k, n))  # (F,), (K|1, N|1, F, 4)
     fkeep = target.masked(finger_names, state["joints"])
     finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
+    smplx_q = load_result_npz(result)[0] if state["weight_shift"] else None  # (K, N, 21, 4)
+    centers = [torso_center(q, strip_span.fps) for q in smplx_q] if smplx_q is not None else []
     made = []
     protect = False
     track = None
@@ -145,7 +153,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
                 guidance=float(result.get("guidance", 1.0)), words=result.get("words", []), mask=state["mask"],
-                mask_joints=tuple(state["joints"])).write(act)
+                mask_joints=tuple(state["joints"]), weight_shift=state["weight_shift"],
+                weight_shift_center=tuple(centers[c]) if state["weight_shift"] else ()).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user)
         if protect:
@@ -155,6 +164,10 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             track = layers.push_base(arm, (strip_span.frame_start, strip_span.frame_end - 1))
         assign_action(arm, made[0])
         layers.play_take_on_top(arm, state["influence"])
+        if state["weight_shift"]:  # on top of what now plays under the takes (the stack is in place)
+            for c, act in enumerate(made):
+                bone, pelvis_q = pelvis_keys(target, smplx_q[c], frames, strip_span.fps, centers[c])
+                write_bone_quaternions(act, arm, [bone], frames, pelvis_q[:, None])
     except BaseException:
         if track is not None:
             layers.drop_track(arm, track)
@@ -211,6 +224,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
                                 description="Comma-separated SMPL-X body joints of a Custom mask (unset: the scene's)",
                                 default="", options=set())
     influence: influence_property()
+    weight_shift: weight_shift_property()
     layer: BoolProperty(name="Layer Over Animation",
                         description="Keep the rig's playing action underneath (NLA) and put the take on top",
                         default=True, options=set())
@@ -224,7 +238,8 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
         values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
-                                                          "seed", "guidance", "mask", "influence")}
+                                                          "seed", "guidance", "mask", "influence",
+                                                          "weight_shift")}
         settings = getattr(context.scene, "speech_gestures", None)
         if self.properties.is_property_set("mask_joints") or settings is None:
             values["mask_joints"] = self.mask_joints

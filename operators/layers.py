@@ -23,6 +23,9 @@ from .actions import SLOTTED, assign_action
 from ..errors import InputError
 
 BASE_TRACK = "Speech Gestures: artist's action"
+# Custom property group of an action made by Bake to Action (operators/bake.py): the take and base it
+# merged and the take influence it was baked at. Not a take (no tokens), so takes.is_take() is False.
+BAKED_TAG = "speech_gestures_bake"
 
 
 def base_track(obj: Any) -> Any | None:
@@ -80,6 +83,18 @@ def play_take_on_top(obj: Any, influence: float) -> None:
     adt.action_blend_type = "REPLACE"
     adt.action_extrapolation = "HOLD"
     adt.action_influence = float(influence)
+
+
+def resume_stack(obj: Any, previous: Any) -> None:
+    """After a take was assigned in place of ``previous``: if ``previous`` was a baked action, play
+    the stack again as before the bake (our base track unmuted, the take influence it was baked at)."""
+    baked = previous.get(BAKED_TAG) if previous is not None else None
+    if baked is None:
+        return
+    track = base_track(obj)
+    if track is not None:
+        track.mute = False
+    play_take_on_top(obj, float(baked.get("influence", 1.0)))
 
 
 def drop_track(obj: Any, track: Any) -> None:

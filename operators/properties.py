@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import bpy
-from bpy.props import BoolVectorProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, BoolVectorProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..core.body_mask import DEFAULT_MASK
 from ..core.skeleton import BODY_JOINT_NAMES
@@ -62,6 +62,13 @@ def influence_property() -> Any:
                          default=1.0, min=0.0, max=1.0, subtype="FACTOR", options=set())
 
 
+def weight_shift_property() -> Any:
+    return BoolProperty(name="Pelvis Weight Shifts",
+                        description="Add small, slow weight shifts from the model's torso motion to the pelvis "
+                                    "rotation, on top of the rig's own root motion (off: root motion stays yours)",
+                        default=False, options=set())
+
+
 def custom_joint_names(flags: Any) -> str:
     """The scene's ticked custom joints as the operator's comma-separated ``mask_joints``."""
     return ",".join(j for j, on in zip(BODY_JOINT_NAMES, flags) if on)
@@ -98,3 +105,4 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
                                              for j in BODY_JOINT_NAMES],
         options=set())
     influence: influence_property()
+    weight_shift: weight_shift_property()

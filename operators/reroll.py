@@ -28,10 +28,11 @@ from ..sampling_settings import SamplingSettings
 from . import takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob
-from .engine_result import result_bone_quats, result_finger_offsets
+from .engine_result import load_result_npz, result_bone_quats, result_finger_offsets
 from .generate import request_params
 from .job_operator import EngineJobOperator
 from .bone_map import rig_target
+from .pelvis import pelvis_keys
 from .rig import find_armature
 from .sequencer import sound_strips, strip_range
 
@@ -182,6 +183,14 @@ def apply_reroll(state: dict, result: dict) -> str:
         finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
         if finger_names:
             bones, new_q = bones + finger_names, np.concatenate([new_q, finger_q[0]], axis=1)
+    if tags.weight_shift:  # the take's pelvis weight shifts follow the new torso motion too
+        span_frames = tags.frame_start + np.arange(first, end, dtype=np.float64)
+        bone, pelvis_q = pelvis_keys(target, load_result_npz(result)[0][0], span_frames, tags.fps,
+                                     np.asarray(tags.weight_shift_center or (0.0, 0.0, 0.0)))
+        if bone in bones:
+            new_q[:, bones.index(bone)] = pelvis_q
+        else:
+            bones, new_q = bones + [bone], np.concatenate([new_q, pelvis_q[:, None]], axis=1)
     first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"])
     tags.rerolled(tokens[0]).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "

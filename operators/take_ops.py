@@ -24,7 +24,9 @@ def use_take(obj: Any, index: int = 1, action_name: str = "") -> Any:
     if not tk.list_takes(obj):
         raise InputError(f"{obj.name!r} has no Speech Gestures takes.", "Generate takes first.")
     act = _pick_take(obj, index, action_name, zero_is_playing=False)
+    previous = obj.animation_data.action
     assign_action(obj, act)
+    layers.resume_stack(obj, previous)  # back from a baked action: the layered stack plays again
     return act
 
 

@@ -62,6 +62,9 @@ class TakeTags:
     # Body mask (core/body_mask.py): the joints the take keys. Takes made before masks keyed every joint: FULL.
     mask: str = "FULL"
     mask_joints: tuple[str, ...] = ()  # the body joints keyed, BODY_JOINT_NAMES order (() = all of them)
+    # Pelvis weight shifts (operators/pelvis.py): the take also keys the pelvis rotation. Older takes: off.
+    weight_shift: bool = False
+    weight_shift_center: tuple[float, ...] = ()  # (3,) the posture its shifts are measured from (core/weight_shift.py)
 
     @classmethod
     def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,
@@ -107,6 +110,7 @@ class TakeTags:
         d["tokens"] = list(self.tokens)
         d["words"] = json.dumps([list(w) for w in self.words])
         d["mask_joints"] = ",".join(self.mask_joints)  # IDProperties hold no string lists
+        d["weight_shift_center"] = [float(v) for v in self.weight_shift_center]
         action[TAG] = d
 
     def token_array(self) -> np.ndarray:
@@ -131,9 +135,10 @@ class TakeTags:
         return self.frame_start + self.num_frames - 1
 
 
-_TYPES: dict[str, Any] = {f.name: {"int": int, "float": float, "str": str}.get(f.type, lambda v: v)
+_TYPES: dict[str, Any] = {f.name: {"int": int, "float": float, "str": str, "bool": bool}.get(f.type, lambda v: v)
                           for f in fields(TakeTags)}
 _TYPES["tokens"] = lambda v: tuple(int(x) for x in v)
+_TYPES["weight_shift_center"] = lambda v: tuple(float(x) for x in v)
 _TYPES["mask_joints"] = lambda v: tuple(j for j in (v.split(",") if isinstance(v, str) else v) if j)
 
 

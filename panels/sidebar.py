@@ -361,6 +361,7 @@ class VIEW3D_PT_speech_gestures_body(_GesturesPanel, bpy.types.Panel):
             for i, joint in enumerate(BODY_JOINT_NAMES):
                 grid.prop(settings, "custom_joints", index=i, text=joint.replace("_", " ").title(), toggle=True)
         layout.prop(settings, "influence", slider=True)
+        layout.prop(settings, "weight_shift")
 
 
 class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):
@@ -403,7 +404,9 @@ class VIEW3D_PT_speech_gestures_takes(_GesturesPanel, bpy.types.Panel):
         if under is not None:
             layout.label(text=f"Over {under.name}", icon="NLA")
         layout.prop(obj.animation_data, "action_influence", text="Take Influence", slider=True)
-        layout.operator("speech_gestures.export", icon="EXPORT")
+        row = layout.row(align=True)
+        row.operator("speech_gestures.export", icon="EXPORT")
+        row.operator("speech_gestures.bake_to_action", icon="ACTION")
 
 
 class VIEW3D_PT_speech_gestures_slots(_GesturesPanel, bpy.types.Panel):

@@ -102,6 +102,8 @@ INTERNALS = {
     "sequencer": "operators.sequencer",
     "takes": "operators.takes",
     "layers": "operators.layers",
+    "bake": "operators.bake",
+    "weight_shift": "core.weight_shift",
     "body_mask": "core.body_mask",
     "preferences": "operators.preferences",
     "sidebar": "panels.sidebar",
