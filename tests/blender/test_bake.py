@@ -198,3 +198,35 @@ def test_pelvis_weight_shifts(ext, tmp_path: Path, record_property) -> None:
     np.testing.assert_allclose(pelvis_after[outside], pelvis_before[outside], atol=1e-6)
     assert np.abs(pelvis_after[~outside] - pelvis_before[~outside]).max() > 1e-6, "the span's shift was recomputed"
     np.testing.assert_allclose(evaluated(arm, frames, ["pelvis"], "location")[:, 0], pelvis_loc, atol=1e-6)
+
+
+def test_cli_weight_shift_and_mask_aware_export(ext, tiny_model: Path, tmp_path: Path) -> None:
+    """The batch command's --weight-shift reaches the takes; its NPZ export of an UPPER take over the
+    walk writes the walk's legs (the rig's evaluated pose), not identity rotations."""
+    from test_cli_command import run_cli
+
+    rot, names = ext.rotations, ext.skeleton.SMPLX_JOINT_NAMES
+    scene, strip, arm, walk = walking_rig(tmp_path)
+    blend = tmp_path / "walk.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "takes"
+    rc, stdout, err = run_cli(ext, ["--blend", str(blend), "--out", str(out), "--candidates", "1", "--armature",
+                                    "SMPLX", "--format", "npz", "--weight-shift", "--model", str(tiny_model)])
+    assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
+    arm = bpy.data.objects["SMPLX"]
+    take = arm.animation_data.action
+    tags = ext.takes.TakeTags.read(take)
+    assert tags.weight_shift is True and tags.mask == "UPPER", tags
+    assert ext.layers.base_action(arm).name == "Walk"
+    motion = ext.motion.load_motion(next(out.glob("*.npz")))
+    frames = np.arange(tags.frame_start, tags.last_frame + 1)
+    assert motion.poses.shape[0] == len(frames)
+    for group in (LEGS, ARMS):
+        idx = [names.index(j) for j in group]
+        got = rot.quat_to_matrix(rot.aa_to_quat(motion.poses[:, idx].astype(np.float64)))
+        want = rot.quat_to_matrix(rot.quat_normalize(evaluated(arm, frames, list(group))))
+        assert float(np.abs(got - want).max()) < 1e-4, (group, float(np.abs(got - want).max()))
+    # The legs really are the walk's swing, about 3.6 degrees at its keys (the former export wrote the
+    # identity for them).
+    legs = motion.poses[:, [names.index(j) for j in LEGS]]
+    assert np.linalg.norm(legs, axis=-1).max() > 0.05
