@@ -29,12 +29,12 @@ from typing import Any, Iterable, Sequence
 import bpy
 import numpy as np
 
-from ..errors import InputError, SpeechGesturesError
+from ..errors import InputError
 from . import layers
 from . import takes as tk
 from .actions import (SLOTTED, assign_action, copy_channel, copyable, fcurve_channels, fcurve_values, new_action,
                       write_channel)
-from .errors_text import error_report
+from .take_ops import TakeOperator
 
 Key = tuple[str, int]  # (data path, array index): one NLA channel
 
@@ -244,7 +244,7 @@ def bake_stack(obj: Any) -> Any:
     return baked
 
 
-class SPEECH_GESTURES_OT_bake_to_action(bpy.types.Operator):
+class SPEECH_GESTURES_OT_bake_to_action(TakeOperator, bpy.types.Operator):
     """Merge the playing take and the animation under it into one new action, played alone (the takes stay)"""
 
     bl_idname = "speech_gestures.bake_to_action"
@@ -253,30 +253,19 @@ class SPEECH_GESTURES_OT_bake_to_action(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = context.active_object
-        if obj is None or obj.type != "ARMATURE":
-            cls.poll_message_set("Make the armature with the takes active")
+        if not super().poll(context):
             return False
-        if tk.active_take(obj) is None:
-            cls.poll_message_set("The active armature plays no Speech Gestures take; generate or pick one first")
+        if tk.active_take(context.active_object) is None:
+            cls.poll_message_set("The active armature plays no Speech Gestures take; pick one in the Takes list")
             return False
         return True
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            if obj is None or obj.type != "ARMATURE":
-                raise InputError(f"{getattr(obj, 'name', None)!r} is not an armature.",
-                                 "Select the armature whose take you want to bake.")
-            take = tk.active_take(obj)
-            baked = bake_stack(obj)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+    def act_on(self, obj: Any) -> str:
+        take = tk.active_take(obj)
+        baked = bake_stack(obj)
         lo, hi = baked[layers.BAKED_TAG]["frames"]
-        self.report({"INFO"}, f"Baked {take.name!r} into {baked.name!r} (frames {lo}-{hi}), playing it alone; "
-                              "pick a take to go back to the layered takes")
-        return {"FINISHED"}
+        return (f"Baked {getattr(take, 'name', '')!r} into {baked.name!r} (frames {lo}-{hi}), playing it alone; "
+                "pick a take to go back to the layered takes")
 
 
 classes = (SPEECH_GESTURES_OT_bake_to_action,)

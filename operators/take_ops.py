@@ -74,7 +74,7 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     return name
 
 
-class _TakeOperator:
+class TakeOperator:
     """Shared poll and execute of the operators that act on one take of the active armature.
 
     Subclasses declare ``index`` and ``action`` properties and implement ``act_on(obj) -> str``
@@ -105,7 +105,7 @@ class _TakeOperator:
         return {"FINISHED"}
 
 
-class SPEECH_GESTURES_OT_use_candidate(_TakeOperator, bpy.types.Operator):
+class SPEECH_GESTURES_OT_use_candidate(TakeOperator, bpy.types.Operator):
     """Play another take of the same generation on the active armature"""
 
     bl_idname = "speech_gestures.use_candidate"
@@ -120,7 +120,7 @@ class SPEECH_GESTURES_OT_use_candidate(_TakeOperator, bpy.types.Operator):
         return f"Playing {use_take(obj, self.index, self.action).name!r}"
 
 
-class SPEECH_GESTURES_OT_delete_take(_TakeOperator, bpy.types.Operator):
+class SPEECH_GESTURES_OT_delete_take(TakeOperator, bpy.types.Operator):
     """Delete a take's Action (if it was playing, another take of its generation plays)"""
 
     bl_idname = "speech_gestures.delete_take"

@@ -16,7 +16,7 @@ import pytest
 
 from blender_support import SilentEngine, artist_object, run_op
 
-OPERATORS = ["add_armature", "delete_take", "export", "generate", "jump_to_slot", "map_bones", "pick_transcript_file",
+OPERATORS = ["add_armature", "bake_to_action", "delete_take", "export", "generate", "jump_to_slot", "map_bones", "pick_transcript_file",
              "reroll_slot",
              "use_candidate"]
 # Every edit is one undo step; moving the playhead (navigation) and writing a file push none; the file
