@@ -230,3 +230,44 @@ def test_cli_weight_shift_and_mask_aware_export(ext, tiny_model: Path, tmp_path:
     # identity for them).
     legs = motion.poses[:, [names.index(j) for j in LEGS]]
     assert np.linalg.norm(legs, axis=-1).max() > 0.05
+
+
+def _world_pelvis_turn(arm, bone: str, frames) -> np.ndarray:
+    """(F, 3, 3) the pelvis bone's world rotation at each frame relative to its world rest orientation."""
+    world = np.array(arm.matrix_world.to_3x3().normalized())
+    rest = world @ np.array(arm.data.bones[bone].matrix_local.to_3x3().normalized())
+    out = []
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        pose = world @ np.array(arm.pose.bones[bone].matrix.to_3x3().normalized())
+        out.append(pose @ rest.T)
+    return np.array(out)
+
+
+def test_weight_shifts_on_a_retargeted_rig(ext, tmp_path: Path, record_property) -> None:
+    """A Mixamo-named rig (cm, Y-up armature space, bones along +Y, a rolled hip bone) gets the same
+    weight shift in world space as the SMPL-X armature from the same engine output."""
+    from test_rigs import make_active, mixamo_armature, scene_with_strip
+
+    scene, strip = scene_with_strip(tmp_path)
+    scene.speech_gestures.weight_shift = True
+    frames = np.arange(int(strip.frame_final_start), int(strip.frame_final_end), 4)
+    turns = {}
+    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
+    mixamo, _measure = mixamo_armature(ext)
+    make_active(mixamo)
+    bpy.ops.object.mode_set(mode="EDIT")
+    mixamo.data.edit_bones["mixamorig:Hips"].roll = 0.8  # the hips' own axes are not the body's
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for arm, bone in ((bpy.data.objects["SMPLX"], "pelvis"), (mixamo, "mixamorig:Hips")):
+        make_active(arm)
+        ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=7)
+        assert ret == {"FINISHED"}, out
+        assert ext.takes.TakeTags.read(arm.animation_data.action).weight_shift
+        turns[arm.name] = _world_pelvis_turn(arm, bone, frames)
+    smplx, mix = turns["SMPLX"], turns[mixamo.name]
+    angle = np.degrees(np.arccos(np.clip((np.trace(smplx, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert 0.05 < angle.max() < 8.0, angle.max()
+    err = float(np.abs(smplx - mix).max())
+    record_property("retargeted_shift_vs_smplx_max_abs", err)
+    assert err < 1e-3, err
