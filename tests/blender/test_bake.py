@@ -6,6 +6,7 @@ evaluated pose (frame_set, pose bones)."""
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import bpy
@@ -76,7 +77,10 @@ def test_bake_to_action_merges_the_stack(ext, tmp_path: Path, record_property) -
     assert worst < 1e-5, worst
     record_property("merge_vs_blender_max_abs", worst)
 
+    t = time.perf_counter()
     ret, out = run_op(bpy.ops.speech_gestures.bake_to_action)
+    record_property("bake_s", round(time.perf_counter() - t, 3))
+    record_property("bake_frames", len(frames))
     assert ret == {"FINISHED"}, out
     baked = arm.animation_data.action
     assert baked not in (take, walk) and not tk.is_take(baked), baked.name
