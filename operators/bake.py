@@ -32,8 +32,8 @@ import numpy as np
 from ..errors import InputError
 from . import layers
 from . import takes as tk
-from .actions import (SLOTTED, assign_action, copy_channel, copyable, fcurve_channels, fcurve_values, new_action,
-                      write_channel)
+from .actions import (SLOTTED, assign_action, bone_data_path, copy_channel, copyable, fcurve_channels, fcurve_values,
+                      new_action, write_channel)
 from .take_ops import TakeOperator
 
 Key = tuple[str, int]  # (data path, array index): one NLA channel
@@ -158,8 +158,6 @@ def stack_bone_quats(obj: Any, bones: Sequence[str], frames: Sequence[float], wi
     rotation mode (quaternion channels as Blender mixes them, not normalised; Euler and axis-angle
     converted)."""
     from mathutils import Euler  # Blender's own conversion, so every Euler order is as Blender means it
-
-    from .actions import bone_data_path
 
     frames = np.asarray(frames, dtype=np.float64)
     out = np.zeros((len(frames), len(bones), 4))

@@ -275,3 +275,21 @@ def test_weight_shifts_on_a_retargeted_rig(ext, tmp_path: Path, record_property)
     err = float(np.abs(smplx - mix).max())
     record_property("retargeted_shift_vs_smplx_max_abs", err)
     assert err < 1e-3, err
+
+
+def test_takes_made_before_weight_shifts_read_as_off(ext) -> None:
+    """A take's tags without the weight-shift fields (an older version's) read as off, and survive a
+    write / read round trip when on."""
+    tk = ext.takes
+    act = bpy.data.actions.new("old take")
+    tags = tk.TakeTags.build(tokens=np.zeros((2, 4), int), words=[["hi", 0.0, 0.2]], candidate=1, seed=0, model="m",
+                             generation="g", armature="A", strip="S", audio="a.wav", audio_hash="h", sound_start=0.0,
+                             sound_end=0.4, frame_start=1, fps=25.0, num_frames=10, top_k=10, temperature=1.0,
+                             weight_shift=True, weight_shift_center=(0.1, -0.2, 0.3))
+    tags.write(act)
+    again = tk.TakeTags.read(act)
+    assert again.weight_shift is True and np.allclose(again.weight_shift_center, (0.1, -0.2, 0.3)), again
+    del act[tk.TAG]["weight_shift"], act[tk.TAG]["weight_shift_center"]
+    old = tk.TakeTags.read(act)
+    assert old.weight_shift is False and old.weight_shift_center == ()
+    bpy.data.actions.remove(act)
