@@ -17,8 +17,9 @@ that is how it is merged here, straight from the F-curves, with no frame_set / v
 mask); :func:`bake_stack` writes it into a new action on every frame of the stack's range (bulk keys),
 mutes our base track and plays the new action alone. The artist's action, its keys and the takes are
 not changed: picking a take again (operators/take_ops.py) unmutes the base track, so the artist can go
-back. Other NLA tracks of the artist's own keep playing underneath as before (the merge does not
-include them).
+back. Other NLA tracks of the artist's own keep playing underneath as before; the merge does not
+include them, so it is exact unless one of them animates a channel that only the take keys and the
+take influence is below 1 (the bake then blends that channel from its default, not from that track).
 """
 
 from __future__ import annotations
