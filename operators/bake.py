@@ -196,7 +196,8 @@ def _group(key: Key, *fcs: Any) -> str:
 def bake_stack(obj: Any) -> Any:
     """Merge the rig's stack into one new action, key every frame of its range, and play it alone.
 
-    Returns the new action. The base track is muted (not removed: picking a take again unmutes it);
+    Returns the new action (kept with a fake user, as takes are). The base track is muted (not
+    removed: picking a take again unmutes it);
     the take and the artist's action are not changed. On any error nothing in the scene changes."""
     base, top = _stack(obj)
     ranges = [top.action.frame_range]
@@ -225,8 +226,11 @@ def bake_stack(obj: Any) -> Any:
             write_channel(baked, obj, key[0], key[1], _group(key, top.channels.get(key),
                                                           base.channels.get(key) if base else None),
                           frames, values[key])
+        # The slider's value (not the effective influence), so going back restores what the artist set.
         baked[layers.BAKED_TAG] = {"take": top.action.name, "base": base.action.name if base is not None else "",
-                                   "influence": top.influence, "frames": [lo, hi]}
+                                   "influence": before[3], "frames": [lo, hi]}
+        # Picking a take later leaves the bake without a user; Blender would drop it on save.
+        baked.use_fake_user = True
         if track is not None:
             track.mute = True
         assign_action(obj, baked)

@@ -84,6 +84,7 @@ def test_bake_to_action_merges_the_stack(ext, tmp_path: Path, record_property) -
     assert ret == {"FINISHED"}, out
     baked = arm.animation_data.action
     assert baked not in (take, walk) and not tk.is_take(baked), baked.name
+    assert baked.use_fake_user, "going back to a take must not lose the bake on save"
     assert layers.base_track(arm) == track and track.mute, "our base track is kept, muted"
     assert arm.animation_data.action_influence == 1.0 and arm.animation_data.action_blend_type == "REPLACE"
     # The rig plays the baked action alone, exactly as the stack: every bone, every frame.
