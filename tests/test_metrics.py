@@ -332,3 +332,16 @@ def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_wind
     with pytest.raises(InputError):
         encode_windows(model, w[:, :32])
     assert isinstance(model, FGDAutoencoder) and not model.training
+
+
+def test_audio_beats_in_blocks_equal_librosa_on_the_whole_clip(shared_data):
+    """Past one block (60 s) the mel spectrogram is computed in blocks; the onsets stay librosa's."""
+    import librosa
+
+    from speech_gestures.core.audio import load_audio
+    from speech_gestures.core.metrics import ONSET_BLOCK_S, audio_beats
+
+    wav = np.concatenate([load_audio(shared_data / "beat2" / f"2_scott_0_{i}_{i}.wav") for i in (2, 3)])
+    assert len(wav) > 2 * ONSET_BLOCK_S * 16000  # three blocks
+    whole = librosa.onset.onset_detect(y=wav, sr=16000, hop_length=512, units="time")
+    np.testing.assert_array_equal(audio_beats(wav), whole)
