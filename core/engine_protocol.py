@@ -26,7 +26,7 @@ Bulk arrays travel through ``.npz`` files named by the request (``out``), and on
 generate / reroll params: model (folder, "" = bundled default), device ("cpu" | "gpu" | "auto"),
 audio (path), start / end (seconds in the file; end null = to the end), words ([[text, start, end],
 ...] in file time) or transcript (path) or transcript_text (string), the sampling settings
-(candidates, top_k, temperature, seed, guidance, speaker: ``sampling_settings.SamplingSettings``,
+(candidates, top_k, temperature, seed, guidance, beat_choices, speaker: ``sampling_settings.SamplingSettings``,
 whose limits apply; speaker is a name from the model's speakers, absent or null = the model's first,
 and an unknown name is an InputError listing the model's speakers, sent before any work),
 fps, num_frames (optional), out (absolute .npz path). reroll also takes tokens (num_slots x D), slots, and

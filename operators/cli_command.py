@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--top-k", type=int, default=None, help="top-k sampling filter, 0 = off")
     p.add_argument("--temperature", type=float, default=None, help="sampling temperature")
     p.add_argument("--guidance", type=float, default=None, help="follow speech: guidance strength (1 = as trained)")
+    p.add_argument("--beat-choices", type=int, default=None,
+                   help="beat search: samples per window and take, the best on the speech's beats kept (1 = off)")
     p.add_argument("--seed", type=int, default=None, help="seed of the first take")
     p.add_argument("--mask", default=None, type=str.upper, choices=MASK_NAMES,
                    help="body mask: the joints the takes key (default: the scene's setting, UPPER in a new scene)")
@@ -199,7 +201,8 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
         settings.transcript = _transcript_setting(a.transcript)
     # Values outside the properties' limits would be clamped silently; refuse them instead.
     for arg, prop in (("candidates", "candidates"), ("top_k", "top_k"), ("temperature", "temperature"),
-                      ("seed", "seed"), ("guidance", "guidance"), ("influence", "influence")):
+                      ("seed", "seed"), ("guidance", "guidance"), ("beat_choices", "beat_choices"),
+                      ("influence", "influence")):
         value = getattr(a, arg)
         if value is None:
             continue

@@ -56,7 +56,8 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
-                     guidance: float = SamplingSettings.guidance, speaker: str | None = None,
+                     guidance: float = SamplingSettings.guidance, beat_choices: int = SamplingSettings.beat_choices,
+                     speaker: str | None = None,
                      mask: str = DEFAULT_MASK, mask_joints: str = "", influence: float = 1.0,
                      layer: bool = True, weight_shift: bool = False) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene.
@@ -69,7 +70,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     its speakers)."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
-                                guidance=guidance, speaker=speaker)
+                                guidance=guidance, beat_choices=beat_choices, speaker=speaker)
     arm = active_armature_or_error(context)
     joints = resolve_mask(mask, [j.strip() for j in mask_joints.split(",") if j.strip()])
     if layer:
@@ -157,7 +158,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
-                guidance=float(result.get("guidance", 1.0)), speaker=str(result.get("speaker") or ""),
+                guidance=float(result.get("guidance", 1.0)), beat_choices=params["beat_choices"],
+                speaker=str(result.get("speaker") or ""),
                 words=result.get("words", []), mask=state["mask"],
                 mask_joints=tuple(state["joints"]), weight_shift=state["weight_shift"],
                 weight_shift_center=tuple(centers[c]) if state["weight_shift"] else ()).write(act)
@@ -225,6 +227,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    beat_choices: sampling_property("beat_choices")
     speaker: StringProperty(name="Speaker",
                             description="Speaker (style) of a multi-speaker model (unset: the Sampling panel's "
                                         "Speaker menu; empty: the model's first)",
@@ -248,7 +251,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
         values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
-                                                          "seed", "guidance", "mask", "influence",
+                                                          "seed", "guidance", "beat_choices", "mask", "influence",
                                                           "weight_shift")}
         settings = getattr(context.scene, "speech_gestures", None)
         if self.properties.is_property_set("speaker") or settings is None:

@@ -28,6 +28,8 @@ _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings fiel
     "seed": ("Seed", "Random seed of the request; the same seed gives the same takes"),
     "guidance": ("Follow Speech", "How closely the gestures follow the speech (classifier-free guidance): "
                                   "1 = as trained, higher follows pauses and beats more, 0 ignores the speech"),
+    "beat_choices": ("Beat Search", "Samples drawn of each window per take; the one whose beats land best on the "
+                                    "speech's syllable onsets is kept. 1 = off (fastest); time grows with it"),
 }
 
 
@@ -98,6 +100,7 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     temperature: sampling_property("temperature")
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
+    beat_choices: sampling_property("beat_choices")
     # The speaker (style) is a name, saved as it is: the menu over it is rebuilt from the model the
     # engine reports (operators/model_info.py), so a file keeps its choice across models and sessions.
     speaker: StringProperty(
