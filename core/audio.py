@@ -106,7 +106,9 @@ def slice_audio(wav: np.ndarray, start_s: float, end_s: float, sr: int = SAMPLE_
         sr: sample rate of ``wav``.
 
     Returns:
-        (round(end_s*sr) - round(start_s*sr),) array of ``wav``'s dtype.
+        (round(end_s*sr) - round(start_s*sr),) array of ``wav``'s dtype (float32 for an integer
+        ``wav``). A range inside a float ``wav`` comes back as a read-only view, not a copy: the
+        engine slices a strip's range out of a whole cached recording (20 minutes: 77 MB).
     """
     if end_s < start_s:
         raise AudioError(f"Audio slice ends ({end_s:.3f} s) before it starts ({start_s:.3f} s).",
@@ -114,6 +116,10 @@ def slice_audio(wav: np.ndarray, start_s: float, end_s: float, sr: int = SAMPLE_
     wav = np.asarray(wav)
     a = int(round(start_s * sr))
     b = int(round(end_s * sr))
+    if 0 <= a and b <= wav.shape[0] and wav.dtype.kind == "f":
+        view = wav[a:b]
+        view.flags.writeable = False  # writing into it would change the recording
+        return view
     out = np.zeros(b - a, dtype=wav.dtype if wav.dtype.kind == "f" else np.float32)
     # Overlap of [a, b) with [0, len(wav)), in source and output coordinates.
     src_a, src_b = max(a, 0), min(b, wav.shape[0])

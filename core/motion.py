@@ -21,6 +21,7 @@ from .skeleton import MIRROR_JOINTS
 log = logging.getLogger(__name__)
 
 NUM_JOINTS = 55
+_BLOCK_FRAMES = 4096  # frames converted at a time where a whole take's temporaries would grow with its length
 BODY_SLICE = slice(1, 22)  # the model's 21 body joints (pelvis/global orientation excluded)
 NUM_FEATURES = 21 * 6
 DEFAULT_FPS = 30.0  # BEAT2's rate; assumed when a file does not say
@@ -81,7 +82,11 @@ class Motion:
         SMPL-X 2020 neutral body that BEAT2 files name."""
         n = int(quats.shape[0])
         poses = np.zeros((n, NUM_JOINTS, 3), np.float32)
-        poses[:, 1:22] = quat_to_aa(np.asarray(quats, np.float64)).astype(np.float32)
+        # In blocks of frames: the float64 conversion and its temporaries would otherwise be ~4x
+        # the take itself (94 MB per 20-minute take), the peak of writing a long clip's takes.
+        for a in range(0, n, _BLOCK_FRAMES):
+            block = np.asarray(quats[a:a + _BLOCK_FRAMES], np.float64)  # (<= _BLOCK_FRAMES, 21, 4)
+            poses[a:a + _BLOCK_FRAMES, 1:22] = quat_to_aa(block)
         return cls(poses=poses, trans=np.zeros((n, 3), np.float32), fps=fps,
                    betas=np.zeros(300, np.float32), gender="neutral", model="smplx2020")
 
@@ -175,7 +180,7 @@ def save_motion(path: str | Path, motion: Motion) -> None:
     with open(path, "wb") as f:
         write_npz(
             f,
-            poses=motion.poses.reshape(motion.num_frames, -1).astype(np.float32),
+            poses=np.asarray(motion.poses.reshape(motion.num_frames, -1), np.float32),  # no copy: float32 already
             trans=motion.trans,
             betas=motion.betas,
             expressions=np.zeros((motion.num_frames, 100), np.float32),

@@ -29,13 +29,12 @@ def voiced_regions(wav: np.ndarray, sr: int, frame_s: float = 0.02, rel_db: floa
     everywhere. Gaps shorter than ``min_gap_s`` are bridged (stop closures, breaths inside a
     phrase); isolated blips shorter than ``min_len_s`` are dropped (clicks, lip smacks).
     """
-    wav = np.asarray(wav, dtype=np.float64).reshape(-1)
+    wav = np.asarray(wav).reshape(-1)
     hop = max(int(round(frame_s * sr)), 1)
     n = len(wav) // hop
     if n == 0:
         return []
-    frames = wav[: n * hop].reshape(n, hop)  # (n, hop)
-    db = 10.0 * np.log10(np.mean(frames ** 2, axis=1) + 1e-12)  # (n,)
+    db = _frame_db(wav[: n * hop].reshape(n, hop))  # (n,)
     loud = np.percentile(db, 95)
     floor = np.percentile(db, 10)
     if loud - floor < 6.0 or loud < -80.0:  # flat level: silence or constant noise, nothing to find
@@ -55,6 +54,25 @@ def voiced_regions(wav: np.ndarray, sr: int, frame_s: float = 0.02, rel_db: floa
     return [(a * frame_s, b * frame_s) for a, b in merged if (b - a) * frame_s >= min_len_s]
 
 
+_BLOCK_ROWS = 4096  # frames analysed at a time
+
+
+def _frame_db(frames: np.ndarray, window: np.ndarray | None = None) -> np.ndarray:
+    """(n, L) frames (a view of the recording), optionally times a (L,) window -> (n,) level in dB.
+
+    In float64 and in blocks of rows: one float64 copy of all frames would be 2.5x a float64 copy
+    of the recording (0.4 GB for 20 minutes with overlapping windows). Each row is reduced alone,
+    so the blocks give exactly the values of one pass.
+    """
+    db = np.empty(len(frames))
+    for a in range(0, len(frames), _BLOCK_ROWS):
+        block = np.asarray(frames[a:a + _BLOCK_ROWS], np.float64)  # (<= _BLOCK_ROWS, L)
+        if window is not None:
+            block = block * window
+        db[a:a + _BLOCK_ROWS] = 10.0 * np.log10(np.mean(block ** 2, axis=1) + 1e-12)
+    return db
+
+
 def syllable_nuclei(wav: np.ndarray, sr: int, regions: list[tuple[float, float]]) -> np.ndarray:
     """Times (seconds) of likely syllable nuclei: peaks of the smoothed short-time level.
 
@@ -65,13 +83,13 @@ def syllable_nuclei(wav: np.ndarray, sr: int, regions: list[tuple[float, float]]
     Returns:
         (K,) float64 sorted times.
     """
-    wav = np.asarray(wav, dtype=np.float64).reshape(-1)
+    wav = np.asarray(wav).reshape(-1)
     hop, win = max(int(sr * 0.01), 1), max(int(sr * 0.025), 2)
     n = (len(wav) - win) // hop + 1
     if n < 3 or not regions:
         return np.zeros(0)
-    frames = np.lib.stride_tricks.sliding_window_view(wav, win)[::hop][:n] * np.hanning(win)  # (n, win)
-    db = 10.0 * np.log10(np.mean(frames ** 2, axis=1) + 1e-12)  # (n,)
+    frames = np.lib.stride_tricks.sliding_window_view(wav, win)[::hop][:n]  # (n, win) view of the recording
+    db = _frame_db(frames, np.hanning(win))  # (n,)
     kernel = np.hanning(9)[1:-1]
     db = np.convolve(db, kernel / kernel.sum(), mode="same")
     pad = np.pad(db, 10, mode="edge")

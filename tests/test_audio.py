@@ -77,6 +77,8 @@ def test_slice_pads_with_zeros() -> None:
     wav = np.arange(1, 16001, dtype=np.float32)  # 1 s, no zeros inside
     mid = slice_audio(wav, 0.25, 0.5)
     assert len(mid) == 4000 and mid[0] == 4001 and mid[-1] == 8000
+    # Inside the clip: a read-only view of the recording (no copy of a long clip's range).
+    assert np.shares_memory(mid, wav) and not mid.flags.writeable
     tail = slice_audio(wav, 0.9, 1.2)
     assert len(tail) == 4800 and np.all(tail[:1600] > 0) and np.all(tail[1600:] == 0)
     head = slice_audio(wav, -0.1, 0.1)
