@@ -35,6 +35,7 @@ _NUMPY_OPS = SimpleNamespace(
     broadcast_to=np.broadcast_to,
     arange=lambda n, like: np.arange(n),
     like=lambda v, like: np.asarray(v, dtype=like.dtype),
+    take=lambda x, index: np.take_along_axis(x, index, axis=-1),  # along the last axis
 )
 _TORCH_OPS: SimpleNamespace | None = None
 
@@ -56,6 +57,7 @@ def _torch_ops() -> SimpleNamespace:
             broadcast_to=torch.broadcast_to,
             arange=lambda n, like: torch.arange(n, device=like.device),
             like=lambda v, like: torch.as_tensor(v, dtype=like.dtype, device=like.device),
+            take=lambda x, index: torch.take_along_dim(x, index, dim=-1),
         )
     return _TORCH_OPS
 
@@ -198,18 +200,20 @@ def matrix_to_quat(m: Array) -> Array:
                     1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22], -1)
     positive = sq > 0
     two_abs = ops.where(positive, ops.sqrt(ops.where(positive, sq, 1.0)), 0.0)  # 2|w|, 2|x|, ...
-    # Row c is 4 * q_c * q, so dividing by 2 * (2 |q_c|) gives q up to sign.
-    cands = ops.stack([
-        ops.stack([sq[..., 0], m21 - m12, m02 - m20, m10 - m01], -1),
-        ops.stack([m21 - m12, sq[..., 1], m10 + m01, m02 + m20], -1),
-        ops.stack([m02 - m20, m10 + m01, sq[..., 2], m12 + m21], -1),
-        ops.stack([m10 - m01, m02 + m20, m12 + m21, sq[..., 3]], -1),
-    ], -2)  # (..., 4 candidates, 4)
-    cands = cands / (2.0 * ops.clip(two_abs, lo=0.1))[..., None]
-    best = ops.argmax(two_abs, -1)[..., None] == ops.arange(4, like=m)  # (..., 4) one-hot
-    q = ops.sum(ops.where(best[..., None], cands, 0.0), -2)
+    # Candidate row c is 4 * q_c * q, so dividing it by 2 * (2 |q_c|) gives q up to sign. Its
+    # entries are among 10 values (the 4 diagonal sums, 6 off-diagonal sums / differences): only
+    # the row of the largest |q_c| is gathered from them (_QUAT_ROWS), not all four built.
+    vals = ops.cat([sq, ops.stack([m21 - m12, m02 - m20, m10 - m01, m10 + m01, m02 + m20, m12 + m21], -1)], -1)
+    best = ops.argmax(two_abs, -1)[..., None]  # (..., 1)
+    index = ops.like(_QUAT_ROWS, best)[best[..., 0]]  # (..., 4) positions in vals
+    q = ops.take(vals, index) / (2.0 * ops.clip(ops.take(two_abs, best), lo=0.1))
     q = ops.where(q[..., :1] < 0, -q, q)
     return quat_normalize(q)
+
+
+# Positions in matrix_to_quat's ``vals`` (sq0..sq3, m21-m12, m02-m20, m10-m01, m10+m01, m02+m20,
+# m12+m21) of candidate row c = 0..3 (w, x, y, z).
+_QUAT_ROWS = np.array([[0, 4, 5, 6], [4, 1, 7, 8], [5, 7, 2, 9], [6, 8, 9, 3]])
 
 
 # -- compositions -------------------------------------------------------------------------------

@@ -154,6 +154,43 @@ def _fuse_qkv_weights(state_dict: dict, prefix: str, *args) -> None:
         state_dict[f"{prefix}qkv.{p}"] = torch.cat(parts, dim=0)  # (3C, C) / (3C,)
 
 
+_FEW_KEYS = 8  # up to this many keys, one query's attention is cheaper as elementwise products
+
+
+def _attend_few(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+    """Softmax attention of one query per row over a few keys, without masking.
+
+    q (B, H, 1, C/H), k and v (B, H, L, C/H) -> (B, H, 1, C/H). The same as
+    F.scaled_dot_product_attention up to float rounding, for the depth transformer's steps (L <= D
+    keys): the attention kernel's fixed cost is ~3x these few multiply-adds (measured, one thread).
+    """
+    w = torch.softmax((k * q).sum(-1, keepdim=True) * q.shape[-1] ** -0.5, dim=2)  # (B, H, L, 1)
+    return (w * v).sum(2, keepdim=True)
+
+
+def linear(layer: nn.Linear, x: Tensor) -> Tensor:
+    """``layer(x)`` for x (..., in) -> (..., out).
+
+    Without autograd (sampling, evaluation) through a contiguous (in, out) copy of the weight,
+    made once per weight version: the product (rows, in) @ (in, out) is 15-35 % faster than
+    F.linear's transposed view of the (out, in) weight for the 55-110 rows of a sampling step
+    (measured, one thread), and equal to it up to float rounding. The copy costs the memory of
+    the weight once more; with autograd the weight itself is used, so gradients are as usual.
+    """
+    w = layer.weight
+    if torch.is_grad_enabled() or w.dim() != 2:
+        return F.linear(x, w, layer.bias)
+    key = (w._version, w.data_ptr(), w.device)
+    cached = layer.__dict__.get("_weight_t")
+    if cached is None or cached[0] != key:
+        with torch.inference_mode():
+            cached = (key, w.detach().t().contiguous())  # (in, out)
+        layer.__dict__["_weight_t"] = cached
+    x2 = x.reshape(-1, x.shape[-1])  # (rows, in)
+    y = torch.mm(x2, cached[1]) if layer.bias is None else torch.addmm(layer.bias, x2, cached[1])
+    return y.view(*x.shape[:-1], y.shape[-1])
+
+
 class CausalSelfAttention(nn.Module):
     """Multi-head self-attention in which a position attends to itself and to earlier positions."""
 
@@ -183,7 +220,7 @@ class CausalSelfAttention(nn.Module):
         past a plain cache holding just the L new ones, (B, H, L, C/H) each).
         """
         b, length, c = x.shape
-        qkv = self.qkv(x).view(b, length, 3, self.heads, c // self.heads)  # (B, L, 3, H, C/H)
+        qkv = linear(self.qkv, x).view(b, length, 3, self.heads, c // self.heads)  # (B, L, 3, H, C/H)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, H, L, C/H)
         drop = self.attn_drop_p if self.training else 0.0
         if past is None:
@@ -196,6 +233,8 @@ class CausalSelfAttention(nn.Module):
             present = past.append(k, v)  # written in place after the cached positions
             if present.filled == 1 and not drop:
                 y = v  # the first position of a plain cache, likewise
+            elif length == 1 and present.group == 1 and present.filled <= _FEW_KEYS and not drop:
+                y = _attend_few(q, present.keys, present.values)  # a depth step: a handful of keys
             else:
                 # The L * group new queries of a group against its filled keys, in one call.
                 y = F.scaled_dot_product_attention(present.to_groups(q), present.keys, present.values,
@@ -203,7 +242,7 @@ class CausalSelfAttention(nn.Module):
                                                    dropout_p=drop)  # (G, H, L * group, C/H)
                 y = present.to_rows(y)  # (B, H, L, C/H)
         y = y.transpose(1, 2).reshape(b, length, c)  # (B, L, C)
-        return self.resid_drop(self.proj(y)), present
+        return self.resid_drop(linear(self.proj, y)), present
 
 
 class SelfAttentionBlock(nn.Module):
@@ -225,7 +264,8 @@ class SelfAttentionBlock(nn.Module):
         """x (B, L, C), past of P positions -> y (B, L, C), present of P + L positions."""
         a, present = self.attn(self.ln1(x), past)
         x = x + a
-        x = x + self.mlp(self.ln2(x))
+        fc, act, out, drop = self.mlp  # the module layout checkpoints name (mlp.0, mlp.2)
+        x = x + drop(linear(out, act(linear(fc, self.ln2(x)))))
         return x, present
 
 

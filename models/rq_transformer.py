@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import InputError
-from .attention import KVCache, SelfAttentionBlock, prefix_caches, run_blocks
+from .attention import KVCache, SelfAttentionBlock, linear, prefix_caches, run_blocks
 from .config import PriorConfig
 from .encoders import AudioEncoder, TextEncoder
 from .prosody import ProsodyFeatures
@@ -172,7 +172,8 @@ class RQTransformer(nn.Module):
     def depth(self, v: Tensor, past: list[KVCache] | None = None) -> tuple[Tensor, list[KVCache]]:
         """Depth transformer on new positions v (B', L, W) -> logits (B', L, N), present."""
         x, present = run_blocks(self.depth_blocks, self.drop(v), past)
-        return self.classifier(x), present
+        norm, head = self.classifier
+        return linear(head, norm(x)), present
 
     # ----------------------------------------------------------------------------------------------
     # Teacher-forced pass

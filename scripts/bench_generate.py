@@ -31,6 +31,7 @@ from torch.utils.flop_counter import FlopCounterMode, register_flop_formula, sdp
 from speech_gestures.core.audio import load_audio
 from speech_gestures.core.engine_client import EngineClient
 from speech_gestures.core.generate import DEFAULT_MODEL, Generator
+from speech_gestures.core.model_folder import load_vocab
 from speech_gestures.sampling_settings import SamplingSettings
 from speech_gestures.core.transcript import load_transcript
 from speech_gestures.models.checkpoint import save_module
@@ -66,7 +67,9 @@ def paper_size_folder(tmp: Path) -> Path:
     folder.mkdir()
     for name in ("rqvae.json", "rqvae.safetensors", "vocab.json", "normalization.json"):
         shutil.copy(DEFAULT_MODEL / name, folder / name)
-    cfg = PriorConfig()
+    # The paper's sizes, with as many word rows as the bundled vocabulary (a model folder's prior
+    # must embed its vocab.json; the rows are a lookup, no FLOPs).
+    cfg = PriorConfig(vocab_size=len(load_vocab(DEFAULT_MODEL)))
     torch.manual_seed(0)
     save_module(folder, "prior", RQTransformer(cfg), cfg)
     return folder
