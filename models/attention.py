@@ -183,8 +183,7 @@ def linear(layer: nn.Linear, x: Tensor) -> Tensor:
     key = (w._version, w.data_ptr(), w.device)
     cached = layer.__dict__.get("_weight_t")
     if cached is None or cached[0] != key:
-        with torch.inference_mode():
-            cached = (key, w.detach().t().contiguous())  # (in, out)
+        cached = (key, w.detach().t().contiguous())  # (in, out)
         layer.__dict__["_weight_t"] = cached
     x2 = x.reshape(-1, x.shape[-1])  # (rows, in)
     y = torch.mm(x2, cached[1]) if layer.bias is None else torch.addmm(layer.bias, x2, cached[1])

@@ -255,3 +255,12 @@ def test_generator_output_is_sign_continuous():
     out = output_quats(q20, pos)
     assert out.shape == (1, 59, 21, 4)
     assert np.all(np.sum(out[:, 1:] * out[:, :-1], axis=-1) > 0)
+
+
+def test_body_quats_are_converted_in_blocks_exactly_as_in_one_pass(monkeypatch) -> None:
+    import speech_gestures.core.motion as motion_module
+
+    q = aa_to_quat(np.random.default_rng(0).normal(size=(50, 21, 3)) * 0.7).astype(np.float32)
+    whole = Motion.from_body_quats(q, 30.0).poses
+    monkeypatch.setattr(motion_module, "_BLOCK_FRAMES", 7)  # 8 blocks, the last one short
+    assert np.array_equal(Motion.from_body_quats(q, 30.0).poses, whole)

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from speech_gestures.errors import InputError, ModelError
-from speech_gestures.models.attention import KVCache, SelfAttentionBlock, run_blocks
+from speech_gestures.models.attention import KVCache, SelfAttentionBlock, _attend_few, linear, run_blocks
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.encoders import AudioEncoder, CausalConv1d, TextEncoder
 from speech_gestures.models.rq_transformer import RQTransformer
@@ -130,6 +130,28 @@ def test_attention_cache_with_several_new_positions_matches_full_pass():
     assert past.length == 4 and empty.length == 0  # appending returns a new, longer cache
     with pytest.raises(ModelError):
         block(x[:, :3], present)  # 13 positions do not fit in 12
+
+
+def test_inference_linear_follows_the_weight_and_keeps_autograd():
+    torch.manual_seed(0)
+    layer = nn.Linear(16, 24)
+    x = torch.randn(3, 5, 16)
+    with torch.no_grad():
+        assert torch.allclose(linear(layer, x), layer(x), atol=1e-6)  # through the (in, out) copy
+        layer.weight.mul_(2.0)  # an optimizer step or a checkpoint load: the copy must follow
+        assert torch.allclose(linear(layer, x), layer(x), atol=1e-6)
+    with torch.inference_mode():
+        assert torch.allclose(linear(layer, x), layer(x), atol=1e-6)
+    y = linear(layer, x)  # with autograd: the weight itself, so gradients reach it
+    y.sum().backward()
+    assert layer.weight.grad is not None and torch.allclose(layer.weight.grad, x.reshape(-1, 16).sum(0).expand(24, -1))
+
+
+def test_attention_over_a_few_keys_equals_the_attention_kernel():
+    g = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(6, 2, n, 8, generator=g) for n in (1, 4, 4))
+    expect = torch.nn.functional.scaled_dot_product_attention(q, k, v)
+    assert torch.allclose(_attend_few(q, k, v), expect, atol=1e-6)
 
 
 def test_prefix_caches_equal_the_full_pass_keys_and_values(model_cond):

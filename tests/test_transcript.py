@@ -259,3 +259,13 @@ def test_words_to_frames_on_example() -> None:
 def test_words_to_frames_boundaries() -> None:
     words = [Word("A", 0.0, 0.1), Word("b.", 0.1, 0.3), Word("?", 0.3, 0.5)]
     assert words_to_frames(words, 8, fps=20.0) == ["a", "a", "b", "b", "b", "b", None, None]
+
+
+def test_word_times_from_audio_are_analysed_in_blocks_exactly_as_in_one_pass(shared_data: Path, monkeypatch) -> None:
+    import speech_gestures.core.word_timing as word_timing
+
+    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
+    words = (shared_data / "speech" / "acoustic_corpus.lab").read_text().split()
+    whole = estimate_word_times(words, wav, 16000)
+    monkeypatch.setattr(word_timing, "_BLOCK_ROWS", 100)  # 27 s: hundreds of blocks of frames
+    assert [(w.start, w.end) for w in estimate_word_times(words, wav, 16000)] == [(w.start, w.end) for w in whole]
