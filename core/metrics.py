@@ -127,12 +127,43 @@ def audio_beats(wav: np.ndarray, sr: int = 16000, hop_length: int = 512) -> np.n
     """
     import librosa  # imported here: librosa import is slow and only this function needs it
 
-    y = np.asarray(wav, dtype=np.float32)
+    y = np.asarray(wav)
     if y.ndim != 1 or y.size == 0:
         raise InputError(f"wav must be a non-empty mono array (S,), got shape {y.shape}.",
                          "Load audio with core.audio.load_audio.")
-    onsets = librosa.onset.onset_detect(y=y, sr=sr, hop_length=hop_length, units="time")
+    # librosa's onset_strength(y=...) is power_to_db(melspectrogram(y)) then the flux of that; the
+    # mel spectrogram is made here in blocks of frames, so the STFT of a long recording is never
+    # whole (20 minutes: 0.45 GB), and the (128, frames) log-mel goes on to librosa as S.
+    log_mel = librosa.power_to_db(_mel_power(y, sr, hop_length))
+    envelope = librosa.onset.onset_strength(S=log_mel, sr=sr, hop_length=hop_length, n_fft=_ONSET_N_FFT)
+    onsets = librosa.onset.onset_detect(onset_envelope=envelope, sr=sr, hop_length=hop_length, units="time")
     return np.asarray(onsets, dtype=np.float64)
+
+
+_ONSET_N_FFT = 2048     # librosa's onset_strength default
+_ONSET_BLOCK = 1024     # STFT frames per block of _mel_power (1025 x 1024 complex64: 8 MB)
+
+
+def _mel_power(y: np.ndarray, sr: int, hop_length: int) -> np.ndarray:
+    """librosa.feature.melspectrogram(y=y, sr=sr, hop_length=hop_length, fmax=sr / 2) (centred
+    frames, zero padding; what onset_strength computes) -> (128, 1 + len(y) // hop_length) float32,
+    in blocks of _ONSET_BLOCK frames: frame i covers samples [i * hop - n_fft / 2, i * hop + n_fft / 2)."""
+    import librosa
+
+    from .audio import slice_audio
+
+    n_fft, frames = _ONSET_N_FFT, 1 + len(y) // hop_length
+    out = None
+    for a in range(0, frames, _ONSET_BLOCK):
+        b = min(frames, a + _ONSET_BLOCK)
+        s0 = a * hop_length - n_fft // 2  # first sample of frame a (negative: the zero padding)
+        seg = slice_audio(y, s0 / sr, (s0 + (b - a - 1) * hop_length + n_fft) / sr, sr).astype(np.float32, copy=False)
+        mel = librosa.feature.melspectrogram(y=seg, sr=sr, n_fft=n_fft, hop_length=hop_length, center=False,
+                                             fmax=0.5 * sr)  # (128, b - a)
+        if out is None:
+            out = np.empty((mel.shape[0], frames), mel.dtype)
+        out[:, a:b] = mel
+    return out
 
 
 def _local_minima(x: np.ndarray, order: int) -> np.ndarray:
