@@ -332,3 +332,15 @@ def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_wind
     with pytest.raises(InputError):
         encode_windows(model, w[:, :32])
     assert isinstance(model, FGDAutoencoder) and not model.training
+
+
+def test_audio_beats_in_blocks_equal_librosas_whole_recording_onsets(shared_data, monkeypatch):
+    import librosa
+
+    from speech_gestures.core.audio import load_audio
+
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_1_1.wav")[: 20 * SR]
+    whole = librosa.onset.onset_detect(y=wav, sr=SR, hop_length=512, units="time")  # EMAGE's call
+    monkeypatch.setattr(M, "_ONSET_BLOCK", 37)  # 17 blocks, the last one short
+    ours = M.audio_beats(wav, SR)
+    assert len(whole) > 20 and np.array_equal(ours, whole)
