@@ -135,7 +135,7 @@ def audio_beats(wav: np.ndarray, sr: int = 16000, hop_length: int = 512) -> np.n
     """
     import librosa  # imported here: librosa import is slow and only this function needs it
 
-    y = np.asarray(wav, dtype=np.float32)
+    y = np.asarray(wav)
     if y.ndim != 1 or y.size == 0:
         raise InputError(f"wav must be a non-empty mono array (S,), got shape {y.shape}.",
                          "Load audio with core.audio.load_audio.")
