@@ -55,11 +55,14 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "pretrained" / 
 Progress = Callable[[float, str], None]  # (fraction done, message); may raise CancelledError
 Cancelled = Callable[[], bool]           # True once the caller wants the work stopped
 
-# Rows (candidates x windows) of one sampling / decoding batch. Bounds the memory of a chunk
-# (condition, KV caches, decoder activations) and the time between cancel checks; a pass with at
-# most this many rows is one batch, as before chunking, so such clips keep their tokens for a seed.
-# A constant (not a function of free memory or device) so a seed gives the same takes everywhere.
+# Rows (candidates x windows) of one decoding batch. Bounds the memory of a chunk (decoder
+# activations) and the time between cancel checks. Both are constants (not a function of free
+# memory or device) so a seed gives the same takes everywhere.
 CHUNK_ROWS = 64
+# Rows (candidates x beat choices x windows) of one sampling batch: beat search multiplies a
+# window's rows by its choices (5 takes x 4 = 20), and at 64 a chunk held only 3 windows, paying the
+# per-step overhead 4x as often (15% slower on the paper-size model). KV caches stay under ~0.3 GB.
+SAMPLE_ROWS = 256
 
 
 @dataclass
@@ -189,7 +192,7 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
-        per_chunk = chunk_windows(k * settings.beat_choices)  # rows = takes x beat choices x windows
+        per_chunk = max(1, SAMPLE_ROWS // (k * settings.beat_choices))  # windows per sampling batch
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
             # Windows of this pass with a free slot, recomputed: the pass before filled some.
