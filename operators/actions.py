@@ -14,6 +14,7 @@ Quaternions are (w, x, y, z), the order of ``pose.bones[...].rotation_quaternion
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import bpy
@@ -158,31 +159,34 @@ def _get_keys(fc: Any) -> dict[str, np.ndarray]:
 
 
 def write_bone_quaternions(action: Any, obj: Any, bone_names: Sequence[str], frames: np.ndarray,
-                           quats: np.ndarray) -> None:
+                           quats: np.ndarray, original: dict[str, BoneRotation] | None = None) -> None:
     """Key ``rotation_quaternion`` of each bone: frames (N,), quats (N, B, 4) wxyz.
 
     Replaces any keys those F-curves had; one ``keyframe_points.add(N)`` per F-curve, LINEAR
     interpolation (the data is dense, Bezier overshoot would distort it). Sets the pose bones'
-    ``rotation_mode`` to QUATERNION so the keys take effect.
+    ``rotation_mode`` to QUATERNION so the keys take effect; ``original`` (bone name ->
+    :class:`BoneRotation`) gets each bone's rotation as it was before these keys, unless it already
+    holds the bone (keyed earlier: the record keeps the first, the artist's own).
     """
     frames, quats = _check(frames, quats, bone_names)
     fcurves = action_fcurves(action, obj, ensure=True)
     co = np.empty((len(frames), 2), dtype=np.float64)
     co[:, 0] = frames
     for b, name in enumerate(bone_names):
-        _use_quaternions(obj, name)
+        _use_quaternions(obj, name, original)
         for i in range(4):
             co[:, 1] = quats[:, b, i]
             _set_keys(_fcurve_ensure(fcurves, bone_data_path(name), i, name), co)
 
 
 def splice_bone_quaternions(action: Any, obj: Any, bone_names: Sequence[str], frames: np.ndarray,
-                            quats: np.ndarray) -> None:
+                            quats: np.ndarray, original: dict[str, BoneRotation] | None = None) -> None:
     """Replace the keys within ``[frames[0], frames[-1]]`` by ``quats`` (N, B, 4), keep all others.
 
     Keys outside the range come back with identical ``co``, interpolation, handle types and
     keyframe type (read with foreach_get, written back as they were); only auto handles of the two
     keys next to the range may be recomputed, since their neighbours changed. Used by rerolls.
+    ``original``: as for :func:`write_bone_quaternions`.
     """
     frames, quats = _check(frames, quats, bone_names)
     if not len(frames):
@@ -190,7 +194,7 @@ def splice_bone_quaternions(action: Any, obj: Any, bone_names: Sequence[str], fr
     lo, hi = frames[0] - _EPS, frames[-1] + _EPS
     fcurves = action_fcurves(action, obj, ensure=True)
     for b, name in enumerate(bone_names):
-        _use_quaternions(obj, name)
+        _use_quaternions(obj, name, original)
         for i in range(4):
             fc = _fcurve_ensure(fcurves, bone_data_path(name), i, name)
             old = _get_keys(fc)
@@ -253,9 +257,40 @@ def read_bone_quaternions(action: Any, obj: Any, bone_names: Sequence[str]) -> t
     return frames, quats
 
 
-def _use_quaternions(obj: Any, bone_name: str) -> None:
+@dataclass(frozen=True)
+class BoneRotation:
+    """A pose bone's rotation mode and its three rotation properties, as they were before one of our
+    takes first keyed the bone (and switched it to QUATERNION). All three values: Blender converts
+    them on a mode change (the setter overwrites the new mode's property from the old one), so putting
+    the mode back alone would not give back the artist's own values; and the quaternion of a bone
+    nothing else animates keeps the take's last evaluated pose once the take is gone
+    (operators/rotation_modes.py restores them)."""
+
+    mode: str                               # "XYZ" ... "ZYX" or "AXIS_ANGLE"
+    quaternion: tuple[float, float, float, float]   # rotation_quaternion (w, x, y, z)
+    euler: tuple[float, float, float]               # rotation_euler
+    axis_angle: tuple[float, float, float, float]   # rotation_axis_angle (angle, x, y, z)
+
+    @classmethod
+    def of(cls, pb: Any) -> "BoneRotation":
+        return cls(str(pb.rotation_mode), tuple(float(v) for v in pb.rotation_quaternion),
+                   tuple(float(v) for v in pb.rotation_euler), tuple(float(v) for v in pb.rotation_axis_angle))
+
+    def apply(self, pb: Any) -> None:
+        """Put ``pb`` back: the mode first (it converts), then every value as it was."""
+        pb.rotation_mode = self.mode
+        pb.rotation_quaternion = self.quaternion
+        pb.rotation_euler = self.euler
+        pb.rotation_axis_angle = self.axis_angle
+
+
+def _use_quaternions(obj: Any, bone_name: str, original: dict[str, BoneRotation] | None = None) -> None:
     pb = obj.pose.bones.get(bone_name) if getattr(obj, "pose", None) is not None else None
-    if pb is not None and pb.rotation_mode != "QUATERNION":
+    if pb is None:
+        return
+    if original is not None and bone_name not in original:
+        original[bone_name] = BoneRotation.of(pb)  # before the switch below converts the values
+    if pb.rotation_mode != "QUATERNION":
         pb.rotation_mode = "QUATERNION"
 
 

@@ -35,7 +35,7 @@ from .linked import local_object
 from .bone_map import rig_target
 from .pelvis import pelvis_bone, pelvis_keys
 from .rig import active_armature_or_error
-from . import layers, model_info
+from . import layers, model_info, rotation_modes
 from .properties import (custom_joint_names, influence_property, mask_property, sampling_property,
                          weight_shift_property)
 from .sequencer import StripRange, find_sound_strip, strip_range
@@ -138,6 +138,11 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     made = []
     protect = False
     track = None
+    # How the bones the takes key were before (their rotation modes and values, for deleting the takes):
+    # the rig's earlier takes' record (the originals), then each bone these takes key first
+    # (operators/rotation_modes.py).
+    inherited = rotation_modes.recorded(arm)
+    original = dict(inherited)
     try:
         for c in range(k):
             act = new_action(f"{arm.name} take {c + 1}", arm)
@@ -145,13 +150,13 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             # Only one take can be assigned; the others would have no user and Blender drops
             # zero-user data-blocks on save (checked on 5.0.1), so every take keeps a fake user.
             act.use_fake_user = True
-            write_bone_quaternions(act, arm, bones, frames, bone_quats[c])
+            write_bone_quaternions(act, arm, bones, frames, bone_quats[c], original)
             if finger_names and finger_q.shape[:2] == (k, n):
-                write_bone_quaternions(act, arm, finger_names, frames, finger_q[c])
+                write_bone_quaternions(act, arm, finger_names, frames, finger_q[c], original)
             elif finger_names:  # no finger motion: the relaxed hand, held over the take
                 ends = frames[[0, -1]] if n > 1 else frames[:1]
                 write_bone_quaternions(act, arm, finger_names, ends,
-                                       np.broadcast_to(finger_q[0, 0], (len(ends), *finger_q.shape[2:])))
+                                       np.broadcast_to(finger_q[0, 0], (len(ends), *finger_q.shape[2:])), original)
             tk.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
                 tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,
@@ -175,7 +180,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
         if state["weight_shift"]:  # on top of what now plays under the takes (the stack is in place)
             for c, act in enumerate(made):
                 bone, pelvis_q = pelvis_keys(target, smplx_q[c], frames, strip_span.fps, centers[c])
-                write_bone_quaternions(act, arm, [bone], frames, pelvis_q[:, None])
+                write_bone_quaternions(act, arm, [bone], frames, pelvis_q[:, None], original)
+        rotation_modes.remember(made, original)
     except BaseException:
         if track is not None:
             layers.drop_track(arm, track)
@@ -189,6 +195,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
             previous.use_fake_user = False
         for act in made:
             bpy.data.actions.remove(act)
+        # The bones this attempt keyed first go back (the earlier takes' bones stay: those still play).
+        rotation_modes.restore(arm, {b: r for b, r in original.items() if b not in inherited})
         raise
     under = layers.base_action(arm) if state["layer"] else None
     return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"

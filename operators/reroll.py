@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import replace
 from typing import Any
 
 import bpy
@@ -25,7 +26,7 @@ from ..core.motion import key_positions, quats_at
 from ..core.rotations import quat_normalize, quat_slerp
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
-from . import model_info, takes as tk
+from . import model_info, rotation_modes, takes as tk
 from .actions import read_bone_quaternions, splice_bone_quaternions
 from .engine_jobs import EngineJob
 from .engine_result import load_result_npz, result_bone_quats, result_finger_offsets
@@ -124,9 +125,10 @@ def splice_span(tags: tk.TakeTags, slot: int, fade: float) -> tuple[int, int]:
 
 
 def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, slot: int, new_bone_quats: np.ndarray,
-                  fade: float) -> tuple[int, int]:
+                  fade: float, original: dict | None = None) -> tuple[int, int]:
     """Write ``new_bone_quats`` (M, B, 4), the motion over :func:`splice_span`, over ``slot`` with a
-    ``fade``-second cross-fade each side.
+    ``fade``-second cross-fade each side; ``original`` records how the bones were before a take
+    first keyed them (operators/actions.py write_bone_quaternions).
 
     Returns the spliced scene frames ``(first, last)`` (inclusive).
     """
@@ -142,7 +144,7 @@ def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, sl
     old = quat_normalize(quats_at(old_q, key_positions(old_f, frames)))  # (M, B, 4)
     weight = np.broadcast_to(w[:, None], new.shape[:2])  # (M, B)
     # slerp flips the new rotation into the old one's hemisphere, so the keys stay sign-continuous.
-    splice_bone_quaternions(action, arm, bones, frames, quat_slerp(old, new, weight))
+    splice_bone_quaternions(action, arm, bones, frames, quat_slerp(old, new, weight), original)
     return int(frames[0]), int(frames[-1])
 
 
@@ -194,8 +196,11 @@ def apply_reroll(state: dict, result: dict) -> str:
             new_q[:, bones.index(bone)] = pelvis_q
         else:
             bones, new_q = bones + [bone], np.concatenate([new_q, pelvis_q[:, None]], axis=1)
-    first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"])
-    tags.rerolled(tokens[0]).write(action)
+    # A reroll keys the bones its take already keys, so the rig's record rarely grows; it does for a
+    # take made before the record existed (its bones are recorded as they are now, already switched).
+    original = rotation_modes.recorded(arm)
+    first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"], original)
+    replace(tags.rerolled(tokens[0]), bone_rotations=rotation_modes.to_tags(original)).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "
             f"frames {first}-{last} rewritten")
 

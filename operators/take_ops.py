@@ -12,7 +12,7 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 
 from ..errors import InputError, SpeechGesturesError
-from . import layers
+from . import layers, rotation_modes
 from . import takes as tk
 from .actions import assign_action
 from .errors_text import error_report
@@ -51,9 +51,12 @@ def _pick_take(obj: Any, index: int, action_name: str, zero_is_playing: bool = T
 
 def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     """Remove a take (``index`` 1-based among the active take's generation, 0 = the active take, or
-    by ``action_name``). If it was playing, another take of its generation plays, else none.
+    by ``action_name``). If it was playing, another take of its generation plays, else none. With
+    the rig's last take, what layering and the takes' rotation modes changed is put back.
     Returns the removed action's name."""
     act = _pick_take(obj, index, action_name)
+    # How the takes' bones were before our first keys, read before this take's record goes.
+    original = rotation_modes.recorded(obj)  # (operators/rotation_modes.py)
     playing = tk.active_take(obj) == act
     # .get: a take whose tags lost keys can still be deleted (it is what one does with it).
     siblings = tk.generation_takes(obj, tk.take_info(act)["generation"])
@@ -67,10 +70,18 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
         else:
             obj.animation_data.action = None
     bpy.data.actions.remove(act)
-    if not tk.list_takes(obj):
+    left = tk.list_takes(obj)
+    if left:
+        # The takes left carry the whole record on (a newer generation may have keyed more bones).
+        rotation_modes.remember(left, original)
+    else:
         # The last take is gone: the artist's action plays again as before Generate (operators/layers.py).
         if layers.remove_stack(obj) is None and obj.animation_data is not None:
             obj.animation_data.action_influence = 1.0
+        # Its bones get their own rotation modes and values back, unless a baked action of ours still
+        # plays quaternion keys on them (then they stay; see rotation_modes.quaternions_still_needed).
+        if not rotation_modes.quaternions_still_needed(obj):
+            rotation_modes.restore(obj, original)
     return name
 
 

@@ -68,6 +68,12 @@ class TakeTags:
     # Pelvis weight shifts (operators/pelvis.py): the take also keys the pelvis rotation. Older takes: off.
     weight_shift: bool = False
     weight_shift_center: tuple[float, ...] = ()  # (3,) the posture its shifts are measured from (core/weight_shift.py)
+    # The pose bones our takes of this rig key, as they were before the first take keyed them (and
+    # switched them to QUATERNION): (bone, rotation_mode, rotation_quaternion (4), rotation_euler (3),
+    # rotation_axis_angle (4)), by bone name. Every later take of the rig inherits it, so it always holds
+    # the original modes; deleting the rig's last take puts them back (operators/rotation_modes.py).
+    # Takes made before it existed: () (nothing recorded, nothing put back).
+    bone_rotations: tuple[tuple[str, str, tuple[float, ...], tuple[float, ...], tuple[float, ...]], ...] = ()
 
     @classmethod
     def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,
@@ -114,6 +120,7 @@ class TakeTags:
         d["words"] = json.dumps([list(w) for w in self.words])
         d["mask_joints"] = ",".join(self.mask_joints)  # IDProperties hold no string lists
         d["weight_shift_center"] = [float(v) for v in self.weight_shift_center]
+        d["bone_rotations"] = json.dumps({b: [m, list(q), list(e), list(aa)] for b, m, q, e, aa in self.bone_rotations})
         action[TAG] = d
 
     def token_array(self) -> np.ndarray:
@@ -143,6 +150,15 @@ _TYPES: dict[str, Any] = {f.name: {"int": int, "float": float, "str": str, "bool
 _TYPES["tokens"] = lambda v: tuple(int(x) for x in v)
 _TYPES["weight_shift_center"] = lambda v: tuple(float(x) for x in v)
 _TYPES["mask_joints"] = lambda v: tuple(j for j in (v.split(",") if isinstance(v, str) else v) if j)
+
+
+def _bone_rotations(stored: str) -> tuple:
+    """The stored JSON ``{bone: [mode, quaternion, euler, axis_angle]}`` -> TakeTags.bone_rotations."""
+    return tuple((str(b), str(m), tuple(float(v) for v in q), tuple(float(v) for v in e),
+                  tuple(float(v) for v in aa)) for b, (m, q, e, aa) in sorted(json.loads(stored).items()))
+
+
+_TYPES["bone_rotations"] = _bone_rotations
 
 
 def _raw_tags(action: Any) -> dict | None:

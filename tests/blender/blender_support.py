@@ -218,7 +218,9 @@ def artist_keys(obj) -> list:
 def rig_snapshot(arm) -> dict:
     """What the artist owns on a rig and the extension must never change: the rest pose (bone
     matrices, which hold the rolls, heads, tails, parents, deform flags), bone and object constraints,
-    the object transform, and the modifiers of the meshes it deforms."""
+    the object transform, the modifiers of the meshes it deforms, and the pose bones' rotation modes
+    (a take switches the bones it keys to QUATERNION while it exists; deleting the takes switches them
+    back, so compare this with takes on the rig only where its bones were QUATERNION already)."""
     def matrix(m) -> tuple:
         return tuple(round(v, 7) for row in m for v in row)
 
@@ -235,7 +237,15 @@ def rig_snapshot(arm) -> dict:
         "object": (matrix(arm.matrix_basis), constraints(arm)),  # (matrix_world is evaluated, not data)
         "modifiers": {o.name: [(m.type, m.name, getattr(getattr(m, "object", None), "name", None), m.show_viewport)
                                for m in o.modifiers] for o in meshes},
+        "rotation_modes": {pb.name: pb.rotation_mode for pb in arm.pose.bones},
     }
+
+
+def pose_rotations(arm) -> dict:
+    """Each pose bone's rotation mode and its three rotation properties as they are now (what a mode
+    change converts, so what putting a mode back must restore too)."""
+    return {pb.name: (pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
+                      tuple(pb.rotation_axis_angle)) for pb in arm.pose.bones}
 
 
 class FakeEvent:
