@@ -25,7 +25,7 @@ take influence is below 1 (the bake then blends that channel from its default, n
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import bpy
 import numpy as np
@@ -154,17 +154,19 @@ def evaluate_stack(obj: Any, frames: Sequence[float], keys: Iterable[Key] | None
     return out
 
 
-def stack_bone_quats(obj: Any, bones: Sequence[str], frames: Sequence[float], with_take: bool = True) -> np.ndarray:
+def stack_bone_quats(obj: Any, bones: Sequence[str], frames: Sequence[float], with_take: bool = True,
+                     modes: Mapping[str, str] | None = None) -> np.ndarray:
     """The evaluated local rotations (N, B, 4) wxyz of pose ``bones`` at ``frames``, in each bone's
     rotation mode (quaternion channels as Blender mixes them, not normalised; Euler and axis-angle
-    converted)."""
+    converted). ``modes``: the mode to read a bone in instead (bone name -> mode), e.g. the artist's
+    own under a take (``with_take`` False) that switched the bone to QUATERNION (operators/rotation_modes.py)."""
     from mathutils import Euler  # Blender's own conversion, so every Euler order is as Blender means it
 
     frames = np.asarray(frames, dtype=np.float64)
     out = np.zeros((len(frames), len(bones), 4))
     for b, name in enumerate(bones):
         pb = obj.pose.bones[name]
-        mode = pb.rotation_mode
+        mode = (modes or {}).get(name, pb.rotation_mode)
         prop = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
         path = bone_data_path(name).rsplit(".", 1)[0] + "." + prop
         size = 3 if prop == "rotation_euler" else 4

@@ -179,7 +179,8 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
         layers.play_take_on_top(arm, state["influence"])
         if state["weight_shift"]:  # on top of what now plays under the takes (the stack is in place)
             for c, act in enumerate(made):
-                bone, pelvis_q = pelvis_keys(target, smplx_q[c], frames, strip_span.fps, centers[c])
+                bone, pelvis_q = pelvis_keys(target, smplx_q[c], frames, strip_span.fps, centers[c],
+                                             {b: r.mode for b, r in original.items()})
                 write_bone_quaternions(act, arm, [bone], frames, pelvis_q[:, None], original)
         rotation_modes.remember(made, original)
     except BaseException:

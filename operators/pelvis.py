@@ -12,7 +12,7 @@ or generates again to pick the edit up.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -54,12 +54,15 @@ def _to_bone(target: RigTarget, bone: str, shift: np.ndarray) -> np.ndarray:
 
 
 def pelvis_keys(target: RigTarget, body_quats: np.ndarray, frames: np.ndarray, fps: float,
-                center: np.ndarray) -> tuple[str, np.ndarray]:
+                center: np.ndarray, modes: Mapping[str, str] | None = None) -> tuple[str, np.ndarray]:
     """(pelvis bone, its ``rotation_quaternion`` keys (N, 4)) for a take whose SMPL-X body motion is
     ``body_quats`` (N, 21, 4) on scene ``frames`` (N,) at ``fps``, its posture ``center`` (3,)
     (core/weight_shift.torso_center, stored in the tags): what plays under the take times the weight
-    shift. The take must be the rig's playing action (the stack under it is read)."""
+    shift. The take must be the rig's playing action (the stack under it is read). ``modes``: the
+    bones' rotation modes before our takes keyed them (operators/rotation_modes.py): the artist's
+    pelvis animation is read in its own mode (an Euler pelvis keeps its Euler keys under the take,
+    while the bone itself plays our quaternions)."""
     bone = pelvis_bone(target)
     shift = _to_bone(target, bone, pelvis_weight_shift(body_quats, fps, center))  # (N, 4)
-    under = quat_normalize(stack_bone_quats(target.obj, [bone], frames, with_take=False)[:, 0])  # (N, 4)
+    under = quat_normalize(stack_bone_quats(target.obj, [bone], frames, with_take=False, modes=modes)[:, 0])  # (N, 4)
     return bone, continuous_quats(quat_normalize(quat_mul(under, shift))[:, None])[:, 0]

@@ -188,17 +188,18 @@ def apply_reroll(state: dict, result: dict) -> str:
         finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
         if finger_names:
             bones, new_q = bones + finger_names, np.concatenate([new_q, finger_q[0]], axis=1)
+    # A reroll keys the bones its take already keys, so the rig's record rarely grows; it does for a
+    # take made before the record existed (its bones are recorded as they are now, already switched).
+    original = rotation_modes.recorded(arm)
     if tags.weight_shift:  # the take's pelvis weight shifts follow the new torso motion too
         span_frames = tags.frame_start + np.arange(first, end, dtype=np.float64)
         bone, pelvis_q = pelvis_keys(target, load_result_npz(result)[0][0], span_frames, tags.fps,
-                                     np.asarray(tags.weight_shift_center or (0.0, 0.0, 0.0)))
+                                     np.asarray(tags.weight_shift_center or (0.0, 0.0, 0.0)),
+                                     {b: r.mode for b, r in original.items()})
         if bone in bones:
             new_q[:, bones.index(bone)] = pelvis_q
         else:
             bones, new_q = bones + [bone], np.concatenate([new_q, pelvis_q[:, None]], axis=1)
-    # A reroll keys the bones its take already keys, so the rig's record rarely grows; it does for a
-    # take made before the record existed (its bones are recorded as they are now, already switched).
-    original = rotation_modes.recorded(arm)
     first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"], original)
     replace(tags.rerolled(tokens[0]), bone_rotations=rotation_modes.to_tags(original)).write(action)
     return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "

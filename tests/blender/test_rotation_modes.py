@@ -168,3 +168,50 @@ def test_a_baked_action_keeps_the_quaternions(ext, tmp_path: Path) -> None:
     assert not ext.takes.list_takes(arm) and arm.animation_data.action == baked
     assert arm.pose.bones["left_shoulder"].rotation_mode == "QUATERNION"
     assert_same_pose(pose_at(arm, frames), playing)
+
+
+def test_weight_shifts_over_an_euler_pelvis(ext, tmp_path: Path) -> None:
+    """Pelvis weight shifts over the artist's Euler pelvis turn: every take (not only the first, which
+    is made while the bone is still Euler) and a reroll put the shift on the artist's Euler rotation,
+    read in the pelvis' own mode; deleting the takes gives the pelvis its Euler mode back."""
+    from mathutils import Euler
+
+    rot = ext.rotations
+    scene, strip, arm, action = euler_rig(tmp_path)
+    pb = arm.pose.bones["pelvis"]
+    pb.rotation_mode = "ZXY"
+    for f in range(1, 501, 20):
+        pb.rotation_euler = (0.1, 0.0, 0.5 * math.sin(f / 60.0 * math.pi))  # a wide, slow turn
+        pb.keyframe_insert("rotation_euler", frame=f)
+    frames = np.arange(int(strip.frame_final_start), int(strip.frame_final_end), 4)
+    turn = []
+    for f in frames:
+        scene.frame_set(int(f))
+        turn.append(tuple(Euler(tuple(pb.rotation_euler), "ZXY").to_quaternion()))
+    turn = np.array(turn)  # (F, 4) the artist's pelvis rotation
+
+    def shift_deg() -> np.ndarray:
+        """(F,) angle between the pelvis the rig plays and the artist's turn."""
+        got = []
+        for f in frames:
+            scene.frame_set(int(f))
+            got.append(tuple(arm.pose.bones["pelvis"].matrix_basis.to_quaternion()))
+        delta = rot.quat_mul(rot.quat_conjugate(turn), rot.quat_normalize(np.array(got)))
+        return 2.0 * np.degrees(np.arccos(np.clip(np.abs(delta[:, 0]), 0.0, 1.0)))
+
+    assert np.degrees(np.ptp(2 * np.arccos(np.clip(turn[:, 0], -1, 1)))) > 20  # the turn is wide
+    ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=6, weight_shift=True)
+    assert ret == {"FINISHED"}, out
+    assert pb.rotation_mode == "QUATERNION"
+    for index in (1, 2):
+        ret, out = run_op(bpy.ops.speech_gestures.use_candidate, index=index)
+        assert ret == {"FINISHED"}, out
+        assert shift_deg().max() < 8.0, (index, shift_deg().max())  # the turn, plus a small shift
+    take = arm.animation_data.action
+    scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 6)[0])
+    ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
+    assert ret == {"FINISHED"}, out
+    assert shift_deg().max() < 8.0, shift_deg().max()
+    for _ in range(2):
+        assert run_op(bpy.ops.speech_gestures.delete_take)[0] == {"FINISHED"}
+    assert pb.rotation_mode == "ZXY" and shift_deg().max() < 0.1  # (arccos of float32 near 1)
