@@ -215,3 +215,25 @@ def test_weight_shifts_over_an_euler_pelvis(ext, tmp_path: Path) -> None:
     for _ in range(2):
         assert run_op(bpy.ops.speech_gestures.delete_take)[0] == {"FINISHED"}
     assert pb.rotation_mode == "ZXY" and shift_deg().max() < 0.1  # (arccos of float32 near 1)
+
+
+def test_a_failed_generate_puts_the_modes_back(ext, tmp_path: Path, monkeypatch) -> None:
+    """Writing the takes fails half way: the takes are removed and the bones the first one switched
+    are as they were (modes and values)."""
+    scene, strip, arm, action = euler_rig(tmp_path)
+    frames = _sample(strip)
+    before = pose_at(arm, frames)
+    gen, calls = ext.generate, []
+    real_write = gen.write_bone_quaternions
+
+    def failing_write(*args, **kw):
+        calls.append(1)
+        if len(calls) == 3:  # the second take's body bones, after the first take's body and fingers
+            raise RuntimeError("disk full (simulated)")
+        return real_write(*args, **kw)
+
+    monkeypatch.setattr(gen, "write_bone_quaternions", failing_write)
+    ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2)
+    assert ret == {"CANCELLED"} and "disk full (simulated)" in out, out
+    assert len(calls) == 3 and not ext.takes.list_takes(arm) and arm.animation_data.action == action
+    assert_same_pose(pose_at(arm, frames), before)
