@@ -79,6 +79,8 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--candidates", type=int, default=5)
+    p.add_argument("--beat-choices", type=int, default=SamplingSettings.beat_choices,
+                   help="beat search samples per window (default: the product's default; 1 = off)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--reroll-repeats", type=int, default=2, help="rounds over the reroll slots")
     p.add_argument("--no-reroll", action="store_true")
@@ -100,7 +102,7 @@ def main() -> None:
 
         def run(gen: Generator) -> tuple[float, np.ndarray]:
             t = time.perf_counter()
-            takes = gen.generate(wav, words, SamplingSettings(candidates=a.candidates, seed=0), fps=30.0)
+            takes = gen.generate(wav, words, SamplingSettings(candidates=a.candidates, seed=0, beat_choices=a.beat_choices), fps=30.0)
             return time.perf_counter() - t, takes.tokens
 
         flops = {}
@@ -122,7 +124,8 @@ def main() -> None:
         mm = med["matmul"]
         gflops = mm and MATMUL_GFLOP / mm
 
-        print(f"one thread, median of {a.repeats}; {seconds:.1f} s of speech, {a.candidates} candidates, 30 fps")
+        print(f"one thread, median of {a.repeats}; {seconds:.1f} s of speech, {a.candidates} candidates, "
+              f"beat search {a.beat_choices}, 30 fps")
         print(f"matmul baseline   {mm:6.3f} s for {MATMUL_GFLOP:.0f} GFLOP ({MATMUL_N}^2 float32), "
               f"{gflops:.0f} GFLOP/s")
         for name, label in (("bundled", f"bundled {gens['bundled'].id} (load {load:.2f} s)"),
@@ -138,7 +141,7 @@ def main() -> None:
             print(f"bundled without KV cache {u:6.3f} s: cache speed-up {u / med['bundled']:5.2f}x "
                   f"(identical tokens)")
         if not a.no_reroll:
-            reroll_ms, mm2 = bench_reroll(wav, words, tmp, a.reroll_repeats)
+            reroll_ms, mm2 = bench_reroll(wav, words, tmp, a.reroll_repeats, a.beat_choices)
             mm_all = statistics.median(times["matmul"] + mm2)
             print(f"reroll of one slot through the engine (bundled, 60 s clip), median of "
                   f"{len(reroll_ms)}: {statistics.median(reroll_ms):6.1f} ms -> "
@@ -148,11 +151,12 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_reroll(wav: np.ndarray, words: list, tmp: Path, rounds: int) -> tuple[list[float], list[float]]:
+def bench_reroll(wav: np.ndarray, words: list, tmp: Path, rounds: int,
+                 beat_choices: int) -> tuple[list[float], list[float]]:
     """Warm one-slot rerolls through the engine protocol: (times in ms, matmul baselines in s)."""
     end = len(wav) / 16000
     args = dict(audio=str(SPEECH.with_suffix(".wav")), start=0.0, end=end, words=[[w.text, w.start, w.end] for w in words],
-                top_k=10, temperature=1.0, fps=30.0)
+                top_k=10, temperature=1.0, fps=30.0, beat_choices=beat_choices)
     client = EngineClient(env={"OMP_NUM_THREADS": "1"})
     try:
         first = client.request("generate", timeout=600, candidates=1, seed=0, out=str(tmp / "g.npz"), **args)
