@@ -19,7 +19,6 @@ as EMAGE defines audio beats, found once per recording (:class:`Onsets`).
 from __future__ import annotations
 
 import math
-import weakref
 
 import numpy as np
 
@@ -29,22 +28,33 @@ BEAT_SIGMA_S = 0.1      # tolerance of a beat landing on an onset (the listening
 
 
 class Onsets:
-    """The onset times of a recording, detected once per audio array and reused (a reroll on a
-    20-minute clip then costs no onset detection; detecting costs about 30 ms per minute).
+    """The onset times of a recording, detected once per audio and reused (a reroll on a 20-minute
+    clip then costs no onset detection; detecting costs about 30 ms per minute).
+
+    "The same audio" is the same memory: the engine hands every request a new read-only view of its
+    cached recording (core/audio.py ``slice_audio``), so the key is where the samples live (data
+    address, length, stride, dtype), not the array object. The last array is held, so its memory
+    cannot be freed and reused by another recording while the key stands.
 
     Detection runs on the whole recording (librosa normalises the onset strength by its maximum
     over the signal), so a reroll's window sees exactly the onsets of the whole take's.
     """
 
     def __init__(self) -> None:
-        self._wav: weakref.ref | None = None  # the array the times belong to
+        self._wav: np.ndarray | None = None  # the array the times belong to (kept alive, see above)
+        self._key: tuple | None = None
         self._times = np.zeros(0)
+
+    @staticmethod
+    def _key_of(wav: np.ndarray) -> tuple:
+        return (wav.__array_interface__["data"][0], wav.shape, wav.strides, wav.dtype.str)
 
     def of(self, wav: np.ndarray) -> np.ndarray:
         """(O,) sorted onset times in seconds of the 16 kHz recording ``wav``."""
-        if self._wav is None or self._wav() is not wav:
+        key = self._key_of(wav)
+        if key != self._key:
             self._times = audio_beats(wav) if len(wav) else np.zeros(0)
-            self._wav = weakref.ref(wav)
+            self._wav, self._key = wav, key
         return self._times
 
 

@@ -49,6 +49,9 @@ def test_onsets_are_librosa_onsets_found_once_per_recording(shared_data):
     first = memo.of(wav)
     np.testing.assert_array_equal(first, audio_beats(wav))
     assert memo.of(wav) is first                 # same array: not detected again
+    assert memo.of(wav[:]) is first              # a new view of the same samples (the engine's): neither
+    assert memo.of(wav[16000:]) is not first     # another range of the recording: detected for it
+    assert memo.of(wav.copy()) is not first      # the same values elsewhere in memory: detected again
     quiet = wav * 0.0
     assert memo.of(quiet).size == 0              # another array: detected again (silence has none)
 
