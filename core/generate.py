@@ -192,7 +192,7 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
-        per_chunk = max(1, SAMPLE_ROWS // (k * settings.beat_choices))  # windows per sampling batch
+        per_chunk = chunk_windows(k * settings.beat_choices, SAMPLE_ROWS)
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
             # Windows of this pass with a free slot, recomputed: the pass before filled some.
@@ -262,9 +262,10 @@ class Generator:
         for j, s in enumerate(starts):
             act = speech_activity(wav, total, MODEL_FPS, frames=(s * SLOT_FRAMES, s * SLOT_FRAMES + fpw))  # (F,)
             q[:, j] = apply_speech_dynamics(q[:, j], self.mean_pose, act, self.quiet_gain)
-        local = np.broadcast_to(np.eye(3, dtype=np.float32), (k * n * wc, fpw, 55, 3, 3)).copy()
-        local[:, :, 1:22] = quat_to_matrix(q.reshape(k * n * wc, fpw, 21, 4))
-        joints = forward_kinematics(local)  # (R, F, 55, 3)
+        local = np.empty((k * n * wc, fpw, 22, 3, 3), np.float32)  # root + body: the joints beats use
+        local[:, :, 0] = np.eye(3, dtype=np.float32)
+        local[:, :, 1:] = quat_to_matrix(q.reshape(k * n * wc, fpw, 21, 4))
+        joints = forward_kinematics(local)  # (R, F, 22, 3)
         onsets = self._onsets.of(wav)
         scores = np.empty(k * n * wc)
         for j, s in enumerate(starts):
@@ -451,9 +452,10 @@ def _report(progress: Progress | None, frac: float, msg: str) -> None:
         progress(frac, msg)
 
 
-def chunk_windows(candidates: int) -> int:
-    """Windows per sampling / decoding batch for ``candidates`` takes (at least one)."""
-    return max(1, CHUNK_ROWS // candidates)
+def chunk_windows(rows_per_window: int, rows: int = CHUNK_ROWS) -> int:
+    """Windows per batch of at most ``rows`` rows (at least one window) when each window takes
+    ``rows_per_window`` rows: the takes to decode, or takes x beat choices to sample."""
+    return max(1, rows // rows_per_window)
 
 
 def memory_budget() -> int:

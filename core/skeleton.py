@@ -121,8 +121,10 @@ def rest_joints_from_model(path: str | Path) -> np.ndarray:
 def forward_kinematics(rot_mats: Any, rest_joints: Any = REST_JOINTS, trans: Any = None) -> Any:
     """World joint positions from local joint rotations.
 
-    ``rot_mats`` (..., 55, 3, 3) local rotations (joint 0 = global orientation), ``rest_joints``
-    (55, 3), ``trans`` (..., 3) or None. Returns (..., 55, 3), same array type as ``rot_mats``.
+    ``rot_mats`` (..., J, 3, 3) local rotations of the first J <= 55 joints (joint 0 = global
+    orientation; parents precede children, so e.g. J = 22 is the body without face and hands),
+    ``rest_joints`` (55, 3), ``trans`` (..., 3) or None. Returns (..., J, 3), same array type as
+    ``rot_mats``.
 
     1. World rotation of a joint: ``G_j = G_parent @ R_j`` (``G_0 = R_0``).
     2. Its position: ``p_j = p_parent + G_parent @ (rest_j - rest_parent)``.
@@ -137,7 +139,7 @@ def forward_kinematics(rot_mats: Any, rest_joints: Any = REST_JOINTS, trans: Any
     root = rest[0] if trans is None else rest[0] + same_kind(trans)  # (3,) or (..., 3)
     world_rot = [rot_mats[..., 0, :, :]]
     pos = [ops.broadcast_to(root, rot_mats.shape[:-3] + (3,))]
-    for j in range(1, len(SMPLX_PARENTS)):
+    for j in range(1, rot_mats.shape[-3]):
         p = SMPLX_PARENTS[j]
         g = world_rot[p]
         world_rot.append(g @ rot_mats[..., j, :, :])

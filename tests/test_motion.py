@@ -52,6 +52,12 @@ def test_rest_joints_from_missing_model(tmp_path):
         sk.rest_joints_from_model(tmp_path / "SMPLX_NEUTRAL.npz")
 
 
+def test_fk_of_the_body_alone_equals_the_whole_skeletons_body():
+    """A prefix of the joints (parents precede children) gives those joints of the full FK."""
+    rots = sk.aa_to_matrix(np.random.default_rng(3).normal(0, 0.4, (4, 55, 3)))
+    np.testing.assert_allclose(sk.forward_kinematics(rots[:, :22]), sk.forward_kinematics(rots)[:, :22], atol=1e-12)
+
+
 def test_fk_rest_pose_reproduces_rest_joints():
     rots = np.broadcast_to(np.eye(3), (3, 55, 3, 3))
     np.testing.assert_allclose(sk.forward_kinematics(rots, sk.REST_JOINTS),
