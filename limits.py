@@ -96,7 +96,7 @@ def check(name: str, value: Any, label: str | None = None, whole: bool | None = 
         ok = math.isfinite(value) and (not whole or value.is_integer()) and lo <= value <= hi
     if not ok:
         kind = "a whole number" if whole else "a number"
-        raise InputError(f"{label or name} must be {kind} {range_text(name, table)}, not {_show(value)}.",
+        raise InputError(f"{label or name} must be {kind} {range_text(name, table)}, not {show_value(value)}.",
                          HINTS.get(name, "") if hint is None else hint)
     return int(value) if whole else float(value)
 
@@ -123,6 +123,7 @@ def _fmt(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
-def _show(value: Any) -> str:
+def show_value(value: Any) -> str:
+    """A value as it goes into an error message: its repr, cut to 40 characters."""
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
 from .errors import InputError
-from .limits import check
+from .limits import check, show_value
 
 
 @dataclass(frozen=True)
@@ -33,11 +33,9 @@ class SamplingSettings:
     speaker: str | None = None  # speaker (style) name of a multi-speaker model; None = the model's first
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name == "speaker":
-                object.__setattr__(self, "speaker", check_speaker_name(self.speaker))
-            else:
-                object.__setattr__(self, f.name, check(f.name, getattr(self, f.name), whole=f.type in ("int", int)))
+        for f in fields(self):  # numbers against limits.py (which knows the whole ones); names by _CHECKS
+            checked = _CHECKS[f.name](getattr(self, f.name)) if f.name in _CHECKS else check(f.name, getattr(self, f.name))
+            object.__setattr__(self, f.name, checked)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], **overrides: Any) -> "SamplingSettings":
@@ -65,7 +63,9 @@ def check_speaker_name(value: Any) -> str | None:
     if value is None or value == "":
         return None
     if not isinstance(value, str) or len(value) > MAX_SPEAKER_NAME or not value.isprintable():
-        shown = repr(value)
-        raise InputError(f"speaker must be a speaker name (text), not {shown if len(shown) <= 40 else shown[:37] + '...'}.",
+        raise InputError(f"speaker must be a speaker name (text), not {show_value(value)}.",
                          "Leave it empty for the model's first speaker, or give one of the model's speaker names.")
     return value
+
+
+_CHECKS = {"speaker": check_speaker_name}  # the fields that are not numbers of limits.py

@@ -211,8 +211,9 @@ class _Server:
             words = []
         # Words that do not fit the audio or the model are said, with numbers (before the cut to the
         # slice, which would silently drop words past its end).
-        warnings = check_words([Word(w.text, w.start - start, w.end - start) for w in words], end - start, g.vocab)
-        local = [Word(w.text, w.start - start, w.end - start) for w in words if w.end > start and w.start < end]
+        shifted = [Word(w.text, w.start - start, w.end - start) for w in words]  # times in the slice
+        warnings = check_words(shifted, end - start, g.vocab)
+        local = [w for w in shifted if w.end > 0 and w.start < end - start]
         common = dict(fps=p.fps, num_frames=p.num_frames, progress=progress, cancelled=lambda: self.stop_requested(rid))
         if reroll:
             takes = g.reroll(wav, local, np.asarray(p.tokens), p.slots, p.settings, frames=p.frames, **common)

@@ -232,7 +232,7 @@ class Generator:
                              candidates=k * n, guidance=settings.guidance,
                              stop=cancelled).cpu().reshape(k, n, len(wins), run, d)
         if n > 1:
-            best = self._best_by_beats(wav, plan, tokens, codes, starts, free, run)  # (K, Wc)
+            best = self._best_by_beats(wav, plan, tokens, codes, starts, free, run, cancelled)  # (K, Wc)
             codes = codes[torch.arange(k)[:, None], best, torch.arange(len(wins))[None]]  # (K, Wc, run, D)
         else:
             codes = codes[:, 0]
@@ -240,40 +240,41 @@ class Generator:
             tokens[:, s:s + run] = codes[:, j]
 
     def _best_by_beats(self, wav: np.ndarray, plan: WindowPlan, tokens: torch.Tensor, codes: torch.Tensor,
-                       starts: list[int], free: torch.Tensor, run: int) -> torch.Tensor:
+                       starts: list[int], free: torch.Tensor, run: int,
+                       cancelled: Cancelled | None = None) -> torch.Tensor:
         """(K, Wc) index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of each
         take's window (core/beats.py).
 
         Each sample is decoded alone (its window's tokens: the sample, then the locked slots after
         ``run``) and scored on the frames of the window's free slots, two frames wider on each
         side, against the recording's onsets. Deterministic given the tokens and the audio, so a
-        local reroll chooses as the whole take's reroll does.
+        local reroll chooses as the whole take's reroll does. ``cancelled`` is polled between
+        windows (a chunk of 256 rows takes several tenths of a second to score).
         """
         k, n, wc = codes.shape[:3]
         t, fpw = self.window_slots, self.window_slots * SLOT_FRAMES
-        rest = torch.stack([tokens[:, s + run:s + t] for s in starts], 1)  # (K, Wc, t - run, D), locked
-        full = torch.cat([codes, rest[:, None].expand(k, n, wc, t - run, self.depth)], 3)  # (K, n, Wc, t, D)
-        x = self.vae.decode(full.reshape(-1, t, self.depth).to(self.device)).cpu().numpy()  # (R, F, 126)
-        x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)  # as decode() smooths the take
-        # The take's speech dynamics, as _decode_span applies them (they set which minima pass
-        # the beat threshold in quiet stretches), then the body into an otherwise resting skeleton.
-        q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, wc, fpw, 21, 6).astype(np.float32)))  # (kn, Wc, F, 21, 4)
         total = plan.num_slots * SLOT_FRAMES
-        for j, s in enumerate(starts):
-            act = speech_activity(wav, total, MODEL_FPS, frames=(s * SLOT_FRAMES, s * SLOT_FRAMES + fpw))  # (F,)
-            q[:, j] = apply_speech_dynamics(q[:, j], self.mean_pose, act, self.quiet_gain)
-        local = np.empty((k * n * wc, fpw, 22, 3, 3), np.float32)  # root + body: the joints beats use
-        local[:, :, 0] = np.eye(3, dtype=np.float32)
-        local[:, :, 1:] = quat_to_matrix(q.reshape(k * n * wc, fpw, 21, 4))
-        joints = forward_kinematics(local)  # (R, F, 22, 3)
         onsets = self._onsets.of(wav)
-        scores = np.empty(k * n * wc)
-        for j, s in enumerate(starts):
+        scores = np.zeros((k, n, wc))
+        for j, s in enumerate(starts):  # one window at a time: its k x n samples
+            _stop_if(cancelled)
+            rest = tokens[:, None, s + run:s + t].expand(k, n, t - run, self.depth)  # locked slots after run
+            full = torch.cat([codes[:, :, j], rest], 2).reshape(k * n, t, self.depth)  # (kn, t, D)
+            x = self.vae.decode(full.to(self.device)).cpu().numpy()  # (kn, F, 126)
+            x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)  # as decode() smooths the take
+            # The take's speech dynamics, as _decode_span applies them (they set which minima pass
+            # the beat threshold in quiet stretches), then the body on a resting root.
+            q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, fpw, 21, 6).astype(np.float32)))  # (kn, F, 21, 4)
+            act = speech_activity(wav, total, MODEL_FPS, frames=(s * SLOT_FRAMES, s * SLOT_FRAMES + fpw))  # (F,)
+            q = apply_speech_dynamics(q, self.mean_pose, act, self.quiet_gain)
+            local = np.empty((k * n, fpw, 22, 3, 3), np.float32)  # root + body: the joints beats use
+            local[:, :, 0] = np.eye(3, dtype=np.float32)
+            local[:, :, 1:] = quat_to_matrix(q)
             slots = np.flatnonzero(free[s:s + run].numpy())
             span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(fpw, (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
-            rows = np.arange(k * n) * wc + j  # row (take * n + choice) * Wc + j
-            scores[rows] = beat_scores(joints[rows], MODEL_FPS, onsets - s * SLOT_SECONDS, span)
-        return torch.from_numpy(scores.reshape(k, n, wc).argmax(1))
+            scores[:, :, j] = beat_scores(forward_kinematics(local), MODEL_FPS, onsets - s * SLOT_SECONDS,
+                                          span).reshape(k, n)
+        return torch.from_numpy(scores.argmax(1))
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
     @torch.no_grad()
@@ -352,8 +353,7 @@ class Generator:
         step = max(1, int(chunk_windows(k) * plan.stride * SLOT_FRAMES * fps / MODEL_FPS))
         prev: tuple[int, np.ndarray] | None = None  # (first model frame, its sign-continuous rotations)
         for a in range(first, end, step):
-            if cancelled is not None and cancelled():  # between decode chunks (a chunk takes < 0.1 s)
-                raise CancelledError("Cancelled.", "")
+            _stop_if(cancelled)  # between decode chunks (a chunk takes < 0.1 s)
             b = min(a + step, end)
             _report(progress, 0.85 + 0.14 * (a - first) / (end - first), "decoding motion")
             m0, m1, pos = output_positions(a, b, fps, total)
@@ -445,6 +445,12 @@ def _finite(q: np.ndarray) -> np.ndarray:
                          "are NaN or infinite).",
                          "The model folder is damaged or was trained badly: retrain it or reinstall / re-download it.")
     return q
+
+
+def _stop_if(cancelled: Cancelled | None) -> None:
+    """CancelledError once the caller has asked to stop (polled between units of work)."""
+    if cancelled is not None and cancelled():
+        raise CancelledError("Cancelled.", "")
 
 
 def _report(progress: Progress | None, frac: float, msg: str) -> None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import bpy
@@ -209,6 +209,8 @@ class RigTarget:
     bones: list[str]                 # keyed body bones, in the order of to_bones' output
     plan: RetargetPlan | None        # None: an SMPL-X armature (exact change of frame)
     scheme: str
+    joint_bones: dict[str, str] = field(default_factory=dict)  # the map a plan was built from (joint -> bone);
+                                     # stored or, on a linked rig, detected now (never stored there)
 
     @property
     def retargeted(self) -> bool:
@@ -317,7 +319,7 @@ def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
         use_rigify_fk(obj)
     plan = RetargetPlan.build(bones, target_skeleton(obj))
     body = [b for b, h in zip(plan.bones, plan.hand) if not h]
-    return RigTarget(obj, body, plan, scheme or MANUAL_SCHEME)
+    return RigTarget(obj, body, plan, scheme or MANUAL_SCHEME, dict(bones))
 
 
 def _smplx_names(obj: Any) -> dict[str, str]:

@@ -27,7 +27,7 @@ from .engine_session import engine_params
 from .job_operator import EngineJobOperator
 
 # Model folder ("" = the bundled default, as in engine requests) -> the engine's model info.
-_INFO: dict[str, dict] = {}
+_SPEAKERS: dict[str, list[str]] = {}  # model folder -> its speakers, as the engine last said
 # Blender keeps no reference to the strings of a dynamic EnumProperty's items: they must stay
 # alive in Python while the menu may be drawn, or the UI reads freed memory. One list per
 # speaker list, never rebuilt for the same names.
@@ -38,13 +38,12 @@ def remember(model: str, answer: dict) -> None:
     """Keep the speakers of an engine answer (load, generate or reroll) for model folder ``model``;
     an answer without them (an older engine) changes nothing."""
     if isinstance(answer.get("speakers"), list):
-        _INFO[model] = {"speakers": [str(s) for s in answer["speakers"]],
-                        "default_speaker": answer.get("default_speaker"), "model_id": answer.get("model_id", "")}
+        _SPEAKERS[model] = [str(s) for s in answer["speakers"]]
 
 
 def forget() -> None:
     """Drop every stored answer (the next draw shows the model as not yet asked)."""
-    _INFO.clear()
+    _SPEAKERS.clear()
 
 
 def current_model(context: Any) -> str | None:
@@ -59,8 +58,8 @@ def known_speakers(context: Any) -> list[str] | None:
     """The speakers of the preferences' model as the engine last said ([] for a model without
     speakers), None while it has not said (or the model folder is missing)."""
     model = current_model(context)
-    info = _INFO.get(model) if model is not None else None
-    return None if info is None else list(info["speakers"])
+    speakers = _SPEAKERS.get(model) if model is not None else None
+    return None if speakers is None else list(speakers)
 
 
 def speaker_items(self: Any, context: Any) -> list[tuple[str, str, str, int]]:

@@ -22,7 +22,7 @@ from ..core.weight_shift import pelvis_weight_shift
 from ..errors import InputError
 from . import rig
 from .bake import stack_bone_quats
-from .bone_map import RigTarget, stored_map, target_skeleton
+from .bone_map import RigTarget
 
 
 def pelvis_bone(target: RigTarget) -> str:
@@ -31,8 +31,8 @@ def pelvis_bone(target: RigTarget) -> str:
     if target.plan is None:
         bone = rig.find_smplx_bones(obj, required=()).get("pelvis")
         name = bone.name if bone is not None else None
-    else:
-        name = (stored_map(obj) or {}).get("pelvis")
+    else:  # the map the plan was built from (a linked rig's is detected each time, not stored)
+        name = target.joint_bones.get("pelvis")
     if not name or obj.pose.bones.get(name) is None:
         raise InputError(f"Armature {obj.name!r} has no bone mapped to the pelvis, so it cannot get weight shifts.",
                          "Map the pelvis bone in the Rig panel, or turn Pelvis Weight Shifts off.")
@@ -47,8 +47,8 @@ def _to_bone(target: RigTarget, bone: str, shift: np.ndarray) -> np.ndarray:
     SMPL -> world body frame and R the bone's world rest orientation (its parents at rest)."""
     if target.plan is None:
         return rig.smplx_to_bone_quats(target.obj, [bone], shift[:, None])[:, 0]
-    skel = target_skeleton(target.obj)
-    c = matrix_to_quat(target.plan.frame.T @ skel.rest_rot[skel.index(bone)])  # (4,)
+    plan = target.plan  # its rest orientations are the rig's (plan built from target_skeleton)
+    c = matrix_to_quat(plan.frame.T @ plan.rest_rot[plan.bones.index(bone)])  # (4,)
     c = np.broadcast_to(c, shift.shape)
     return quat_mul(quat_mul(quat_conjugate(c), shift), c)
 

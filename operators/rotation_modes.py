@@ -37,7 +37,8 @@ def to_tags(record: Record) -> tuple:
 
 def recorded(obj: Any, takes: Iterable[Any] | None = None) -> Record:
     """What our takes of ``obj`` (default: all of them) recorded, merged. Takes with damaged tags
-    record nothing (they cannot be read); all readable ones agree, since each inherited the record."""
+    record nothing (they cannot be read). Each take inherited the record of the takes before it, but
+    an older take lacks the bones only a later generation keyed: hence the merge."""
     record: Record = {}
     for act in tk.list_takes(obj) if takes is None else takes:
         try:

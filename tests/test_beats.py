@@ -75,3 +75,34 @@ def test_beat_search_lands_more_beats_on_the_speech(shared_data):
     gains = {n: evaluate_clip(gen, own, other, real,
                               SamplingSettings(candidates=3, seed=0, beat_choices=n))["beat_gain"] for n in (1, 4)}
     assert gains[4] > gains[1] + 0.005, gains
+
+
+def test_a_cancel_is_seen_while_the_samples_are_scored(shared_data):
+    """Scoring a 256-row chunk takes tenths of a second: the cancel is polled per window there too,
+    so the engine stops within the issue's 0.5 s (scripts/bench_cancel.py measures it)."""
+    from speech_gestures.core.generate import Generator
+    from speech_gestures.core.listening import load_clip
+    from speech_gestures.errors import CancelledError
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    beat2 = shared_data / "beat2"
+    clip = load_clip(beat2 / "2_scott_0_2_2.wav", beat2 / "2_scott_0_2_2.TextGrid")
+    wav = clip.wav[: 16000 * 20]
+    gen = Generator(None)
+    polls = {"scoring": 0}
+    real = gen._best_by_beats
+
+    def scoring(*args, **kwargs):
+        polls["scoring"] += 1
+        try:
+            return real(*args, **kwargs)
+        except CancelledError:
+            polls["inside"] = True
+            raise
+
+    gen._best_by_beats = scoring
+    with pytest.raises(CancelledError):
+        # True from the first poll inside the scorer on: the sampling loop before it never sees it.
+        gen.generate(wav, clip.words, SamplingSettings(candidates=2, beat_choices=3),
+                     cancelled=lambda: polls["scoring"] > 0)
+    assert polls["scoring"] == 1 and polls.get("inside"), polls  # stopped inside the first scoring

@@ -222,6 +222,14 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     assert len(arm.data.speech_gestures.joints) == 0  # nothing stored on the linked armature
+    # Weight shifts find the pelvis in the detected map too (it is not stored on a linked rig).
+    ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED, weight_shift=True)
+    assert ret == {"FINISHED"}, out
+    shifted = arm.animation_data.action
+    assert ext.takes.TakeTags.read(shifted).weight_shift
+    assert ext.actions.action_fcurves(shifted, arm, ensure=False).find(
+        ext.actions.bone_data_path("mixamorig:Hips"), index=0) is not None
+    assert len(arm.data.speech_gestures.joints) == 0
     ret, out = run_op(bpy.ops.speech_gestures.map_bones)
     assert ret == {"CANCELLED"} and "linked from character.blend" in out and "Map the bones in" in out, out
     assert rig_snapshot(arm) == rig

@@ -206,12 +206,12 @@ def test_weight_shifts_over_an_euler_pelvis(ext, tmp_path: Path) -> None:
     for index in (1, 2):
         ret, out = run_op(bpy.ops.speech_gestures.use_candidate, index=index)
         assert ret == {"FINISHED"}, out
-        assert shift_deg().max() < 8.0, (index, shift_deg().max())  # the turn, plus a small shift
+        assert 0.05 < shift_deg().max() < 8.0, (index, shift_deg().max())  # the turn, plus a small shift
     take = arm.animation_data.action
     scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 6)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
-    assert shift_deg().max() < 8.0, shift_deg().max()
+    assert 0.05 < shift_deg().max() < 8.0, shift_deg().max()
     for _ in range(2):
         assert run_op(bpy.ops.speech_gestures.delete_take)[0] == {"FINISHED"}
     assert pb.rotation_mode == "ZXY" and shift_deg().max() < 0.1  # (arccos of float32 near 1)
