@@ -22,9 +22,11 @@ import math
 
 import numpy as np
 
-from .metrics import EMAGE_UPPER_BODY_JOINTS, audio_beats, beat_alignment_score, motion_beats
+from .metrics import EMAGE_UPPER_BODY_JOINTS, audio_beats
 
 BEAT_SIGMA_S = 0.1      # tolerance of a beat landing on an onset (the listening evaluation's)
+BEAT_ORDER_S = 7 / 30   # a beat is the slowest frame within this (core.metrics.motion_beats' default)
+BEAT_THRESHOLD = 0.3    # ... and faster than this times the mean speed (motion_beats' default)
 
 
 class Onsets:
@@ -70,19 +72,31 @@ def beat_scores(joints: np.ndarray, fps: float, onsets: np.ndarray, span: tuple[
         (R,) score: summed over the span's onsets, mean over joints, of the beat consistency
         minus its value for beats at random times (rate-matched). 0 for every sample when the
         span holds no onset.
+
+    All samples and joints at once (the beats are ``core.metrics.motion_beats``' with its
+    defaults, each sample's own mean speed as the reference; tested equal to it): scoring runs for
+    every window of every take x beat choice, and a loop over them cost as much as decoding.
     """
     r, t = joints.shape[:2]
     lo, hi = span[0] / fps, span[1] / fps
-    inside = np.asarray(onsets)[(onsets >= lo) & (onsets < hi)]
-    scores = np.zeros(r)
+    inside = np.asarray(onsets, np.float64)
+    inside = inside[(inside >= lo) & (inside < hi)]
     if inside.size == 0:
-        return scores
-    duration = t / fps
-    chance_per_beat = BEAT_SIGMA_S * math.sqrt(2.0 * math.pi) / duration  # P(a random onset is "hit")
-    for i in range(r):
-        per_joint = []
-        for beats in motion_beats(joints[i], fps, EMAGE_UPPER_BODY_JOINTS):
-            hit = beat_alignment_score(inside, beats, BEAT_SIGMA_S)  # mean over the onsets
-            per_joint.append(hit - min(1.0, len(beats) * chance_per_beat))
-        scores[i] = inside.size * float(np.mean(per_joint))
-    return scores
+        return np.zeros(r)
+    j = np.asarray(joints, np.float64)[:, :, list(EMAGE_UPPER_BODY_JOINTS)]  # (R, T, J, 3)
+    speed = np.linalg.norm(np.gradient(j, axis=1), axis=-1) * fps  # (R, T, J) m/s, central differences
+    speed = speed / np.maximum(speed.mean(axis=1, keepdims=True), 1e-8)  # relative to each sample's mean
+    # Strict minima within +-order frames; the ends compare with themselves, so they never are.
+    order = max(1, int(round(BEAT_ORDER_S * fps)))
+    idx = np.arange(t)
+    is_beat = speed > BEAT_THRESHOLD
+    for shift in range(1, order + 1):
+        is_beat &= speed < speed[:, np.maximum(idx - shift, 0)]
+        is_beat &= speed < speed[:, np.minimum(idx + shift, t - 1)]
+    # Distance of every onset to the nearest beat of each sample and joint: (R, J, O).
+    gap = np.abs(idx[:, None] / fps - inside[None, :])  # (T, O)
+    gap = np.where(is_beat[..., None], gap[None, :, None, :], np.inf).min(axis=1)  # (R, J, O)
+    hit = np.exp(-(gap ** 2) / (2.0 * BEAT_SIGMA_S ** 2)).mean(axis=-1)  # (R, J); 0 without beats
+    chance_per_beat = BEAT_SIGMA_S * math.sqrt(2.0 * math.pi) / (t / fps)  # P(a random onset is "hit")
+    chance = np.minimum(1.0, is_beat.sum(axis=1) * chance_per_beat)  # (R, J)
+    return inside.size * (hit - chance).mean(axis=1)

@@ -245,11 +245,14 @@ class Generator:
         """(K, Wc) index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of each
         take's window (core/beats.py).
 
-        Each sample is decoded alone (its window's tokens: the sample, then the locked slots after
-        ``run``) and scored on the frames of the window's free slots, two frames wider on each
-        side, against the recording's onsets. Deterministic given the tokens and the audio, so a
-        local reroll chooses as the whole take's reroll does. ``cancelled`` is polled between
-        windows (a chunk of 256 rows takes several tenths of a second to score).
+        Each sample is scored on the frames of the window's free slots, two frames wider on each
+        side, against the recording's onsets, as the take will move there: decoded in the take's
+        context (the half-overlapping decoding windows around it, blended, as :meth:`decode` does
+        for the whole take) when every token that decoding reads outside the sample is already
+        decided (a generation's second pass, every reroll); else, in a generation's first pass
+        whose neighbours are not sampled yet, its window decoded alone. Deterministic given the
+        tokens and the audio, so a local reroll chooses as the whole take's reroll does.
+        ``cancelled`` is polled between windows (a chunk of 256 rows takes tenths of a second).
         """
         k, n, wc = codes.shape[:3]
         t, fpw = self.window_slots, self.window_slots * SLOT_FRAMES
@@ -258,50 +261,78 @@ class Generator:
         scores = np.zeros((k, n, wc))
         for j, s in enumerate(starts):  # one window at a time: its k x n samples
             _stop_if(cancelled)
-            rest = tokens[:, None, s + run:s + t].expand(k, n, t - run, self.depth)  # locked slots after run
-            full = torch.cat([codes[:, :, j], rest], 2).reshape(k * n, t, self.depth)  # (kn, t, D)
-            x = self.vae.decode(full.to(self.device)).cpu().numpy()  # (kn, F, 126)
-            x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)  # as decode() smooths the take
+            frames = (s * SLOT_FRAMES, min(total, (s + t) * SLOT_FRAMES))  # the window's model frames
+            r0, r1 = self.decode_reads(plan, frames)
+            known = torch.cat([tokens[:, r0:s], tokens[:, s + run:r1]], 1)  # the context, outside the sample
+            if bool((known >= 0).all()):
+                ctx = tokens[:, None, r0:r1].expand(k, n, r1 - r0, self.depth).clone()  # (K, n, L, D)
+                ctx[:, :, s - r0:s - r0 + run] = codes[:, :, j, :min(run, r1 - s)]
+                q = self.decode(ctx.reshape(k * n, r1 - r0, self.depth).numpy(), plan, frames, first_slot=r0)
+            else:  # decoded alone: the sample, then the window's locked slots after ``run``
+                rest = tokens[:, None, s + run:s + t].expand(k, n, t - run, self.depth)
+                full = torch.cat([codes[:, :, j], rest], 2).reshape(k * n, t, self.depth)  # (kn, t, D)
+                x = self.vae.decode(full.to(self.device)).cpu().numpy()  # (kn, F, 126)
+                x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)[:, : frames[1] - frames[0]]
+                q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, -1, 21, 6).astype(np.float32)))
             # The take's speech dynamics, as _decode_span applies them (they set which minima pass
             # the beat threshold in quiet stretches), then the body on a resting root.
-            q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, fpw, 21, 6).astype(np.float32)))  # (kn, F, 21, 4)
-            act = speech_activity(wav, total, MODEL_FPS, frames=(s * SLOT_FRAMES, s * SLOT_FRAMES + fpw))  # (F,)
+            act = speech_activity(wav, total, MODEL_FPS, frames=frames)  # (F,)
             q = apply_speech_dynamics(q, self.mean_pose, act, self.quiet_gain)
-            local = np.empty((k * n, fpw, 22, 3, 3), np.float32)  # root + body: the joints beats use
+            local = np.empty((k * n, q.shape[1], 22, 3, 3), np.float32)  # root + body: the joints beats use
             local[:, :, 0] = np.eye(3, dtype=np.float32)
             local[:, :, 1:] = quat_to_matrix(q)
             slots = np.flatnonzero(free[s:s + run].numpy())
-            span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(fpw, (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
+            span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(q.shape[1], (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
             scores[:, :, j] = beat_scores(forward_kinematics(local), MODEL_FPS, onsets - s * SLOT_SECONDS,
                                           span).reshape(k, n)
         return torch.from_numpy(scores.argmax(1))
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
-    @torch.no_grad()
-    def decode(self, tokens: np.ndarray, plan: WindowPlan, frames: tuple[int, int] | None = None) -> np.ndarray:
-        """(K, num_slots, D) tokens -> (K, m1 - m0, 21, 4) quaternions at the model rate.
-
-        ``frames`` = (m0, m1): the model frames wanted (default all, ``num_slots * 4``); only the
-        windows that cover them are decoded, so a reroll's splice costs one or two windows.
-        """
-        k, t = tokens.shape[0], self.window_slots
-        m0, m1 = frames if frames is not None else (0, plan.num_slots * SLOT_FRAMES)
+    def _decoding(self, plan: WindowPlan, m0: int, m1: int) -> tuple[WindowPlan, list[int], int, int]:
+        """What decoding model frames [m0, m1) of ``plan``'s clip takes: (decoding plan, its windows
+        covering the frames and their smoothing margin, e0, e1 the frames decoded)."""
+        t = self.window_slots
         # Decoding windows are not the sampling windows: they overlap by half a window, so every
         # frame is the raised-cosine blend of two decodings and none comes from the edge of a
         # window, where a decoder sees only one side of the motion (a hitch every 2.8 s otherwise).
         # Tokens sit on one global slot grid, so any window placement decodes the same take.
         dplan = plan_windows(plan.num_slots, t, self.decode_overlap)
-        full = np.zeros((k, dplan.padded_slots, self.depth), np.int64)
-        full[:, : plan.num_slots] = tokens
-        # Padding slots beyond the audio repeat the last real slot, so the decoder sees no jump.
-        full[:, plan.num_slots:] = tokens[:, -1:]
         # Decode SMOOTH_FRAMES beyond the frames wanted, so their smoothing sees real neighbours
         # (a local reroll then gives exactly the whole take's frames).
         total = plan.num_slots * SLOT_FRAMES
         e0, e1 = max(0, m0 - SMOOTH_FRAMES), min(total, m1 + SMOOTH_FRAMES)
-        windows = dplan.windows_covering(e0 // SLOT_FRAMES, -(-e1 // SLOT_FRAMES))
-        wins = np.stack([full[:, dplan.starts[w]:dplan.starts[w] + t] for w in windows], 1)  # (K, W', T, D)
-        x = self.vae.decode(torch.from_numpy(wins.reshape(-1, t, self.depth)).to(self.device))
+        return dplan, dplan.windows_covering(e0 // SLOT_FRAMES, -(-e1 // SLOT_FRAMES)), e0, e1
+
+    def decode_reads(self, plan: WindowPlan, frames: tuple[int, int]) -> tuple[int, int]:
+        """[first, end) global slots whose tokens decoding model frames ``frames`` reads."""
+        dplan, windows, _e0, _e1 = self._decoding(plan, *frames)
+        return dplan.starts[windows[0]], min(plan.num_slots, dplan.starts[windows[-1]] + self.window_slots)
+
+    @torch.no_grad()
+    def decode(self, tokens: np.ndarray, plan: WindowPlan, frames: tuple[int, int] | None = None,
+               first_slot: int = 0) -> np.ndarray:
+        """(K, S, D) tokens of global slots ``first_slot ..`` -> (K, m1 - m0, 21, 4) quaternions at
+        the model rate.
+
+        ``frames`` = (m0, m1): the model frames wanted (default all, ``num_slots * 4``); only the
+        windows that cover them are decoded, so a reroll's splice costs one or two windows.
+        ``tokens`` need hold only the slots :meth:`decode_reads` names (beat search decodes a
+        sample in its take's context that way); by default it is the whole clip's.
+        """
+        k, t = tokens.shape[0], self.window_slots
+        m0, m1 = frames if frames is not None else (0, plan.num_slots * SLOT_FRAMES)
+        dplan, windows, e0, e1 = self._decoding(plan, m0, m1)
+        r0, r1 = self.decode_reads(plan, (m0, m1))
+        if r0 < first_slot or r1 > first_slot + tokens.shape[1]:
+            raise ValueError(f"decoding frames {m0}..{m1} reads slots {r0}..{r1}, tokens hold "
+                             f"{first_slot}..{first_slot + tokens.shape[1]}")
+        # The windows' tokens; padding slots beyond the audio repeat the last real slot, so the
+        # decoder sees no jump.
+        last = plan.num_slots - 1 - first_slot
+        wins = np.stack([tokens[:, np.minimum(np.arange(dplan.starts[w], dplan.starts[w] + t) - first_slot, last)]
+                         for w in windows], 1)  # (K, W', T, D)
+        x = self.vae.decode(torch.from_numpy(np.ascontiguousarray(wins, np.int64).reshape(-1, t, self.depth))
+                            .to(self.device))
         x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(windows), t * SLOT_FRAMES, -1)
         span0 = dplan.starts[windows[0]] * SLOT_FRAMES
         feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, e0 - span0: e1 - span0]
