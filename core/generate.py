@@ -264,7 +264,8 @@ class Generator:
             frames = (s * SLOT_FRAMES, min(total, (s + t) * SLOT_FRAMES))  # the window's model frames
             r0, r1 = self.decode_reads(plan, frames)
             known = torch.cat([tokens[:, r0:s], tokens[:, s + run:r1]], 1)  # the context, outside the sample
-            if bool((known >= 0).all()):
+            in_context = bool((known >= 0).all())
+            if in_context:
                 ctx = tokens[:, None, r0:r1].expand(k, n, r1 - r0, self.depth).clone()  # (K, n, L, D)
                 ctx[:, :, s - r0:s - r0 + run] = codes[:, :, j, :min(run, r1 - s)]
                 q = self.decode(ctx.reshape(k * n, r1 - r0, self.depth).numpy(), plan, frames, first_slot=r0)
@@ -281,8 +282,11 @@ class Generator:
             local = np.empty((k * n, q.shape[1], 22, 3, 3), np.float32)  # root + body: the joints beats use
             local[:, :, 0] = np.eye(3, dtype=np.float32)
             local[:, :, 1:] = quat_to_matrix(q)
-            slots = np.flatnonzero(free[s:s + run].numpy())
-            span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(q.shape[1], (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
+            if in_context:  # the window's frames, which the sample moves (the decoder spreads it)
+                span = (0, q.shape[1])
+            else:  # its free slots' frames, two wider each side: the frames it decides
+                slots = np.flatnonzero(free[s:s + run].numpy())
+                span = (max(0, int(slots[0]) * SLOT_FRAMES - 2), min(q.shape[1], (int(slots[-1]) + 1) * SLOT_FRAMES + 2))
             scores[:, :, j] = beat_scores(forward_kinematics(local), MODEL_FPS, onsets - s * SLOT_SECONDS,
                                           span).reshape(k, n)
         return torch.from_numpy(scores.argmax(1))
@@ -331,9 +335,12 @@ class Generator:
         last = plan.num_slots - 1 - first_slot
         wins = np.stack([tokens[:, np.minimum(np.arange(dplan.starts[w], dplan.starts[w] + t) - first_slot, last)]
                          for w in windows], 1)  # (K, W', T, D)
-        x = self.vae.decode(torch.from_numpy(np.ascontiguousarray(wins, np.int64).reshape(-1, t, self.depth))
-                            .to(self.device))
-        x = self.norm.denormalize(x.cpu().numpy()).reshape(k, len(windows), t * SLOT_FRAMES, -1)
+        # Each distinct window decoded once: beat search decodes a window's n samples in their take's
+        # context, where the decoding windows beside the sample hold the same tokens for all n.
+        flat = np.ascontiguousarray(wins, np.int64).reshape(k * len(windows), t * self.depth)
+        distinct, back = np.unique(flat, axis=0, return_inverse=True)
+        x = self.vae.decode(torch.from_numpy(distinct.reshape(-1, t, self.depth)).to(self.device))
+        x = self.norm.denormalize(x.cpu().numpy())[back.reshape(-1)].reshape(k, len(windows), t * SLOT_FRAMES, -1)
         span0 = dplan.starts[windows[0]] * SLOT_FRAMES
         feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, e0 - span0: e1 - span0]
         feats = smooth_frames(feats, SMOOTH_SIGMA)[:, m0 - e0: m1 - e0]  # (K, m1 - m0, 126)
