@@ -55,7 +55,7 @@ HINTS: dict[str, str] = {
     "temperature": "1.0 samples as trained; lower is calmer, higher livelier.",
     "seed": "Use any whole number in the range; the same seed gives the same takes.",
     "guidance": "1 samples as trained, higher follows the speech more closely, 0 ignores it.",
-    "beat_choices": "1 samples each window once (fastest); 4 is the default; 8 lands more beats on the speech, slower.",
+    "beat_choices": "1 samples each window once (fastest); 8 is the default; fewer is faster and lands fewer beats on the speech.",
     "fps": "Use the scene's frame rate, e.g. 24 or 30.",
     "seconds": "Generate a long recording in parts (e.g. one request per chapter).",
     "threads": f"Use 1 (steady on a busy machine) up to this machine's {_cores()} cores; 0 = torch's default.",

@@ -29,7 +29,7 @@ class SamplingSettings:
     temperature: float = 1.0    # logits are divided by this before top-k and softmax
     seed: int = 0               # seeds one torch.Generator for the whole request
     guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
-    beat_choices: int = 4       # "Beat search": samples per window and take, the best on the speech's beats kept
+    beat_choices: int = 8       # "Beat search": samples per window and take, the best on the speech's beats kept
     speaker: str | None = None  # speaker (style) name of a multi-speaker model; None = the model's first
 
     def __post_init__(self) -> None:

@@ -9,11 +9,15 @@ prior's samples of a window differ in where their speed minima fall, so sampling
 window and keeping the best aligned moves beats onto onsets without changing how any of the
 motion moves.
 
-The score of a sample is the listening measure itself, restricted to the frames the window
-decides: for each upper-body joint, the beat consistency (``core.metrics``: speed minima vs
-onsets, sigma 0.1 s) summed over the onsets in those frames, minus what the same number of beats
-would score at random (so a jittery sample with many minima does not win). Onsets are librosa's,
-as EMAGE defines audio beats, found once per recording (:class:`Onsets`).
+The score of a sample is the listening measure itself, on the motion the take will have: the
+sample is decoded in its take's context (the decoding windows around it, as the take is decoded,
+when the tokens around it are decided: a generation's second pass and every reroll; its window
+alone in a first pass), and for each upper-body joint the beat consistency (speed minima vs
+onsets, sigma 0.1 s, ``core.metrics``' definition) summed over the onsets of the window, minus what
+the same number of beats would score at random (so a jittery sample with many minima does not
+win). Onsets are librosa's, as EMAGE defines audio beats, found once per recording
+(:class:`Onsets`). Measured on held-out speech (the model card): scoring in context instead of
+alone raised the beat gain at 4 choices from 0.011 to 0.021.
 """
 
 from __future__ import annotations

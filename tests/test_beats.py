@@ -106,3 +106,75 @@ def test_a_cancel_is_seen_while_the_samples_are_scored(shared_data):
         gen.generate(wav, clip.words, SamplingSettings(candidates=2, beat_choices=3),
                      cancelled=lambda: polls["scoring"] > 0)
     assert polls["scoring"] == 1 and polls.get("inside"), polls  # stopped inside the first scoring
+
+
+def test_vectorised_score_is_the_metrics_beat_consistency():
+    """beat_scores (all samples and joints at once) is core.metrics' beat consistency of each joint's
+    motion_beats, minus the rate-matched chance, summed over the span's onsets."""
+    import math
+
+    from speech_gestures.core.beats import BEAT_SIGMA_S
+    from speech_gestures.core.metrics import beat_alignment_score, motion_beats
+
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(np.cumsum(rng.normal(size=(6, 64, 22, 3)) * 0.01, axis=1), axis=1)  # smooth paths
+    joints = (walk + np.cumsum(rng.normal(size=walk.shape) * 0.01, axis=1)).astype(np.float32)
+    onsets = np.sort(rng.uniform(-0.5, 3.6, size=16))
+    span = (3, 60)
+    chance_per_beat = BEAT_SIGMA_S * math.sqrt(2 * math.pi) / (64 / FPS)
+    inside = onsets[(onsets >= span[0] / FPS) & (onsets < span[1] / FPS)]
+    want = [inside.size * np.mean([beat_alignment_score(inside, b, BEAT_SIGMA_S) - min(1.0, len(b) * chance_per_beat)
+                                   for b in motion_beats(sample, FPS, EMAGE_UPPER_BODY_JOINTS)])
+            for sample in joints]
+    np.testing.assert_allclose(beat_scores(joints, FPS, onsets, span), want, rtol=0, atol=1e-12)
+    assert np.ptp(want) > 0.1  # the samples really differ
+
+
+def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypatch):
+    """A second-pass window's samples are decoded in the take's context: the joints scored for the
+    kept sample are the final take's joints over that window (decoded with its neighbours, blended,
+    smoothed, with the speech dynamics), not its window decoded alone."""
+    from speech_gestures.core import generate as generate_module
+    from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity
+    from speech_gestures.core.generate import Generator
+    from speech_gestures.core.listening import load_clip
+    from speech_gestures.core.rotations import quat_to_matrix
+    from speech_gestures.core.skeleton import forward_kinematics
+    from speech_gestures.core.windows import MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, num_slots_for, plan_windows
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    beat2 = shared_data / "beat2"
+    clip = load_clip(beat2 / "2_scott_0_3_3.wav", beat2 / "2_scott_0_3_3.TextGrid")
+    wav = clip.wav[: 16000 * 10]
+    gen = Generator(None)
+    calls = []
+
+    def spy(joints, fps, onsets, span):  # the real scorer; records what it scored
+        scores = beat_scores(joints, fps, onsets, span)
+        calls.append((joints, onsets, scores))
+        return scores
+
+    monkeypatch.setattr(generate_module, "beat_scores", spy)
+    k, n = 2, 3
+    take = gen.generate(wav, clip.words, SamplingSettings(candidates=k, seed=4, beat_choices=n), fps=MODEL_FPS)
+    plan = plan_windows(num_slots_for(len(wav) / 16000), gen.window_slots)
+    all_onsets = gen._onsets.of(wav)
+    odd = [w for w in plan.passes()[1]]
+    assert odd, plan
+    checked = 0
+    for joints, onsets, scores in calls:
+        s = int(round((all_onsets[0] - onsets[0]) / SLOT_SECONDS))
+        if plan.starts.index(s) not in odd:
+            continue
+        frames = (s * SLOT_FRAMES, min(plan.num_slots, s + gen.window_slots) * SLOT_FRAMES)
+        q = gen.decode(take.tokens, plan, frames)  # the final take over the window
+        q = apply_speech_dynamics(q, gen.mean_pose, speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS,
+                                                                    frames=frames), gen.quiet_gain)
+        local = np.concatenate([np.broadcast_to(np.eye(3, dtype=np.float32), q.shape[:2] + (1, 3, 3)),
+                                quat_to_matrix(q)], axis=2)
+        final = forward_kinematics(local)  # (K, F, 22, 3)
+        best = scores.reshape(k, n).argmax(1)
+        for take_k in range(k):
+            np.testing.assert_allclose(joints[take_k * n + best[take_k]], final[take_k], atol=1e-5)
+        checked += 1
+    assert checked == len(odd), (checked, odd)

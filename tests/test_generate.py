@@ -175,3 +175,18 @@ def test_empty_audio_and_negative_frame_counts_are_input_errors(gen, speech):
         gen.reroll(wav[:0], [], take.tokens[0][:1], [0], S(seed=1))
     # A float frame count (as JSON may carry it) is taken as the whole number it is.
     assert gen.generate(wav[:16000], words, S(candidates=1), fps=20.0, num_frames=7.0).num_frames == 7
+
+
+def test_decoding_a_slice_of_the_slot_grid_gives_the_whole_takes_frames(gen, shared_data):
+    """decode() on the slots decode_reads names gives exactly the frames of decoding the whole take
+    (beat search decodes its samples that way), and a slice that misses some of them is refused."""
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")[: 30 * 16000]
+    take = gen.generate(wav, [], S(candidates=2, seed=1, beat_choices=1), fps=20.0)
+    plan = plan_windows(take.tokens.shape[1], gen.window_slots)
+    for frames in ((0, 64), (56, 120), (300, 360), (plan.num_slots * 4 - 40, plan.num_slots * 4)):
+        r0, r1 = gen.decode_reads(plan, frames)
+        assert r1 - r0 < plan.num_slots
+        whole = gen.decode(take.tokens, plan, frames)
+        np.testing.assert_array_equal(gen.decode(take.tokens[:, r0:r1], plan, frames, first_slot=r0), whole)
+        with pytest.raises(ValueError, match="reads slots"):
+            gen.decode(take.tokens[:, r0 + 1:r1], plan, frames, first_slot=r0 + 1)
