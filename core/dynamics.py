@@ -9,7 +9,9 @@ amplitude follow the speech activity of the audio, per 20 fps frame:
 with ``base`` the model's mean pose (its feature normalisation), ``a_t`` in [0, 1] the speech
 activity (log RMS energy against the clip's own speech level, held over short gaps and smoothed),
 and ``quiet`` the gain in silence. Joints move towards the rest of the mean pose and slow down in
-pauses, and keep the model's motion while words are spoken. Each frame depends only on its own
+pauses, and keep the model's motion while words are spoken. With a timed transcript, its pauses
+count as silence even where the recording is not quiet (background noise, music, a compressed
+recording: on the MFA corpus recording the pauses are only 3 dB below the words). Each frame depends only on its own
 rotation and the audio around it, so a reroll still changes only its slot plus the cross-fade.
 """
 
@@ -26,8 +28,10 @@ _FLOOR_DB = 28.0        # a frame this far below the clip's speech level is sile
 _WIDTH_DB = 4.0         # softness of that threshold
 _REF_FRAMES = 4000       # frames (200 s at 20 fps) the reference level is measured on, at most
 _QUIETEST_SPEECH_DB = -50.0  # dBFS: a clip whose loud frames are below this holds no speech
-_HOLD_S = 0.25          # gaps shorter than this (between syllables) stay "speaking"
-_SMOOTH_S = 0.2         # std of the Gaussian that smooths the gain (no jerk at its changes)
+_HOLD_S = 0.15          # gaps shorter than twice this (between syllables) stay "speaking"
+_SMOOTH_S = 0.12        # std of the Gaussian that smooths the gain (no jerk at its changes)
+# Measured on held-out speech (seed 0, beat search 8): hold 0.25 s / smoothing 0.2 s -> 0.15 / 0.12:
+# speech/pause arm speed 1.31 -> 1.38, silence 0.50 -> 0.44, jitter 1.03 -> 1.01; 0.1 / 0.1 no better.
 
 
 def _frame_db(frames: np.ndarray) -> np.ndarray:
@@ -35,8 +39,24 @@ def _frame_db(frames: np.ndarray) -> np.ndarray:
     return 10.0 * np.log10(np.einsum("ij,ij->i", frames, frames, dtype=np.float64) / frames.shape[1] + 1e-10)
 
 
+def word_spans(words) -> np.ndarray:
+    """(W, 2) float64 [start, end) seconds of ``words`` (core.words.Word), sorted by start: when
+    the transcript says someone speaks, for :func:`speech_activity`."""
+    spans = np.array([(w.start, w.end) for w in words], np.float64).reshape(-1, 2)
+    return spans[np.argsort(spans[:, 0], kind="stable")]
+
+
+def _in_words(times: np.ndarray, spans: np.ndarray) -> np.ndarray:
+    """(T,) bool: each time inside a word of ``spans`` (sorted by start), or outside the
+    transcript's span (before its first word or after its last: the transcript says nothing there)."""
+    reach = np.maximum.accumulate(spans[:, 1])  # the latest end of the words starting so far
+    i = np.searchsorted(spans[:, 0], times, side="right") - 1
+    inside = (i >= 0) & (times < reach[np.maximum(i, 0)])
+    return inside | (times < spans[0, 0]) | (times >= reach[-1])
+
+
 def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
-                    frames: tuple[int, int] | None = None) -> np.ndarray:
+                    frames: tuple[int, int] | None = None, words: np.ndarray | None = None) -> np.ndarray:
     """Speech activity in [0, 1] at ``fps`` for 16 kHz ``wav`` (frame i at i / fps): of frames
     ``[first, end)`` (default all ``num_frames``), (end - first,).
 
@@ -45,6 +65,10 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     activity; digital silence is about 0. Only the frames asked for and the hold and smoothing
     margin around them are analysed, and they get exactly the values of the whole clip's analysis:
     a reroll's activity costs the same on a 10 s or a 20 min clip.
+
+    ``words``: (W, 2) spans of the transcript's timed words (:func:`word_spans`); a frame between
+    two of them is silent whatever its energy (the hold still joins gaps shorter than 2 x _HOLD_S).
+    None or empty: the recording alone decides.
     """
     hop = int(round(SAMPLE_RATE / fps))
     n = len(wav) // hop
@@ -63,6 +87,8 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     if lo >= hi:
         return out
     act = 1.0 / (1.0 + np.exp(-(_frame_db(by_frame[lo:hi]) - (ref - _FLOOR_DB)) / _WIDTH_DB))
+    if words is not None and len(words):
+        act = act * _in_words((np.arange(lo, hi) + 0.5) / fps, words)
     # Hold: a frame counts as speaking if any frame within _HOLD_S does (syllable gaps are speech).
     padded = np.pad(act, h, mode="edge")
     act = np.max(np.lib.stride_tricks.sliding_window_view(padded, 2 * h + 1), axis=1)

@@ -39,7 +39,7 @@ from ..errors import CancelledError, InputError, ModelError
 from ..limits import check
 from ..sampling_settings import SamplingSettings
 from .beats import Onsets, beat_scores
-from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity
+from .dynamics import QUIET_GAIN, apply_speech_dynamics, speech_activity, word_spans
 from .motion import Motion, continuous_quats, output_positions, quats_at, smooth_frames
 from . import hand_model
 from .rotations import aa_to_quat, matrix_to_quat, quat_to_aa, quat_to_matrix, sixd_to_matrix
@@ -192,6 +192,7 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
+        spans = word_spans(words)  # for the speech dynamics beat search scores with
         per_chunk = chunk_windows(k * settings.beat_choices, SAMPLE_ROWS)
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
@@ -203,12 +204,12 @@ class Generator:
                 if progress:
                     progress(0.1 + 0.7 * (i + n / len(chunks)) / len(passes),
                              f"sampling tokens (pass {i + 1}/{len(passes)}, part {n + 1}/{len(chunks)})")
-                self._sample_chunk(wav, words, plan, settings, tokens, chunk, free, gen, cancelled)
+                self._sample_chunk(wav, words, plan, settings, tokens, chunk, free, gen, cancelled, spans)
         return tokens[:, : plan.num_slots].numpy()
 
     def _sample_chunk(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                       tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator,
-                      cancelled: Cancelled | None = None) -> None:
+                      cancelled: Cancelled | None = None, spans: np.ndarray | None = None) -> None:
         """Sample the free tokens of windows ``wins`` (one batch) into ``tokens`` (K, padded_slots, D).
 
         ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
@@ -232,7 +233,7 @@ class Generator:
                              candidates=k * n, guidance=settings.guidance,
                              stop=cancelled).cpu().reshape(k, n, len(wins), run, d)
         if n > 1:
-            best = self._best_by_beats(wav, plan, tokens, codes, starts, free, run, cancelled)  # (K, Wc)
+            best = self._best_by_beats(wav, plan, tokens, codes, starts, free, run, cancelled, spans)  # (K, Wc)
             codes = codes[torch.arange(k)[:, None], best, torch.arange(len(wins))[None]]  # (K, Wc, run, D)
         else:
             codes = codes[:, 0]
@@ -241,9 +242,9 @@ class Generator:
 
     def _best_by_beats(self, wav: np.ndarray, plan: WindowPlan, tokens: torch.Tensor, codes: torch.Tensor,
                        starts: list[int], free: torch.Tensor, run: int,
-                       cancelled: Cancelled | None = None) -> torch.Tensor:
+                       cancelled: Cancelled | None = None, spans: np.ndarray | None = None) -> torch.Tensor:
         """(K, Wc) index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of each
-        take's window (core/beats.py).
+        take's window (core/beats.py); ``spans``: the words' (W, 2) times, for the speech dynamics.
 
         Each sample is scored on the frames of the window's free slots, two frames wider on each
         side, against the recording's onsets, as the take will move there: decoded in the take's
@@ -277,7 +278,7 @@ class Generator:
                 q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, -1, 21, 6).astype(np.float32)))
             # The take's speech dynamics, as _decode_span applies them (they set which minima pass
             # the beat threshold in quiet stretches), then the body on a resting root.
-            act = speech_activity(wav, total, MODEL_FPS, frames=frames)  # (F,)
+            act = speech_activity(wav, total, MODEL_FPS, frames=frames, words=spans)  # (F,)
             q = apply_speech_dynamics(q, self.mean_pose, act, self.quiet_gain)
             local = np.empty((k * n, q.shape[1], 22, 3, 3), np.float32)  # root + body: the joints beats use
             local[:, :, 0] = np.eye(3, dtype=np.float32)
@@ -362,19 +363,20 @@ class Generator:
         speaker = self.speaker_name(settings.speaker)  # an unknown name fails here, before any work
         _report(progress, 0.02, "encoding speech")
         tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress, cancelled=cancelled)
-        quats, hands = self._decode_span(wav, tokens, plan, fps, span, progress, cancelled)
+        quats, hands = self._decode_span(wav, word_spans(words), tokens, plan, fps, span, progress, cancelled)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],
                                guidance=self.effective_guidance(settings), hands=hands, speaker=speaker)
 
-    def _decode_span(self, wav: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,
+    def _decode_span(self, wav: np.ndarray, spans: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,
                      span: tuple[int, int], progress: Progress | None,
                      cancelled: Cancelled | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """Steps 3-4 for output frames ``span`` = [first, end): (K, end - first, 21, 4) float32, and
         the finger offsets (K, end - first, 30, 3) float32 when the model has a finger model.
 
-        After decoding, the motion's amplitude follows the speech activity (core/dynamics.py) and
-        the fingers are predicted from the final arm motion (core/hand_model.py).
+        After decoding, the motion's amplitude follows the speech activity (core/dynamics.py: of
+        the audio, and of the words' ``spans`` (W, 2) seconds, ``word_spans``) and the fingers are
+        predicted from the final arm motion (core/hand_model.py).
 
         Decoded in chunks of about CHUNK_ROWS windows' worth of frames, each written into the
         output; a chunk starts on a model frame its predecessor also decoded, so the sign
@@ -400,7 +402,7 @@ class Generator:
                 pos, m0 = pos + m0 - (prev[0] + prev[1].shape[1] - 1), prev[0] + prev[1].shape[1] - 1
             # (K, M, 21, 4); ref (K, 21, 4): model frame m0 as the chunk before decoded it.
             decoded = _finite(self.decode(tokens, plan, (m0, m1)))  # (K, M, 21, 4)
-            activity = speech_activity(wav, total, MODEL_FPS, frames=(m0, m1))  # (M,): local, as the whole clip's
+            activity = speech_activity(wav, total, MODEL_FPS, frames=(m0, m1), words=spans)  # (M,): local, as the whole clip's
             decoded = apply_speech_dynamics(decoded, self.mean_pose, activity, self.quiet_gain)
             q20 = continuous_takes(decoded, None if prev is None else prev[1][:, m0 - prev[0]])
             out[:, a - first:b - first] = np.stack([quats_at(q, pos) for q in q20])

@@ -135,7 +135,7 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
     kept sample are the final take's joints over that window (decoded with its neighbours, blended,
     smoothed, with the speech dynamics), not its window decoded alone."""
     from speech_gestures.core import generate as generate_module
-    from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity
+    from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity, word_spans
     from speech_gestures.core.generate import Generator
     from speech_gestures.core.listening import load_clip
     from speech_gestures.core.rotations import quat_to_matrix
@@ -168,8 +168,8 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
             continue
         frames = (s * SLOT_FRAMES, min(plan.num_slots, s + gen.window_slots) * SLOT_FRAMES)
         q = gen.decode(take.tokens, plan, frames)  # the final take over the window
-        q = apply_speech_dynamics(q, gen.mean_pose, speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS,
-                                                                    frames=frames), gen.quiet_gain)
+        act = speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS, frames=frames, words=word_spans(clip.words))
+        q = apply_speech_dynamics(q, gen.mean_pose, act, gen.quiet_gain)
         local = np.concatenate([np.broadcast_to(np.eye(3, dtype=np.float32), q.shape[:2] + (1, 3, 3)),
                                 quat_to_matrix(q)], axis=2)
         final = forward_kinematics(local)  # (K, F, 22, 3)

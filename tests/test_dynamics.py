@@ -3,7 +3,7 @@
 import numpy as np
 
 from speech_gestures.core.audio import load_audio
-from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity
+from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity, word_spans
 from speech_gestures.core.generate import smooth_frames
 from speech_gestures.core.rotations import aa_to_quat, quat_to_aa
 from speech_gestures.core.transcript import load_transcript
@@ -24,6 +24,33 @@ def test_speech_activity_follows_the_words_and_ignores_the_recording_level(share
     assert act[spoken].mean() > 0.85 and act[quiet].max() < 0.1, (act[spoken].mean(), act[quiet].max())
     np.testing.assert_allclose(speech_activity(0.1 * wav, n), act, atol=1e-3)  # level-independent
     assert speech_activity(np.zeros_like(wav), n).max() < 0.01  # digital silence
+
+
+def test_a_timed_transcripts_pauses_are_silence_in_a_noisy_recording(shared_data):
+    """The MFA corpus recording's pauses are only ~3 dB below its words: the recording alone calls
+    them speech; with the TextGrid's word times they are silent, while the words stay spoken, and
+    beyond the transcript's first and last word the recording decides as without one."""
+    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
+    words = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
+    n = int(len(wav) / 16000 * 20)
+    t = (np.arange(n) + 0.5) / 20
+    spans = word_spans(words)
+    gaps = [(a, b) for (_, a), (b, _) in zip(spans[:-1], spans[1:]) if b - a >= 0.6]
+    assert gaps, spans
+    middle = np.zeros(n, bool)
+    for a, b in gaps:
+        middle |= (t >= a + 0.3) & (t < b - 0.3)  # the pause, away from the hold and smoothing
+    spoken = np.zeros(n, bool)
+    for a, b in spans:
+        spoken |= (t >= a + 0.1) & (t < b - 0.1)
+    alone, timed = speech_activity(wav, n), speech_activity(wav, n, words=spans)
+    assert alone[middle].mean() > 0.9  # what the recording's energy says
+    assert timed[middle].max() < 0.1, timed[middle].max()
+    assert timed[spoken].mean() > 0.9 and np.abs(timed[spoken] - alone[spoken]).mean() < 0.05
+    outside = (t < spans[0, 0] - 0.5) | (t >= spans[:, 1].max() + 0.5)
+    np.testing.assert_array_equal(timed[outside], alone[outside])
+    # A reroll's frames get the whole clip's values.
+    np.testing.assert_allclose(speech_activity(wav, n, frames=(100, 180), words=spans), timed[100:180], atol=1e-12)
 
 
 def test_dynamics_calm_silence_and_keep_speech():

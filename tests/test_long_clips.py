@@ -22,7 +22,7 @@ import pytest
 import common
 from speech_gestures.core.audio import SAMPLE_RATE, load_audio
 from speech_gestures.core.engine_client import EngineClient
-from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity
+from speech_gestures.core.dynamics import apply_speech_dynamics, speech_activity, word_spans
 from speech_gestures.core.generate import CHUNK_ROWS, Generator, check_take_size, output_quats
 from speech_gestures.core.motion import output_positions
 from speech_gestures.core.transcript import load_transcript
@@ -76,7 +76,7 @@ def test_chunked_decoding_equals_one_decode_of_the_whole_clip(gen, shared_data):
         assert len(plan.starts) > CHUNK_ROWS // k  # more than one decode chunk
         n = takes.num_frames
         m0, m1, pos = output_positions(0, n, fps, plan.num_slots * SLOT_FRAMES)
-        activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES)[m0:m1]  # the speech dynamics stage too
+        activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, words=word_spans(words))[m0:m1]  # the speech dynamics stage too
         decoded = apply_speech_dynamics(gen.decode(takes.tokens, plan, (m0, m1)), gen.mean_pose, activity,
                                         gen.quiet_gain)
         whole = output_quats(decoded, pos)
