@@ -246,17 +246,19 @@ class Generator:
         """(K, Wc) index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of each
         take's window (core/beats.py); ``spans``: the words' (W, 2) times, for the speech dynamics.
 
-        Each sample is scored on the frames of the window's free slots, two frames wider on each
-        side, against the recording's onsets, as the take will move there: decoded in the take's
-        context (the half-overlapping decoding windows around it, blended, as :meth:`decode` does
-        for the whole take) when every token that decoding reads outside the sample is already
-        decided (a generation's second pass, every reroll); else, in a generation's first pass
-        whose neighbours are not sampled yet, its window decoded alone. Deterministic given the
-        tokens and the audio, so a local reroll chooses as the whole take's reroll does.
-        ``cancelled`` is polled between windows (a chunk of 256 rows takes tenths of a second).
+        Each sample is scored against the recording's onsets as the take will move there: decoded
+        in the take's context (the half-overlapping decoding windows around it, blended, as
+        :meth:`decode` does for the whole take) and scored over its window's frames, when every
+        token that decoding reads outside the sample is already decided (a generation's second
+        pass, every reroll). Else (a generation's first pass, whose neighbours are not sampled
+        yet) its window is decoded alone and scored on its free slots' frames, two wider on each
+        side. Scoring in context raised the held-out beat gain at 4 choices from 0.011 to 0.021
+        (model card). Deterministic given the tokens and the audio, so a local reroll chooses as
+        the whole take's reroll does. ``cancelled`` is polled between windows (a chunk of 256 rows
+        takes tenths of a second to score).
         """
         k, n, wc = codes.shape[:3]
-        t, fpw = self.window_slots, self.window_slots * SLOT_FRAMES
+        t = self.window_slots
         total = plan.num_slots * SLOT_FRAMES
         onsets = self._onsets.of(wav)
         scores = np.zeros((k, n, wc))
