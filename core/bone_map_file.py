@@ -28,13 +28,12 @@ from functools import lru_cache
 from pathlib import Path
 
 from ..errors import InputError
-from .bone_names import MAP_JOINTS
+from .bone_names import MAP_JOINTS, PREFIX_ENDS
 from .output_files import write_file_atomic
 
 FORMAT = "speech_gestures.bone_map"
 VERSION = 1  # the newest format this module reads and the one it writes
 PRESETS_DIR = Path(__file__).with_name("bone_map_presets")
-_PREFIX_ENDS = ":_ |.-"  # a shared prefix ends in one of these (``mixamorig:``, ``Bip01 ``, ``Ch07_``)
 _PICK = "Pick a bone map saved with Save Bone Map (a .json file)."
 
 
@@ -144,7 +143,7 @@ def shared_prefix(wanted: list[str] | tuple[str, ...], bone_names: list[str] | t
     counts = {"": sum(1 for w in wanted if w in have)}
     for bone in have:
         for w in wanted:
-            if len(bone) > len(w) and bone.endswith(w) and bone[-len(w) - 1] in _PREFIX_ENDS:
+            if len(bone) > len(w) and bone.endswith(w) and bone[-len(w) - 1] in PREFIX_ENDS:
                 p = bone[: -len(w)]
                 if p not in counts:
                     counts[p] = sum(1 for x in wanted if p + x in have)

@@ -65,6 +65,8 @@ class Detected:
     scheme: str
 
 
+PREFIX_ENDS = ":_ |.-"  # a prefix shared by a rig's bones ends in one of these (``mixamorig:``, ``Bip01 ``, ``Ch07_``)
+
 def _common_prefix(names: Sequence[str]) -> str:
     """A prefix every name shares, cut after a separator (``mixamorig:``, ``Bip01 ``, ``Character1_``)."""
     if len(names) < 2:
@@ -75,7 +77,7 @@ def _common_prefix(names: Sequence[str]) -> str:
     while n < min(len(first), len(last)) and first[n] == last[n]:
         n += 1
     prefix = first[:n]
-    cut = max(prefix.rfind(c) for c in ":|_ .-")
+    cut = max(prefix.rfind(c) for c in PREFIX_ENDS)
     return prefix[: cut + 1] if cut >= 0 else ""
 
 

@@ -63,6 +63,11 @@ _FINGER_SET = frozenset(_IDX[n] for n in FINGER_JOINT_NAMES)
 _BODY_IDX = np.array([_IDX[n] for n in BODY_JOINT_NAMES])  # (21,) joints 1..21
 
 
+# The joints every bone map must have: the upper arms and forearms carry the gestures, and the
+# shoulders set the body frame the retarget aims in.
+REQUIRED_JOINTS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")
+
+
 @dataclass(frozen=True)
 class TargetSkeleton:
     """The target armature's rest pose in world space, as the adapter reads it once."""
@@ -174,7 +179,7 @@ class RetargetPlan:
                 raise InputError(f"Bone {target.names[b]!r} is mapped to both {SMPLX_JOINT_NAMES[used[b]]} and "
                                  f"{SMPLX_JOINT_NAMES[j]}.", "Map each joint to its own bone.")
             used[b] = j
-        for need in ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"):
+        for need in REQUIRED_JOINTS:
             if _IDX[need] not in mapped:
                 raise InputError(f"The bone map has no bone for {need}.",
                                  "Map at least the upper arms and forearms (Map Bones, or pick them in the panel).")

@@ -33,7 +33,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..core.bone_map_file import BoneMapFile, match_bones, preset, presets, read_bone_map_file, save_bone_map_file
 from ..core.bone_names import MAP_JOINTS, detect_bone_map
 from ..core.hands import FINGER_JOINT_NAMES
-from ..core.retarget import RetargetPlan, TargetSkeleton
+from ..core.retarget import REQUIRED_JOINTS, RetargetPlan, TargetSkeleton
 from ..core.body_mask import hands_in
 from ..core.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
@@ -136,11 +136,8 @@ def _check_armature(obj: Any) -> None:
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
 
 
-_ARM_JOINTS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")  # a map needs these
-
-
 def _missing_arms(obj: Any, bones: dict[str, str], hint: str) -> InputError | None:
-    missing = [j for j in _ARM_JOINTS if j not in bones]
+    missing = [j for j in REQUIRED_JOINTS if j not in bones]
     if not missing:
         return None
     return InputError(f"Could not recognise the bones of {obj.name!r} (no bone found for {', '.join(missing)}).", hint)
@@ -420,7 +417,7 @@ def load_bone_map(obj: Any, filepath: str) -> tuple[dict[str, str], list[str]]:
 def applied_report(obj: Any, found: dict[str, str], missing: list[str], source: str) -> tuple[set[str], str]:
     """(report level, text) after a map was applied: WARNING naming what the rig lacks."""
     text = f"{obj.name}: {len(found)} joints mapped from {source}"
-    arms = [j for j in _ARM_JOINTS if j not in found]
+    arms = [j for j in REQUIRED_JOINTS if j not in found]
     if not missing and not arms:
         return {"INFO"}, text
     if missing:
