@@ -46,7 +46,7 @@ from .dataset import Clip, Normalizer, find_triplets, take_warnings
 from .motion import body_features, load_motion, mirror_poses, resample_motion
 from .progress import ProgressBar
 from .transcript import load_transcript, transcript_span
-from .words import Word, words_to_frames
+from .words import Word, words_in, words_to_frames
 from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)
@@ -328,8 +328,7 @@ class Corpus:
         s0, s1 = int(round(t0 * SAMPLE_RATE)), int(round(t1 * SAMPLE_RATE))
         feats = np.array(np.load(d / "features.npy", mmap_mode="r")[first:end])
         wav = np.array(np.load(d / "wav.npy", mmap_mode="r")[s0:s1])
-        words = [Word(w.text, w.start - t0, w.end - t0) for w in self.take_words(take) if w.end > t0 and w.start < t1]
-        return Clip(take.name, feats, wav, words)
+        return Clip(take.name, feats, wav, words_in(self.take_words(take), t0, t1))
 
     def sentences(self, train_fraction: float, mirror: bool) -> list[list[str]]:
         """Words of the training part of each take, once per training copy (plain and mirrored), as

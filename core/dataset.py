@@ -20,7 +20,7 @@ from ..errors import DataError
 from .motion import body_features, load_motion, mirror_poses, resample_motion
 from .input_checks import check_take_lengths, check_transcript_span, check_words
 from .transcript import load_transcript, transcript_span
-from .words import Word, words_to_frames
+from .words import Word, words_in, words_to_frames
 from .windows import MODEL_FPS
 
 log = logging.getLogger(__name__)
@@ -102,8 +102,8 @@ def split_clip(clip: Clip, train_fraction: float) -> tuple[Clip, Clip]:
 
     def part(a: int, b: int, suffix: str, t0: float) -> Clip:
         s0, s1 = int(round(a / MODEL_FPS * SAMPLE_RATE)), int(round(b / MODEL_FPS * SAMPLE_RATE))
-        words = [Word(w.text, w.start - t0, w.end - t0) for w in clip.words if w.end > t0 and w.start < b / MODEL_FPS]
-        return Clip(clip.name + suffix, clip.features[a:b], clip.wav[s0:s1], words, clip.frame_words[a:b])
+        return Clip(clip.name + suffix, clip.features[a:b], clip.wav[s0:s1], words_in(clip.words, t0, b / MODEL_FPS),
+                    clip.frame_words[a:b])
 
     return part(0, cut, "_train", 0.0), part(cut, clip.num_frames, "_val", t)
 

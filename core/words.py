@@ -25,6 +25,11 @@ class Word:
     end: float
 
 
+def words_in(words: Iterable[Word], t0: float, t1: float) -> list[Word]:
+    """The words that overlap [t0, t1) s, with times from t0 (a clip cut from a longer recording)."""
+    return [Word(w.text, w.start - t0, w.end - t0) for w in words if w.end > t0 and w.start < t1]
+
+
 def valid_time(w: Word) -> bool:
     """A word time a frame can fall in: finite, and ending no earlier than it starts."""
     return math.isfinite(w.start) and math.isfinite(w.end) and w.end >= w.start
