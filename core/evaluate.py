@@ -125,7 +125,3 @@ def format_table(r: dict) -> str:
     ]
     return "\n".join(lines)
 
-
-def fgd(model: FGDAutoencoder, real_windows: np.ndarray, gen_windows: np.ndarray) -> float:
-    """Frechet Gesture Distance between real (M, F, P) and generated (K, F, P) windows."""
-    return frechet_distance(encode_windows(model, real_windows), encode_windows(model, gen_windows))

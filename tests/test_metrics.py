@@ -288,7 +288,7 @@ def test_metrics_module_does_not_import_torch():
 def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_windows):
     torch = pytest.importorskip("torch")
     from speech_gestures.models.config import FGDConfig
-    from speech_gestures.core.evaluate import fgd
+    from speech_gestures.core.metrics import frechet_distance
     from speech_gestures.core.train_fgd import train_fgd_autoencoder
     from speech_gestures.models.fgd import FGDAutoencoder, encode_windows
 
@@ -314,9 +314,13 @@ def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_wind
     real_a, real_b = fgd_eval_windows
     rng = np.random.default_rng(0)
     noisy_b = (real_b + 0.2 * rng.standard_normal(real_b.shape)).astype(np.float32)
-    d_same = fgd(model, real_a, real_a)
-    d_real = fgd(model, real_a, real_b)
-    d_noisy = fgd(model, real_a, noisy_b)
+
+    def fgd(a, b):  # as core/evaluate.py computes it: the distance of the encoded windows
+        return frechet_distance(encode_windows(model, a), encode_windows(model, b))
+
+    d_same = fgd(real_a, real_a)
+    d_real = fgd(real_a, real_b)
+    d_noisy = fgd(real_a, noisy_b)
     log.info("FGD same windows %.4f, real/real (offset windows) %.4f, real/noisy real %.4f",
              d_same, d_real, d_noisy)
     assert d_same == pytest.approx(0.0, abs=1e-6)
