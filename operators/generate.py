@@ -125,7 +125,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                           "The extension and engine versions differ; restart Blender.")
     frames = strip_span.frame_start + np.arange(n, dtype=np.float64)
     previous = arm.animation_data.action if arm.animation_data is not None else None
-    previous_state = _play_state(arm)
+    previous_state = layers.play_state(arm)
     # The body mask: only its joints' bones are keyed; the others keep what plays under the take.
     keep = target.masked(bones, state["joints"])
     bones, bone_quats = [bones[i] for i in keep], bone_quats[:, :, keep]
@@ -191,7 +191,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                 assign_action(arm, previous)
             else:
                 arm.animation_data.action = None
-        _restore_play_state(arm, previous_state)
+        layers.set_play_state(arm, previous_state)
         if protect:
             previous.use_fake_user = False
         for act in made:
@@ -203,17 +203,6 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"
             f"{strip_span.frame_end - 1} ({state['transcript']}, {state['mask'].lower()} body mask); playing "
             f"{made[0].name!r}" + (f" over {under.name!r}" if under is not None else ""))
-
-
-def _play_state(arm: Any) -> tuple | None:
-    adt = arm.animation_data
-    return None if adt is None else (adt.action_blend_type, adt.action_extrapolation, adt.action_influence)
-
-
-def _restore_play_state(arm: Any, state: tuple | None) -> None:
-    if state is not None and arm.animation_data is not None:
-        adt = arm.animation_data
-        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = state
 
 
 class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):

@@ -28,6 +28,23 @@ BASE_TRACK = "Speech Gestures: artist's action"
 BAKED_TAG = "speech_gestures_bake"
 
 
+PlayState = tuple  # (blend type, extrapolation, influence) of the rig's active action
+
+
+def play_state(obj: Any) -> PlayState | None:
+    """How the rig's active action plays: (blend type, extrapolation, influence); None without
+    animation data."""
+    adt = getattr(obj, "animation_data", None)
+    return None if adt is None else (adt.action_blend_type, adt.action_extrapolation, adt.action_influence)
+
+
+def set_play_state(obj: Any, state: PlayState | None) -> None:
+    """Play the rig's active action as ``state`` says (:func:`play_state`; None: leave it)."""
+    adt = getattr(obj, "animation_data", None)
+    if state is not None and adt is not None:
+        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = state[0], state[1], float(state[2])
+
+
 def base_track(obj: Any) -> Any | None:
     """Our NLA track holding the artist's action under the takes, or None."""
     adt = getattr(obj, "animation_data", None)
@@ -72,17 +89,12 @@ def push_base(obj: Any, frames: tuple[int, int]) -> Any | None:
     strip.frame_end = hi
     strip.scale, strip.repeat = 1.0, 1.0
     # The strip remembers how the action played, for remove_stack.
-    strip.blend_type = adt.action_blend_type
-    strip.extrapolation = adt.action_extrapolation
-    strip.influence = adt.action_influence
+    strip.blend_type, strip.extrapolation, strip.influence = play_state(obj)
     return track
 
 
 def play_take_on_top(obj: Any, influence: float) -> None:
-    adt = obj.animation_data
-    adt.action_blend_type = "REPLACE"
-    adt.action_extrapolation = "HOLD"
-    adt.action_influence = float(influence)
+    set_play_state(obj, ("REPLACE", "HOLD", influence))
 
 
 def resume_stack(obj: Any, previous: Any) -> None:
@@ -118,5 +130,5 @@ def remove_stack(obj: Any) -> Any | None:
         assign_action(obj, action)
         if slot is not None and adt.action_slot != slot:
             adt.action_slot = slot
-        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = state
+        set_play_state(obj, state)
     return action
