@@ -67,6 +67,7 @@ class Detected:
 
 PREFIX_ENDS = ":_ |.-"  # a prefix shared by a rig's bones ends in one of these (``mixamorig:``, ``Bip01 ``, ``Ch07_``)
 
+
 def _common_prefix(names: Sequence[str]) -> str:
     """A prefix every name shares, cut after a separator (``mixamorig:``, ``Bip01 ``, ``Character1_``)."""
     if len(names) < 2:

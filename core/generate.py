@@ -177,8 +177,9 @@ class Generator:
     @torch.no_grad()
     def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                locked: np.ndarray | None = None, progress: Progress | None = None,
-               cancelled: Cancelled | None = None) -> np.ndarray:
-        """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free.
+               cancelled: Cancelled | None = None, spans: np.ndarray | None = None) -> np.ndarray:
+        """Token stacks (K, num_slots, D); ``locked`` (K, num_slots, D) with -1 where free;
+        ``spans``: ``word_spans(words)``, for the speech dynamics beat search scores with.
 
         Only windows that hold a free slot are conditioned and sampled, each chunk up to its last
         free slot (everything after it is locked): a reroll of one slot costs one window, not the
@@ -192,7 +193,6 @@ class Generator:
         # Padding slots beyond the audio are never sampled: decode repeats the last real slot there.
         tokens[:, plan.num_slots:] = 0
         gen = torch.Generator(device=self.device).manual_seed(settings.seed)
-        spans = word_spans(words)  # for the speech dynamics beat search scores with
         per_chunk = chunk_windows(k * settings.beat_choices, SAMPLE_ROWS)
         passes = plan.passes()
         for i, pass_windows in enumerate(passes):
@@ -270,14 +270,13 @@ class Generator:
             in_context = bool((known >= 0).all())
             if in_context:
                 ctx = tokens[:, None, r0:r1].expand(k, n, r1 - r0, self.depth).clone()  # (K, n, L, D)
-                ctx[:, :, s - r0:s - r0 + run] = codes[:, :, j, :min(run, r1 - s)]
+                # ``run`` is the chunk's: near the clip's end it reaches past what this window reads.
+                ctx[:, :, s - r0:s - r0 + run] = codes[:, :, j, :r1 - s]
                 q = self.decode(ctx.reshape(k * n, r1 - r0, self.depth).numpy(), plan, frames, first_slot=r0)
-            else:  # decoded alone: the sample, then the window's locked slots after ``run``
+            else:  # decoded alone, as a clip of one window: the sample, then the locked slots after ``run``
                 rest = tokens[:, None, s + run:s + t].expand(k, n, t - run, self.depth)
-                full = torch.cat([codes[:, :, j], rest], 2).reshape(k * n, t, self.depth)  # (kn, t, D)
-                x = self.vae.decode(full.to(self.device)).cpu().numpy()  # (kn, F, 126)
-                x = smooth_frames(self.norm.denormalize(x), SMOOTH_SIGMA)[:, : frames[1] - frames[0]]
-                q = matrix_to_quat(sixd_to_matrix(x.reshape(k * n, -1, 21, 6).astype(np.float32)))
+                alone = torch.cat([codes[:, :, j], rest], 2).reshape(k * n, t, self.depth).numpy()  # (kn, t, D)
+                q = self.decode(alone, plan_windows(t, t), (0, frames[1] - frames[0]))
             # The take's speech dynamics, as _decode_span applies them (they set which minima pass
             # the beat threshold in quiet stretches), then the body on a resting root.
             act = speech_activity(wav, total, MODEL_FPS, frames=frames, words=spans)  # (F,)
@@ -295,9 +294,10 @@ class Generator:
         return torch.from_numpy(scores.argmax(1))
 
     # -- 3. + 4. decode ---------------------------------------------------------------------------
-    def _decoding(self, plan: WindowPlan, m0: int, m1: int) -> tuple[WindowPlan, list[int], int, int]:
+    def _decoding(self, plan: WindowPlan, m0: int, m1: int) -> tuple[WindowPlan, list[int], int, int, int, int]:
         """What decoding model frames [m0, m1) of ``plan``'s clip takes: (decoding plan, its windows
-        covering the frames and their smoothing margin, e0, e1 the frames decoded)."""
+        covering the frames and their smoothing margin, e0, e1 the frames decoded, r0, r1 the
+        global slots those windows read)."""
         t = self.window_slots
         # Decoding windows are not the sampling windows: they overlap by half a window, so every
         # frame is the raised-cosine blend of two decodings and none comes from the edge of a
@@ -308,12 +308,13 @@ class Generator:
         # (a local reroll then gives exactly the whole take's frames).
         total = plan.num_slots * SLOT_FRAMES
         e0, e1 = max(0, m0 - SMOOTH_FRAMES), min(total, m1 + SMOOTH_FRAMES)
-        return dplan, dplan.windows_covering(e0 // SLOT_FRAMES, -(-e1 // SLOT_FRAMES)), e0, e1
+        windows = dplan.windows_covering(e0 // SLOT_FRAMES, -(-e1 // SLOT_FRAMES))
+        r0, r1 = dplan.starts[windows[0]], min(plan.num_slots, dplan.starts[windows[-1]] + t)
+        return dplan, windows, e0, e1, r0, r1
 
     def decode_reads(self, plan: WindowPlan, frames: tuple[int, int]) -> tuple[int, int]:
         """[first, end) global slots whose tokens decoding model frames ``frames`` reads."""
-        dplan, windows, _e0, _e1 = self._decoding(plan, *frames)
-        return dplan.starts[windows[0]], min(plan.num_slots, dplan.starts[windows[-1]] + self.window_slots)
+        return self._decoding(plan, *frames)[4:]
 
     @torch.no_grad()
     def decode(self, tokens: np.ndarray, plan: WindowPlan, frames: tuple[int, int] | None = None,
@@ -328,8 +329,7 @@ class Generator:
         """
         k, t = tokens.shape[0], self.window_slots
         m0, m1 = frames if frames is not None else (0, plan.num_slots * SLOT_FRAMES)
-        dplan, windows, e0, e1 = self._decoding(plan, m0, m1)
-        r0, r1 = self.decode_reads(plan, (m0, m1))
+        dplan, windows, e0, e1, r0, r1 = self._decoding(plan, m0, m1)
         if r0 < first_slot or r1 > first_slot + tokens.shape[1]:
             raise ValueError(f"decoding frames {m0}..{m1} reads slots {r0}..{r1}, tokens hold "
                              f"{first_slot}..{first_slot + tokens.shape[1]}")
@@ -364,8 +364,10 @@ class Generator:
         """Steps 1-4 of the module docstring; output frames ``span`` = [first, end) at ``fps``."""
         speaker = self.speaker_name(settings.speaker)  # an unknown name fails here, before any work
         _report(progress, 0.02, "encoding speech")
-        tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress, cancelled=cancelled)
-        quats, hands = self._decode_span(wav, word_spans(words), tokens, plan, fps, span, progress, cancelled)
+        spans = word_spans(words)  # when the transcript says someone speaks (the speech dynamics)
+        tokens = self.sample(wav, words, plan, settings, locked=locked, progress=progress, cancelled=cancelled,
+                             spans=spans)
+        quats, hands = self._decode_span(wav, spans, tokens, plan, fps, span, progress, cancelled)
         _report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],
                                guidance=self.effective_guidance(settings), hands=hands, speaker=speaker)

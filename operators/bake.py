@@ -219,8 +219,9 @@ def bake_stack(obj: Any) -> Any:
     name = f"{top.action.name} baked" + (f" over {base.action.name}" if base is not None else "")
     baked = new_action(name, obj)
     track = layers.base_track(obj)
-    before = (adt.action, adt.action_slot if SLOTTED else None, layers.play_state(obj),
-              track.mute if track is not None else None)
+    # What the rollback puts back.
+    old_action, old_slot, old_state = adt.action, adt.action_slot if SLOTTED else None, layers.play_state(obj)
+    old_mute = track.mute if track is not None else None
     try:
         for key, fc in copied.items():
             copy_channel(fc, baked, obj, _group(key, fc))
@@ -230,20 +231,20 @@ def bake_stack(obj: Any) -> Any:
                           frames, values[key])
         # The slider's value (not the effective influence), so going back restores what the artist set.
         baked[layers.BAKED_TAG] = {"take": top.action.name, "base": base.action.name if base is not None else "",
-                                   "influence": before[2][2], "frames": [lo, hi]}
+                                   "influence": old_state.influence, "frames": [lo, hi]}
         # Picking a take later leaves the bake without a user; Blender would drop it on save.
         baked.use_fake_user = True
         if track is not None:
             track.mute = True
         assign_action(obj, baked)
-        layers.set_play_state(obj, ("REPLACE", "HOLD", 1.0))
+        layers.set_play_state(obj, layers.PlayState("REPLACE", "HOLD", 1.0))
     except BaseException:
         if track is not None:
-            track.mute = before[3]
-        assign_action(obj, before[0])
-        if SLOTTED and before[1] is not None and adt.action_slot != before[1]:
-            adt.action_slot = before[1]
-        layers.set_play_state(obj, before[2])
+            track.mute = old_mute
+        assign_action(obj, old_action)
+        if SLOTTED and old_slot is not None and adt.action_slot != old_slot:
+            adt.action_slot = old_slot
+        layers.set_play_state(obj, old_state)
         bpy.data.actions.remove(baked)
         raise
     return baked

@@ -16,7 +16,7 @@ widened to the scene's and the take's, so it evaluates as the action did when ac
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 from . import takes as tk
 from .actions import SLOTTED, assign_action
@@ -28,21 +28,27 @@ BASE_TRACK = "Speech Gestures: artist's action"
 BAKED_TAG = "speech_gestures_bake"
 
 
-PlayState = tuple  # (blend type, extrapolation, influence) of the rig's active action
+class PlayState(NamedTuple):
+    """How a rig's active action plays over what is under it."""
+
+    blend_type: str
+    extrapolation: str
+    influence: float
 
 
 def play_state(obj: Any) -> PlayState | None:
     """How the rig's active action plays: (blend type, extrapolation, influence); None without
     animation data."""
     adt = getattr(obj, "animation_data", None)
-    return None if adt is None else (adt.action_blend_type, adt.action_extrapolation, adt.action_influence)
+    return None if adt is None else PlayState(adt.action_blend_type, adt.action_extrapolation, adt.action_influence)
 
 
 def set_play_state(obj: Any, state: PlayState | None) -> None:
     """Play the rig's active action as ``state`` says (:func:`play_state`; None: leave it)."""
     adt = getattr(obj, "animation_data", None)
     if state is not None and adt is not None:
-        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = state[0], state[1], float(state[2])
+        adt.action_blend_type, adt.action_extrapolation, adt.action_influence = \
+            state.blend_type, state.extrapolation, float(state.influence)
 
 
 def base_track(obj: Any) -> Any | None:
@@ -94,7 +100,7 @@ def push_base(obj: Any, frames: tuple[int, int]) -> Any | None:
 
 
 def play_take_on_top(obj: Any, influence: float) -> None:
-    set_play_state(obj, ("REPLACE", "HOLD", influence))
+    set_play_state(obj, PlayState("REPLACE", "HOLD", influence))
 
 
 def resume_stack(obj: Any, previous: Any) -> None:
@@ -124,7 +130,7 @@ def remove_stack(obj: Any) -> Any | None:
     strip = track.strips[0] if len(track.strips) else None
     action = strip.action if strip is not None else None
     slot = strip.action_slot if SLOTTED and strip is not None else None
-    state = (strip.blend_type, strip.extrapolation, strip.influence) if strip is not None else None
+    state = PlayState(strip.blend_type, strip.extrapolation, strip.influence) if strip is not None else None
     adt.nla_tracks.remove(track)
     if action is not None and adt.action is None:  # (an action the artist picked since stays)
         assign_action(obj, action)
