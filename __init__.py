@@ -2,7 +2,7 @@
 
 This file is the Blender extension entry point. It must stay importable without Blender
 (``import speech_gestures`` works in a plain Python with no ``bpy``) and must never import torch:
-generation runs in a separate engine process (``core/engine_server.py``).
+generation runs in a separate engine process (``core/engine/server.py``).
 """
 
 

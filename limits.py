@@ -1,7 +1,7 @@
 """Limits: the one table of what every request and command line option may ask for.
 
 A leaf module (standard library only) at the package root, so every layer reads the same ranges:
-the sampling settings (``sampling_settings.py``), the engine protocol (``core/engine_request.py``),
+the sampling settings (``sampling_settings.py``), the engine protocol (``core/engine/request.py``),
 the command line (``core/cli.py``) and the Blender properties. A value outside its range is refused
 where it enters, with the range in the message.
 """
@@ -36,7 +36,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     # Output of a generate / reroll request.
     "fps": (1, 240),
     # Seconds of audio one request may cover: 3 hours (a long lecture); the memory budget
-    # (core/generate.py) may refuse less on a small machine.
+    # (core/generation/generator.py) may refuse less on a small machine.
     "seconds": (0.01, 3 * 3600),
     # CPU threads of torch: 0 = torch's default; more threads than cores only thrash (measured:
     # 1000 threads on 2 cores took 145 s instead of 3 s).

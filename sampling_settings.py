@@ -2,7 +2,7 @@
 
 A leaf module (no numpy, no torch, no bpy) at the package root, so every layer uses the same class;
 its ranges live with every other option's in ``limits.py``: the command line (argparse ranges), the
-engine protocol (parsing a request), ``core/generate.py`` and the Blender properties (their
+engine protocol (parsing a request), ``core/generation/generator.py`` and the Blender properties (their
 ``min`` / ``max``). A value outside its range is refused where it enters, with the range in the
 message, and never checked again.
 

@@ -41,7 +41,7 @@ def _is_main() -> bool:
 
 
 def _train_options(a: argparse.Namespace):
-    from .train import TrainOptions
+    from .training.trainer import TrainOptions
     return TrainOptions(epochs=a.epochs, batch_size=check("batch_size", a.batch_size, "--batch-size"),
                         lr=check("lr", a.lr, "--lr"), seed=check("seed", a.seed, "--seed"),
                         train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"),
@@ -53,20 +53,20 @@ def _train_options(a: argparse.Namespace):
 
 def _config(cfg, pairs: list[str]):
     """``cfg`` with the ``--set`` overrides, each field checked against limits.CONFIG_LIMITS."""
-    from .train import apply_overrides
+    from .training.trainer import apply_overrides
     cfg = apply_overrides(cfg, _overrides(pairs))
     check_config(cfg)
     return cfg
 
 
 def cmd_generate(a: argparse.Namespace) -> int:
-    from .audio import SAMPLE_RATE, load_audio
-    from .generate import Generator, check_take_size
-    from .input_checks import check_words
-    from .motion import save_motion
+    from .speech.audio import SAMPLE_RATE, load_audio
+    from .generation.generator import Generator, check_take_size
+    from .speech.input_checks import check_words
+    from .motion.clip import save_motion
     from .output_files import OutputSet
     from .progress import ProgressBar
-    from .transcript import load_transcript
+    from .speech.transcript import load_transcript
 
     # Every option and the output folder are checked before any work (a 20-minute clip takes a minute).
     settings = _settings(a)
@@ -112,7 +112,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
 
 def cmd_train_vae(a: argparse.Namespace) -> int:
     from ..models.config import RQVAEConfig
-    from .train import train_vae
+    from .training.trainer import train_vae
 
     opts = _train_options(a)
     row = train_vae(a.data, a.out, _config(RQVAEConfig(), a.set), opts)
@@ -123,7 +123,7 @@ def cmd_train_vae(a: argparse.Namespace) -> int:
 
 def cmd_train_prior(a: argparse.Namespace) -> int:
     from ..models.config import PriorConfig
-    from .train import train_prior
+    from .training.trainer import train_prior
 
     opts = _train_options(a)
     row = train_prior(a.data, a.model, _config(PriorConfig(), a.set), opts, fasttext=a.fasttext)
@@ -133,7 +133,7 @@ def cmd_train_prior(a: argparse.Namespace) -> int:
 
 
 def cmd_train_fgd(a: argparse.Namespace) -> int:
-    from .train_fgd import train_fgd
+    from .training.fgd_trainer import train_fgd
     if not _is_main():  # the FGD autoencoder is small: under torchrun rank 0 trains it alone
         log.info("train-fgd runs on rank 0 only")
         return 0
@@ -144,7 +144,7 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
 
 
 def cmd_train_hands(a: argparse.Namespace) -> int:
-    from . import hand_model
+    from .generation import finger_model as hand_model
 
     if not (Path(a.model) / "prior.json").is_file() and not (Path(a.model) / "rqvae.json").is_file():
         raise InputError(f"{a.model} is not a model folder.", "Give --model the folder train-vae wrote.")
@@ -155,7 +155,7 @@ def cmd_train_hands(a: argparse.Namespace) -> int:
 
 
 def cmd_evaluate_listening(a: argparse.Namespace) -> int:
-    from .listening import evaluate_listening, format_listening, load_clip
+    from .evaluation.listening import evaluate_listening, format_listening, load_clip
 
     transcripts = list(a.transcript or [])
     if transcripts and len(transcripts) != len(a.audio):
@@ -173,7 +173,7 @@ def cmd_evaluate_listening(a: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
-    from .evaluate import evaluate, format_table
+    from .evaluation.evaluate import evaluate, format_table
     settings = _settings(a)
     result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd,
                       train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
@@ -185,7 +185,7 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def cmd_engine(a: argparse.Namespace) -> int:
-    from .engine_server import serve
+    from .engine.server import serve
     return serve()
 
 

@@ -94,7 +94,7 @@ def as_windows(windows: np.ndarray, cfg: FGDConfig, name: str = "windows") -> np
     w = np.asarray(windows, dtype=np.float32)
     if w.ndim != 3 or w.shape[1:] != (cfg.window_frames, cfg.pose_dim):
         raise InputError(f"{name} must have shape (M, {cfg.window_frames}, {cfg.pose_dim}), got {w.shape}.",
-                         "Cut 20 fps body features (core.motion.body_features) into windows.")
+                         "Cut 20 fps body features (core.motion.clip.body_features) into windows.")
     if not np.all(np.isfinite(w)):
         raise InputError(f"{name} contains NaN or infinite values.", "Check the motion data.")
     return w

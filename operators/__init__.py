@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import bpy
 
-from . import bone_map, cli_command, engine_jobs
-from .bake import SPEECH_GESTURES_OT_bake_to_action
-from .add_armature import SPEECH_GESTURES_OT_add_armature
+from .rig import bone_map
+from . import batch_command as cli_command
+from .engine import jobs as engine_jobs
+from .takes.bake import SPEECH_GESTURES_OT_bake_to_action
+from .rig.add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
 from .generate import SPEECH_GESTURES_OT_generate
-from .model_info import SPEECH_GESTURES_OT_load_model
+from .engine.model_info import SPEECH_GESTURES_OT_load_model
 from .preferences import SpeechGesturesPreferences
 from .properties import SpeechGesturesSceneSettings
 from .reroll import SPEECH_GESTURES_OT_reroll_slot
-from .take_ops import SPEECH_GESTURES_OT_delete_take, SPEECH_GESTURES_OT_jump_to_slot, SPEECH_GESTURES_OT_use_candidate
+from .takes.take_operators import (SPEECH_GESTURES_OT_delete_take, SPEECH_GESTURES_OT_jump_to_slot, SPEECH_GESTURES_OT_use_candidate)
 from .transcript_source import SPEECH_GESTURES_OT_pick_transcript_file
 
 classes = (

@@ -1,7 +1,7 @@
 """Export the active take of an armature (SMPL-X or any mapped rig) as FBX, BVH or SMPL-X motion (.npz, BEAT2 layout).
 
 The logic is :func:`export_take`, shared by the ``speech_gestures.export`` operator (a thin shell
-with a file browser) and the batch command line (``operators/cli_command.py``). Errors are raised
+with a file browser) and the batch command line (``operators/batch_command.py``). Errors are raised
 as the project's exceptions and reported by the operator.
 
 - FBX: Blender's exporter on the armature and its mannequin only, the animation baked over the
@@ -11,7 +11,7 @@ as the project's exceptions and reported by the operator.
   it, so joints outside the take's body mask are the artist's, not the identity), the rest correction
   of :func:`rig.smplx_to_bone_quats` undone, so the file holds SMPL-X local rotations whatever the
   rig's bone orientations; at the scene rate. On a
-  retargeted rig (operators/bone_map.py) the retargeting is undone (exact for joints mapped one to
+  retargeted rig (operators/rig/bone_map.py) the retargeting is undone (exact for joints mapped one to
   one; a joint the rig lacks comes back as the identity).
 
 Everything the exporters need changed in the scene (frame range, selection, active object, the
@@ -31,10 +31,12 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from ..errors import InputError, MotionError, SpeechGesturesError
-from ..core.motion import Motion, save_motion
-from ..core.rotations import quat_conjugate, quat_mul, quat_normalize
-from . import rig, sequencer, takes
-from .bake import stack_bone_quats
+from ..core.motion.clip import Motion, save_motion
+from ..core.motion.rotations import quat_conjugate, quat_mul, quat_normalize
+from .rig import armature as rig
+from . import sequencer
+from .takes import store as takes
+from .takes.bake import stack_bone_quats
 
 log = logging.getLogger(__name__)
 
@@ -196,7 +198,7 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     them), as the FBX and BVH exports bake them. Joints other than the 21 body joints (root, jaw,
     eyes, hands) and the translation are zero, as the model generates none of them.
     """
-    from .bone_map import rig_target  # bone_map imports this module
+    from .rig.bone_map import rig_target  # bone_map imports this module
 
     target = rig_target(arm, detect_missing=False)
     if takes.active_take(arm) != action:

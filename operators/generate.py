@@ -21,23 +21,23 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
-from ..core.body_mask import DEFAULT_MASK, mask_joints as resolve_mask
-from ..core.weight_shift import torso_center
+from ..core.motion.body_mask import DEFAULT_MASK, mask_joints as resolve_mask
+from ..core.motion.weight_shift import torso_center
 from ..errors import EngineError, InputError
 from ..sampling_settings import SamplingSettings
-from . import takes as tk
-from .actions import assign_action, new_action, write_bone_quaternions
-from .engine_jobs import EngineJob
-from .engine_result import load_result_npz, result_bone_quats, result_finger_offsets
-from .engine_session import engine_params
-from .job_operator import EngineJobOperator
-from .linked import local_object
-from .bone_map import rig_target
-from .pelvis import pelvis_bone, pelvis_keys
-from .rig import active_armature_or_error
-from . import layers, model_info, rotation_modes
-from .properties import (custom_joint_names, influence_property, mask_property, sampling_property,
-                         weight_shift_property)
+from .takes import store as tk
+from .takes.actions import assign_action, new_action, write_bone_quaternions
+from .engine.jobs import EngineJob
+from .engine.result import load_result_npz, result_bone_quats, result_finger_offsets
+from .engine.session import engine_params
+from .engine.job_operator import EngineJobOperator
+from .rig.linked import local_object
+from .rig.bone_map import rig_target
+from .rig.pelvis import pelvis_bone, pelvis_keys
+from .rig.armature import active_armature_or_error
+from .takes import layers, rotation_modes
+from .engine import model_info
+from .properties import (custom_joint_names, influence_property, mask_property, sampling_property, weight_shift_property)
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
 
@@ -64,8 +64,8 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
 
     ``mask`` UPPER / FULL / ARMS / CUSTOM (``mask_joints``: comma-separated SMPL-X body joints) picks
     the joints keyed; ``layer`` keeps the rig's playing action underneath through the NLA
-    (operators/layers.py) with the take on top at ``influence``; ``weight_shift`` also keys the pelvis
-    rotation with small weight shifts from the model (operators/pelvis.py). ``speaker``: a speaker
+    (operators/takes/layers.py) with the take on top at ``influence``; ``weight_shift`` also keys the pelvis
+    rotation with small weight shifts from the model (operators/rig/pelvis.py). ``speaker``: a speaker
     (style) of the model, None its first (the engine refuses a name the model does not know, listing
     its speakers)."""
     scene = context.scene
@@ -129,7 +129,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     # The body mask: only its joints' bones are keyed; the others keep what plays under the take.
     keep = target.masked(bones, state["joints"])
     bones, bone_quats = [bones[i] for i in keep], bone_quats[:, :, keep]
-    # Fingers: the engine's finger motion on the relaxed hand, or the relaxed hand held (core/hands.py).
+    # Fingers: the engine's finger motion on the relaxed hand, or the relaxed hand held (core/motion/hand_pose.py).
     finger_names, finger_q = target.finger_keys(result_finger_offsets(result, k, n))  # (F,), (K|1, N|1, F, 4)
     fkeep = target.masked(finger_names, state["joints"])
     finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
@@ -140,7 +140,7 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     track = None
     # How the bones the takes key were before (their rotation modes and values, for deleting the takes):
     # the rig's earlier takes' record (the originals), then each bone these takes key first
-    # (operators/rotation_modes.py).
+    # (operators/takes/rotation_modes.py).
     inherited = rotation_modes.recorded(arm)
     original = dict(inherited)
     try:

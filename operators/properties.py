@@ -12,11 +12,11 @@ from typing import Any
 import bpy
 from bpy.props import BoolProperty, BoolVectorProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..core.body_mask import DEFAULT_MASK
-from ..core.skeleton import BODY_JOINT_NAMES
+from ..core.motion.body_mask import DEFAULT_MASK
+from ..core.motion.skeleton import BODY_JOINT_NAMES
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
-from .model_info import get_speaker_menu, set_speaker_menu, speaker_items
+from .engine.model_info import get_speaker_menu, set_speaker_menu, speaker_items
 
 _DEFAULTS = SamplingSettings()
 _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings field
@@ -102,7 +102,7 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     guidance: sampling_property("guidance")
     beat_choices: sampling_property("beat_choices")
     # The speaker (style) is a name, saved as it is: the menu over it is rebuilt from the model the
-    # engine reports (operators/model_info.py), so a file keeps its choice across models and sessions.
+    # engine reports (operators/engine/model_info.py), so a file keeps its choice across models and sessions.
     speaker: StringProperty(
         name="Speaker", description="Speaker (style) of a multi-speaker model the takes are sampled in "
                                     "(empty: the model's first)", default="", options=set())

@@ -22,20 +22,21 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty
 
 from ..errors import AudioError, InputError, ModelError, MotionError, SpeechGesturesError
-from ..core.motion import key_positions, quats_at
-from ..core.rotations import quat_normalize, quat_slerp
+from ..core.motion.clip import key_positions, quats_at
+from ..core.motion.rotations import quat_normalize, quat_slerp
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
-from . import model_info, rotation_modes, takes as tk
-from .actions import read_bone_quaternions, splice_bone_quaternions
-from .engine_jobs import EngineJob
-from .engine_result import load_result_npz, result_bone_quats, result_finger_offsets
+from .engine import model_info
+from .takes import rotation_modes, store as tk
+from .takes.actions import read_bone_quaternions, splice_bone_quaternions
+from .engine.jobs import EngineJob
+from .engine.result import load_result_npz, result_bone_quats, result_finger_offsets
 from .generate import request_params
-from .job_operator import EngineJobOperator
-from .linked import local_object
-from .bone_map import rig_target
-from .pelvis import pelvis_keys
-from .rig import find_armature
+from .engine.job_operator import EngineJobOperator
+from .rig.linked import local_object
+from .rig.bone_map import rig_target
+from .rig.pelvis import pelvis_keys
+from .rig.armature import find_armature
 from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)
@@ -128,7 +129,7 @@ def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, sl
                   fade: float, original: dict | None = None) -> tuple[int, int]:
     """Write ``new_bone_quats`` (M, B, 4), the motion over :func:`splice_span`, over ``slot`` with a
     ``fade``-second cross-fade each side; ``original`` records how the bones were before a take
-    first keyed them (operators/actions.py write_bone_quaternions).
+    first keyed them (operators/takes/actions.py write_bone_quaternions).
 
     Returns the spliced scene frames ``(first, last)`` (inclusive).
     """

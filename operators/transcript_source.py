@@ -1,7 +1,7 @@
 """Which transcript goes with a sound strip: a Text data-block or a file, and the file picker.
 
 The words travel to the engine as one of its request parameters (``transcript_text`` for a Text,
-``transcript`` for a file path, ``words`` for none); the engine parses them (core/transcript.py).
+``transcript`` for a file path, ``words`` for none); the engine parses them (core/speech/transcript.py).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 import bpy
 
-from ..core.transcript import TRANSCRIPT_SUFFIXES
+from ..core.speech.transcript import TRANSCRIPT_SUFFIXES
 from ..errors import TranscriptError
 
 # The file browser shows every known suffix, in both cases Praat and others write them.

@@ -6,7 +6,7 @@ for redraw on each timer tick so the bar moves). It never calls the engine, neve
 keeps per-redraw work to a few look-ups (the take list reads each Action's tags once).
 
 Lists:
-- Takes: ``bpy.data.actions`` filtered to the active armature's takes (``operators/takes.py``
+- Takes: ``bpy.data.actions`` filtered to the active armature's takes (``operators/takes/store.py``
   ``list_takes``, in its order); the highlighted row is the take being played.
 - Slots: a UIList needs a Blender collection, and slots are a computed grid. The take keys every
   frame, so the list runs over the keyframe points of one of the take's F-curves and keeps the
@@ -25,10 +25,13 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
-from ..operators import actions, bone_map, engine_jobs, layers, linked, model_info, sequencer
-from ..operators import takes as tk
+from ..operators.takes import actions, layers
+from ..operators.rig import bone_map, linked
+from ..operators.engine import jobs as engine_jobs, model_info
+from ..operators import sequencer
+from ..operators.takes import store as tk
 from ..errors import SpeechGesturesError
-from ..core.skeleton import BODY_JOINT_NAMES
+from ..core.motion.skeleton import BODY_JOINT_NAMES
 
 CATEGORY = "Gestures"
 _SLOT_LIST_ROWS = 6

@@ -1,7 +1,7 @@
 """Benchmark: how soon a cancel frees the engine on a long clip (issue 10: within 0.5 s).
 
 A real engine child process generates takes for a long clip (a BEAT2 recording repeated,
-tests/common.py ``long_speech``); once sampling has run for ``--after`` seconds a cancel is sent,
+tests/support/common.py ``long_speech``); once sampling has run for ``--after`` seconds a cancel is sent,
 then a ping. Prints the time from the cancel to the CancelledError event and to the ping's answer,
 for several cancel points, with the full generation time for scale (measured in the same run).
 
@@ -17,10 +17,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # a script, not the add-on: tests/common.py makes the speech
+sys.path.insert(0, str(ROOT / "tests"))  # a script, not the add-on: tests/support/common.py makes the speech
 
 import common  # noqa: E402
-from speech_gestures.core.engine_client import EngineClient  # noqa: E402
+from speech_gestures.core.engine.client import EngineClient  # noqa: E402
 
 
 def wait_done(client: EngineClient, rid: int) -> dict:

@@ -28,12 +28,12 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode, register_flop_formula, sdpa_flop_count
 
-from speech_gestures.core.audio import load_audio
-from speech_gestures.core.engine_client import EngineClient
-from speech_gestures.core.generate import DEFAULT_MODEL, Generator
-from speech_gestures.core.model_folder import load_vocab
+from speech_gestures.core.speech.audio import load_audio
+from speech_gestures.core.engine.client import EngineClient
+from speech_gestures.core.generation.generator import DEFAULT_MODEL, Generator
+from speech_gestures.core.generation.model_folder import load_vocab
 from speech_gestures.sampling_settings import SamplingSettings
-from speech_gestures.core.transcript import load_transcript
+from speech_gestures.core.speech.transcript import load_transcript
 from speech_gestures.models.checkpoint import save_module
 from speech_gestures.models.config import PriorConfig
 from speech_gestures.models.rq_transformer import RQTransformer

@@ -2,7 +2,7 @@
 
 Each run is a child process; its peak resident set size comes from ``os.wait4`` (the kernel's
 accounting for that child alone). The speech is a real BEAT2 recording repeated end to end
-(tests/common.py ``long_speech``). Issue 10 asks for memory flat in clip length apart from the
+(tests/support/common.py ``long_speech``). Issue 10 asks for memory flat in clip length apart from the
 output itself, at most 1.3x from 1 to 20 minutes. The output is counted as the arrays that
 ``Generator.generate`` returns and the CLI holds while writing the takes: the quaternions
 (K, N, 21, 4) and, for a model with a finger model (hands.json), the finger offsets (K, N, 30, 3),
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # a script, not the add-on: tests/common.py makes the speech
+sys.path.insert(0, str(ROOT / "tests"))  # a script, not the add-on: tests/support/common.py makes the speech
 
 import common  # noqa: E402
 

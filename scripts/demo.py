@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         frames = preview_frames(ext, arm, args.frames)
         with timer(f"render preview ({len(frames)} frames)"):
             preview = render_preview(bpy, scene, arm, out / "preview.png", frames, (w, h))
-        ext.operators.engine_jobs.stop_all()
+        ext.operators.engine.jobs.stop_all()
     finally:
         if args.keep_user_folder:
             log.info("Blender user folder kept: %s", user)

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 
-from speech_gestures.core.audio import SAMPLE_RATE, load_audio
-from speech_gestures.core.transcript import format_textgrid
-from speech_gestures.core.words import Word
+from speech_gestures.core.speech.audio import SAMPLE_RATE, load_audio
+from speech_gestures.core.speech.transcript import format_textgrid
+from speech_gestures.core.speech.words import Word
 
 log = logging.getLogger("make_example")
 

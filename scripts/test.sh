@@ -10,7 +10,7 @@ bash scripts/setup.sh
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 status=0
-# One tiny trained model for all runs (tests/common.py), trained by the first that needs it.
+# One tiny trained model for all runs (tests/support/common.py), trained by the first that needs it.
 export SG_TEST_TINY_MODEL="$tmp/tiny_model"
 run() {  # run a pytest command; "no tests collected" (5, e.g. after -k) is not a failure
   local rc=0

@@ -32,7 +32,7 @@ for D in 4 1; do
     /usr/bin/time -f "train-prior D=$D: %e s" $SG train-prior --data "$DATA" --model "$OUT" --epochs $PRIOR_EPOCHS --seed 0 $PRIOR_SIZES $PRIOR_LISTENING --quiet
   fi
 done
-# The finger model (core/hand_model.py) on the clip's finger mocap.
+# The finger model (core/generation/finger_model.py) on the clip's finger mocap.
 $SG train-hands --model "$RUNS/beat2_d4" --motion "$DATA/2_scott_0_1_1.npz"
 [ -f "$RUNS/fgd/fgd.json" ] || /usr/bin/time -f "train-fgd: %e s" $SG train-fgd --data "$DATA" --out "$RUNS/fgd" --seed 0
 for D in 4 1; do

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
 
-import common
-from common import SHARED_DATA
+# Shared helpers (tests/support/) are imported by name in every test folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
+
+import common  # noqa: E402
+from common import SHARED_DATA  # noqa: E402
 
 # Tier 2 (tests/blender) runs inside Blender's Python, as its own pytest project (its pytest.ini):
 # never collect it in this torch-importing session.
@@ -22,7 +26,7 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
-# --- Blender extension builds (tests/blender_harness.py), one of each per pytest session ---
+# --- Blender extension builds (tests/support/blender_harness.py), one of each per pytest session ---
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +46,7 @@ def extension_build_full(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return build_extension_zip(root / "dist", with_wheels=True, stage_dir=root / "stage")
 
 
-# --- A tiny trained model (tests/common.py), trained once per session ---
+# --- A tiny trained model (tests/support/common.py), trained once per session ---
 
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
@@ -57,7 +61,7 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> P
 
 @pytest.fixture(scope="session")
 def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
-    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/common.py)."""
+    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/support/common.py)."""
     from speech_gestures.core.cli import main
     from synthetic_beat2 import build_corpus
 
@@ -70,7 +74,7 @@ def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -
 
 def pytest_configure(config):
     # The preprocessed corpus of a read-only data folder (../shared/data) goes to a cache folder of
-    # this test session, not ~/.cache (core/corpus.py); training subprocesses inherit it.
+    # this test session, not ~/.cache (core/training/corpus.py); training subprocesses inherit it.
     import os
     import tempfile
     if "SPEECH_GESTURES_CACHE" not in os.environ:

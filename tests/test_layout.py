@@ -37,10 +37,10 @@ def test_package_imports_without_bpy_and_light_modules_without_torch():
     code = (
         "import sys; sys.modules['bpy'] = None\n"
         "import speech_gestures, speech_gestures.core, speech_gestures.models\n"
-        "import speech_gestures.core.engine_client, speech_gestures.core.transcript, speech_gestures.core.motion\n"
-        "import speech_gestures.core.rotations, speech_gestures.core.audio, speech_gestures.core.windows\n"
+        "import speech_gestures.core.engine.client, speech_gestures.core.speech.transcript, speech_gestures.core.motion.clip\n"
+        "import speech_gestures.core.motion.rotations, speech_gestures.core.speech.audio, speech_gestures.core.motion.windows\n"
         "assert 'torch' not in sys.modules, 'a light module imported torch'\n"
-        "import speech_gestures.models.rqvae, speech_gestures.core.generate, speech_gestures.core.cli\n"
+        "import speech_gestures.models.rqvae, speech_gestures.core.generation.generator, speech_gestures.core.cli\n"
         "print('ok')\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
@@ -107,7 +107,7 @@ def test_layers_point_one_way():
 def test_the_layering_check_sees_upward_imports(tmp_path):
     # The rule above must catch a relative import that climbs a layer, and pass a sibling one.
     fake = tmp_path / "probe.py"
-    fake.write_text("from ..core.audio import load_audio\nfrom .config import PriorConfig\nfrom ..errors import InputError\n"
+    fake.write_text("from ..core.speech.audio import load_audio\nfrom .config import PriorConfig\nfrom ..errors import InputError\n"
                     "from . import blocks\n")
-    assert _package_imports(fake, Path("models/probe.py")) == {"core.audio", "models.config", "errors", "models",
+    assert _package_imports(fake, Path("models/probe.py")) == {"core.speech.audio", "models.config", "errors", "models",
                                                                "models.blocks"}

@@ -14,7 +14,7 @@ extension again for any test that needs it.
 Environment (all optional):
   SG_EXTENSION_ZIP    the zip to install (default: build the light zip with scripts/build_extension.py)
   SG_TEST_TINY_MODEL  folder for the tiny trained model: trained there when empty, reused when it holds
-                      a finished one (scripts/test.sh shares one between all its runs; tests/common.py)
+                      a finished one (scripts/test.sh shares one between all its runs; tests/support/common.py)
   SG_ENGINE_PYTHON    a Python with torch for the engine, used where Blender's own Python has none
                       (Blender 4.2's venv; default: .venv/bin/python)
   SG_EXPECT_BLENDER   e.g. "4.2": stop unless this interpreter's Blender is that version
@@ -82,37 +82,37 @@ _common_spec.loader.exec_module(common)
 # Every module inside the extension that a test uses, by one short name (``ext.<short name>``).
 # operators/ and panels/ are being reorganised: when a module moves, change its path here only.
 INTERNALS = {
-    "actions": "operators.actions",
-    "bone_map": "operators.bone_map",
-    "retarget": "core.retarget",
-    "bone_names": "core.bone_names",
-    "cli_command": "operators.cli_command",
-    "engine_session": "operators.engine_session",
-    "engine_jobs": "operators.engine_jobs",
-    "model_info": "operators.model_info",
-    "job_operator": "operators.job_operator",
+    "actions": "operators.takes.actions",
+    "bone_map": "operators.rig.bone_map",
+    "retarget": "core.rig.retarget",
+    "bone_names": "core.rig.bone_names",
+    "cli_command": "operators.batch_command",
+    "engine_session": "operators.engine.session",
+    "engine_jobs": "operators.engine.jobs",
+    "model_info": "operators.engine.model_info",
+    "job_operator": "operators.engine.job_operator",
     "errors_text": "operators.errors_text",
-    "engine_result": "operators.engine_result",
-    "take_ops": "operators.take_ops",
+    "engine_result": "operators.engine.result",
+    "take_ops": "operators.takes.take_operators",
     "transcript_source": "operators.transcript_source",
     "operators": "operators",
     "export": "operators.export",
     "generate": "operators.generate",
     "reroll": "operators.reroll",
-    "rig": "operators.rig",
+    "rig": "operators.rig.armature",
     "sequencer": "operators.sequencer",
-    "takes": "operators.takes",
-    "layers": "operators.layers",
-    "bake": "operators.bake",
-    "weight_shift": "core.weight_shift",
-    "body_mask": "core.body_mask",
+    "takes": "operators.takes.store",
+    "layers": "operators.takes.layers",
+    "bake": "operators.takes.bake",
+    "weight_shift": "core.motion.weight_shift",
+    "body_mask": "core.motion.body_mask",
     "preferences": "operators.preferences",
     "sidebar": "panels.sidebar",
     "errors": "errors",
     "limits": "limits",
-    "motion": "core.motion",
-    "rotations": "core.rotations",
-    "skeleton": "core.skeleton",
+    "motion": "core.motion.clip",
+    "rotations": "core.motion.rotations",
+    "skeleton": "core.motion.skeleton",
 }
 
 # ---------------------------------------------------------------- pytest hooks
@@ -284,14 +284,14 @@ def _tiny_model(install: Install, tmp_path_factory: pytest.TempPathFactory) -> P
 
 @pytest.fixture(scope="session")
 def tiny_model(installed: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A model folder trained for a few epochs with tiny sizes (tests/common.py): seconds."""
+    """A model folder trained for a few epochs with tiny sizes (tests/support/common.py): seconds."""
     return _tiny_model(installed, tmp_path_factory)
 
 
 @pytest.fixture(scope="session")
 def speaker_model(installed: Install, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/common.py), the
-    corpus written by tests/synthetic_beat2.py in the engine's Python (numpy + soundfile)."""
+    """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/support/common.py), the
+    corpus written by tests/support/synthetic_beat2.py in the engine's Python (numpy + soundfile)."""
     run = _engine_run(installed)
     build = str(REPO / "tests" / "synthetic_beat2.py")
     return common.speaker_model(

@@ -1,5 +1,5 @@
 """Export of a take (FBX / BVH / NPZ), each format written and read back: FBX and BVH with
-Blender's own importers, NPZ with core.motion.load_motion, compared with the take's SMPL-X
+Blender's own importers, NPZ with core.motion.clip.load_motion, compared with the take's SMPL-X
 rotations on a rig that needs a rest correction. No engine: the take is synthetic."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Takes key quaternions, so they switch the bones they key to QUATERNION; deleting the rig's takes
-puts every bone back as it was (operators/rotation_modes.py, issue 11 "never touch the user's rig
+puts every bone back as it was (operators/takes/rotation_modes.py, issue 11 "never touch the user's rig
 data"). The rig: an SMPL-X armature whose arms are Euler (XYZ), with the artist's own action keying
 ``rotation_euler`` on an arm and a leg, a few bones posed without keys in other modes; the takes
 come from the tiny model through the engine."""

@@ -1,7 +1,7 @@
 """The animator's scene (issue 11): body masks and layering over the artist's animation.
 
 An SMPL-X armature whose own action keys a walk-like motion on the legs and pelvis and a pose on
-the arms; Generate layers the take over it through the NLA (operators/layers.py).
+the arms; Generate layers the take over it through the NLA (operators/takes/layers.py).
 """
 
 from __future__ import annotations

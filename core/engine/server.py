@@ -1,0 +1,249 @@
+"""The server half of the engine protocol (core/engine/protocol.py): the loop inside the child.
+
+It reads requests on its own stdin thread (so a cancel is seen while a request runs), runs them one
+at a time, and imports torch and the models lazily (``ping`` answers before torch is loaded).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from ...errors import CancelledError, EngineError, InputError, SpeechGesturesError
+from .request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request, request_id)
+
+log = logging.getLogger(__name__)
+
+_AUDIO_CACHE_FILES = 4  # recordings kept decoded between requests
+
+
+class _Server:
+    def __init__(self, out) -> None:
+        self.out = out
+        self.lock = threading.Lock()
+        self.generators: dict[tuple[str, str], Any] = {}
+        self.audio_cache: dict[tuple, tuple] = {}  # see audio()
+        self.cancelled: set[int] = set()
+        self.requests: "queue.Queue[dict | None]" = queue.Queue()
+        # Set when the parent has gone (stdin closed, or stdout no longer writable): the running
+        # request stops at its next check, as if cancelled, and the loop exits.
+        self.closed = threading.Event()
+
+    def send(self, obj: dict) -> None:
+        with self.lock:
+            try:
+                self.out.write(json.dumps(obj) + "\n")
+                self.out.flush()
+            except (OSError, ValueError):  # the parent closed our stdout: nobody is listening
+                self.closed.set()
+
+    def read_stdin(self, stdin=None) -> None:
+        """Feed each line of stdin (bytes: a line need not be UTF-8) to :meth:`accept`.
+
+        Runs on its own thread so cancels are seen while a request runs; whatever happens, the
+        loop is told when stdin ends, so the process never outlives its parent.
+        """
+        stdin = stdin or sys.stdin.buffer
+        try:
+            while True:
+                line = stdin.readline(MAX_LINE_BYTES + 1)
+                if not line:
+                    break
+                if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+                    while line and not line.endswith(b"\n"):  # skip the rest of the long line
+                        line = stdin.readline(MAX_LINE_BYTES)
+                    self.send({"id": 0, "event": "error", "error": EngineError(
+                        f"A request line is longer than {MAX_LINE_BYTES >> 20} MB.",
+                        "Send bulk data through files named in the request.").to_dict()})
+                    continue
+                self.accept(line)
+        except Exception:  # never die silently: a dead reader would leave the client waiting forever
+            log.exception("engine input failed")
+        finally:
+            self.closed.set()
+            self.requests.put(None)  # parent closed stdin: exit
+
+    def accept(self, line: bytes) -> None:
+        """One input line: record a cancel, queue a request, or answer an error event at once."""
+        line = line.strip()
+        if not line:
+            return
+        try:
+            req = parse_line(line)
+        except SpeechGesturesError as e:
+            self.send({"id": request_id(e), "event": "error", "error": e.to_dict()})
+            return
+        if req["cmd"] == "cancel":
+            self.cancelled.add(req["target"])
+        else:
+            self.requests.put(req)
+
+    def run(self) -> int:
+        threading.Thread(target=self.read_stdin, daemon=True).start()
+        while True:
+            req = self.requests.get()
+            if req is None or self.serve(req) == "shutdown":
+                return 0
+
+    def serve(self, req: dict) -> str | None:
+        """Answer one parsed request with its result or error event; "shutdown" when asked to exit."""
+        rid = req.get("id", 0)
+        try:
+            if req["cmd"] == "shutdown":
+                self.send({"id": rid, "event": "result", "bye": True})
+                return "shutdown"
+            result = self.handle(req)
+            self.send({"id": rid, "event": "result", **result})
+        except SpeechGesturesError as e:
+            self.send({"id": rid, "event": "error", "error": e.to_dict()})
+        except Exception as e:  # a bug, not a user error: report it with its type, keep serving
+            log.exception("engine request failed")
+            self.send({"id": rid, "event": "error", "error": {
+                "type": "EngineError", "message": f"Internal engine error: {type(e).__name__}: {e}",
+                "hint": "Please report this with the engine log."}})
+        finally:
+            self.cancelled.discard(rid)  # ids may be reused; a late cancel must not hit the next one
+        return None
+
+    def stop_requested(self, rid: int) -> bool:
+        """True once request ``rid`` is cancelled or the parent has gone (checked between steps)."""
+        return rid in self.cancelled or self.closed.is_set()
+
+    def handle(self, req: dict) -> dict:
+        cmd = req.get("cmd")
+        if cmd == "ping":
+            import torch
+            from .protocol import PROTOCOL_VERSION
+            return {"pid": os.getpid(), "python": sys.executable, "torch": torch.__version__, "protocol": PROTOCOL_VERSION,
+                    "cuda": torch.cuda.is_available()}
+        if cmd == "load":
+            g = self.generator(*model_and_device(req))
+            return {"model_id": g.id, "depth": g.depth, "window_slots": g.window_slots, "slot_seconds": 0.2,
+                    **self.speaker_info(g)}
+        if cmd in ("generate", "reroll"):
+            return self.generate(req, cmd == "reroll")
+        raise EngineError(f"Unknown engine command '{cmd}'.", "The extension and engine versions may differ.")
+
+    @staticmethod
+    def speaker_info(g) -> dict:
+        """What a client shows of the model's speakers: ``speakers`` (names, [] for a model from
+        before speakers) and ``default_speaker`` (the one used without a ``speaker`` field)."""
+        return {"speakers": list(g.speakers), "default_speaker": g.speaker_name(None)}
+
+    def generator(self, model: str, device: str):
+        from ..generation.generator import Generator
+        key = (model, device)
+        if key not in self.generators:
+            self.generators[key] = Generator(model or None, device)
+        return self.generators[key]
+
+    def audio(self, path: str):
+        """(16 kHz mono samples, SHA-1 of the file) of ``path``, decoded once per file version.
+
+        Keyed by size and modification time, so a replaced file is read again; the last few files
+        stay in memory because rerolls ask for the same recording over and over (decoding and
+        hashing a minute of audio costs more than a local reroll).
+        """
+        from ..speech.audio import file_hash, load_audio
+
+        try:
+            st = os.stat(path)
+            key = (path, st.st_size, st.st_mtime_ns)
+        except OSError:
+            key = None  # load_audio raises the AudioError that says what is wrong
+        hit = self.audio_cache.get(key) if key else None
+        if hit is None:
+            hit = (load_audio(path), file_hash(path))
+            if key:
+                self.audio_cache[key] = hit
+                while len(self.audio_cache) > _AUDIO_CACHE_FILES:
+                    self.audio_cache.pop(next(iter(self.audio_cache)))
+        return hit
+
+    def generate(self, req: dict, reroll: bool) -> dict:
+        import numpy as np
+
+        from ..speech.audio import SAMPLE_RATE, slice_audio
+        from ..generation.generator import check_take_size
+        from ..speech.input_checks import check_words
+        from ..output_files import prepare_folder, write_file_atomic, write_npz
+        from ..speech.transcript import load_transcript, parse_transcript_text
+        from ..speech.words import Word
+
+        rid = req.get("id", 0)
+        p = parse_take_request(req, reroll)  # every field checked before any work
+        out = Path(p.out or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
+        prepare_folder(out.parent, "The request's 'out' folder")  # fail now, not after generating
+
+        def progress(frac: float, msg: str) -> None:
+            if self.stop_requested(rid):
+                raise CancelledError("Cancelled.", "")
+            self.send({"id": rid, "event": "progress", "fraction": frac, "message": msg})
+
+        progress(0.0, "loading model")
+        g = self.generator(p.model, p.device)
+        check_speaker(p.settings.speaker, g)  # one loaded model serves every speaker: no reload
+        wav_full, audio_hash = self.audio(p.audio)
+        start = p.start
+        end = len(wav_full) / SAMPLE_RATE if p.end is None else p.end
+        if not start < end:
+            raise InputError(f"The audio range {start:.2f}-{end:.2f} s is empty.", "Check the strip's trims.")
+        # Sizes are checked against the audio and the memory budget before the slice is made
+        # (end 1e7 would ask numpy for 596 GiB).
+        check_take_size(end - start, p.settings.candidates, p.fps, p.num_frames)
+        # The range may start before the file (a delayed sound: Blender's sound offset) or end after
+        # it (a strip longer than its sound): slice_audio pads those parts with silence.
+        wav = slice_audio(wav_full, start, end)
+        if p.words is not None:
+            words = p.words
+        elif p.transcript:
+            words = load_transcript(p.transcript, wav=wav_full)
+        elif p.transcript_text is not None:
+            words = parse_transcript_text(p.transcript_text, wav=wav_full)
+        else:
+            words = []
+        # Words that do not fit the audio or the model are said, with numbers (before the cut to the
+        # slice, which would silently drop words past its end).
+        shifted = [Word(w.text, w.start - start, w.end - start) for w in words]  # times in the slice
+        warnings = check_words(shifted, end - start, g.vocab)
+        local = [w for w in shifted if w.end > 0 and w.start < end - start]
+        common = dict(fps=p.fps, num_frames=p.num_frames, progress=progress, cancelled=lambda: self.stop_requested(rid))
+        if reroll:
+            takes = g.reroll(wav, local, np.asarray(p.tokens), p.slots, p.settings, frames=p.frames, **common)
+        else:
+            takes = g.generate(wav, local, p.settings, **common)
+        arrays = {"quats": takes.quats, "tokens": takes.tokens}
+        if takes.hands is not None:
+            arrays["hands"] = takes.hands
+        # Written whole or not at all: the client never reads a half-written take.
+        write_file_atomic(out, lambda f: write_npz(f, **arrays), "the takes")
+        total = p.num_frames or (takes.first_frame + takes.num_frames)
+        return {"npz": str(out), "model_id": takes.model_id, "audio_hash": audio_hash,
+                "num_slots": int(takes.tokens.shape[1]), "depth": int(takes.tokens.shape[2]),
+                "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,
+                "frames": takes.num_frames, "seed": takes.seed, "guidance": takes.guidance, "duration": takes.duration,
+                "speaker": takes.speaker, **self.speaker_info(g),
+                "warnings": warnings,
+                "words": [[w.text, w.start + start, w.end + start] for w in local]}
+
+
+def serve() -> int:
+    # stdout carries the protocol only: anything a library prints goes to stderr instead.
+    protocol_out = sys.stdout
+    sys.stdout = sys.stderr
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="engine %(levelname)s %(message)s")
+    return _Server(protocol_out).run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

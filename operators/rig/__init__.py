@@ -1,0 +1,1 @@
+"""The armature side: the SMPL-X armature, bone maps, linked rigs, pelvis weight shifts and Add Armature."""

@@ -1,0 +1,1 @@
+"""Takes on an armature: their tags, actions and NLA layers, rotation modes, take operators and Bake to Action."""

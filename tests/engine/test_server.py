@@ -1,0 +1,117 @@
+"""The engine as a real child process: JSON lines, results through .npz, errors, cancel, crash restart."""
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from speech_gestures.core.engine.client import EngineClient
+from speech_gestures.core.speech.audio import file_hash
+from speech_gestures.errors import AudioError, EngineError, InputError
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = EngineClient(env={"OMP_NUM_THREADS": "1"})
+    yield c
+    c.stop()
+
+
+@pytest.fixture()
+def request_args(tiny_model, shared_data, tmp_path):
+    return dict(model=str(tiny_model), audio=str(shared_data / "speech" / "acoustic_corpus.wav"),
+                transcript=str(shared_data / "speech" / "acoustic_corpus.TextGrid"),
+                candidates=2, top_k=10, temperature=1.0, seed=4, fps=25.0, out=str(tmp_path / "r.npz"))
+
+
+def test_ping_reports_the_engine_python(client):
+    r = client.request("ping", timeout=120)
+    assert r["pid"] != os.getpid() and r["torch"]
+
+
+def test_generate_slice_and_reroll(client, request_args):
+    args = dict(request_args, start=2.0, end=12.0, num_frames=250)
+    progress = []
+    r = client.request("generate", on_progress=lambda f, m: progress.append(f), timeout=300, **args)
+    data = np.load(r["npz"])
+    assert data["quats"].shape == (2, 250, 21, 4) and r["num_frames"] == 250
+    assert r["num_slots"] == 50 and data["tokens"].shape == (2, 50, r["depth"])
+    assert progress and progress == sorted(progress) and progress[-1] == 1.0
+    # Words come back in file time, limited to the slice.
+    assert r["words"] and all(w[2] > 2.0 and w[1] < 12.0 for w in r["words"])
+
+    # The result travels once: tokens only in the npz; the audio's hash comes back with it.
+    assert "tokens" not in r and r["audio_hash"] == file_hash(args["audio"])
+    assert r["first_frame"] == 0 and r["frames"] == 250
+    tokens = data["tokens"][0]
+    rr = client.request("reroll", timeout=300, **dict(args, tokens=tokens.tolist(), slots=[10, 11], seed=77,
+                                                      top_k=0, temperature=2.0))
+    rerolled = dict(np.load(rr["npz"]))  # read now: the next request writes the same file
+    new = rerolled["tokens"][0]
+    keep = np.ones(50, bool)
+    keep[[10, 11]] = False
+    np.testing.assert_array_equal(new[keep], tokens[keep])
+    assert not np.array_equal(new[[10, 11]], tokens[[10, 11]])
+    # A local reroll (protocol 2) returns only the frames asked for, and the same motion there.
+    local = client.request("reroll", timeout=300, **dict(args, tokens=tokens.tolist(), slots=[10, 11], seed=77,
+                                                         top_k=0, temperature=2.0, frames=[50, 80]))
+    assert (local["first_frame"], local["frames"], local["num_frames"]) == (50, 30, 250)
+    q_local, q_full = np.load(local["npz"])["quats"], rerolled["quats"]
+    assert q_local.shape == (1, 30, 21, 4)
+    assert np.abs(np.sum(q_local[0] * q_full[0, 50:80], axis=-1)).min() > 1 - 1e-5
+
+
+def test_user_errors_come_back_typed(client, request_args, tmp_path):
+    with pytest.raises(AudioError, match="missing.wav"):
+        client.request("generate", timeout=120, **dict(request_args, audio=str(tmp_path / "missing.wav")))
+    with pytest.raises(InputError):
+        client.request("generate", timeout=120, **dict(request_args, candidates=0))
+    with pytest.raises(EngineError, match="Unknown engine command"):
+        client.request("nope", timeout=60)
+    # The engine keeps serving after errors.
+    assert client.request("ping", timeout=60)["pid"]
+
+
+def test_cancel_stops_a_running_request(client, request_args):
+    rid = client.submit("generate", **dict(request_args, candidates=8))
+    client.cancel(rid)
+    deadline = time.monotonic() + 120
+    events = []
+    while time.monotonic() < deadline and not any(e["event"] in ("result", "error") for e in events):
+        time.sleep(0.05)
+        events += client.poll(rid)
+    last = events[-1]
+    # A cancel that arrives before the first progress check still cancels; one after the result is a no-op.
+    assert last["event"] == "error" and last["error"]["type"] == "CancelledError"
+
+
+def test_crash_is_reported_and_the_next_request_restarts(request_args):
+    c = EngineClient(env={"OMP_NUM_THREADS": "1"})
+    try:
+        pid = c.request("ping", timeout=120)["pid"]
+        rid = c.submit("generate", **request_args)
+        os.kill(pid, 9)
+        deadline = time.monotonic() + 60
+        events = []
+        while time.monotonic() < deadline and not events:
+            time.sleep(0.05)
+            events = [e for e in c.poll(rid) if e["event"] == "error"]
+        assert events and events[0]["error"]["type"] == "EngineError"
+        assert "exited unexpectedly" in events[0]["error"]["message"]
+        assert c.request("ping", timeout=120)["pid"] != pid
+        assert c.restarts == 1
+    finally:
+        c.stop()
+
+
+def test_a_missing_engine_python_is_a_clear_error():
+    with pytest.raises(EngineError, match="does not exist"):
+        EngineClient(python="/no/such/python").request("ping", timeout=10)
+
+
+def test_a_range_starting_before_the_file_is_padded_with_silence(client, request_args):
+    # Blender's sound offset delays a sound: the strip's range then starts before the file.
+    r = client.request("generate", timeout=300, **dict(request_args, start=-1.0, end=4.0, num_frames=125))
+    assert r["num_frames"] == 125 and r["num_slots"] == 25
+    assert all(w[1] >= 0.0 for w in r["words"])

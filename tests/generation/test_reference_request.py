@@ -1,0 +1,40 @@
+"""A fixed request gives the tokens and rotations it gave when tests/fixtures/reference_request.npz
+was recorded: restructuring code must not change what a seed generates.
+
+The fixture was recorded with the bundled model on the first 8 s of the bundled example: generate 2
+takes (seed 7, beat search 2, top-k 10), then reroll slots 5 and 6 of take 2 (seed 11). Record it
+again only for a change meant to alter the takes (a retrained default model, another sampling
+rule), and say so in the commit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from speech_gestures.core.generation.generator import Generator
+from speech_gestures.core.speech.audio import load_audio
+from speech_gestures.core.speech.transcript import load_transcript
+from speech_gestures.sampling_settings import SamplingSettings
+
+REPO = Path(__file__).resolve().parents[2]
+FIXTURE = REPO / "tests" / "fixtures" / "reference_request.npz"
+
+
+def test_fixed_request_reproduces_the_recorded_tokens_and_rotations():
+    wav = load_audio(REPO / "examples" / "example_speech.wav")[: 16000 * 8]
+    words = [w for w in load_transcript(REPO / "examples" / "example_speech.TextGrid", wav) if w.start < 8]
+    settings = SamplingSettings(candidates=2, seed=7, beat_choices=2, top_k=10, temperature=1.0)
+    gen = Generator()
+    out = gen.generate(wav, words, settings, fps=30.0)
+    rerolled = gen.reroll(wav, words, out.tokens[1], [5, 6], settings.replace(seed=11), fps=30.0)
+    ref = np.load(FIXTURE)
+    np.testing.assert_array_equal(out.tokens, ref["tokens"])
+    np.testing.assert_array_equal(rerolled.tokens, ref["reroll_tokens"])
+    # The reroll changed the slots it was asked for and only those.
+    changed = np.flatnonzero((rerolled.tokens[0] != out.tokens[1]).any(-1))
+    assert set(changed) <= {5, 6} and len(changed) > 0
+    np.testing.assert_allclose(out.quats, ref["quats"], atol=1e-5)
+    np.testing.assert_allclose(out.hands, ref["hands"], atol=1e-5)
+    np.testing.assert_allclose(rerolled.quats, ref["reroll_quats"], atol=1e-5)

@@ -1,0 +1,76 @@
+"""Speech dynamics (core/generation/speech_gain.py) and the decoder-noise smoothing, on real speech."""
+
+import numpy as np
+
+from speech_gestures.core.speech.audio import load_audio
+from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
+from speech_gestures.core.generation.generator import smooth_frames
+from speech_gestures.core.motion.rotations import aa_to_quat, quat_to_aa
+from speech_gestures.core.speech.transcript import load_transcript
+
+
+def test_speech_activity_follows_the_words_and_ignores_the_recording_level(shared_data):
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")
+    words = load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid")
+    wav = wav.copy()
+    wav[20 * 16000:23 * 16000] = 0.0  # the speaker stops for 3 s (scott hardly pauses: his gaps are < 0.7 s)
+    n = int(len(wav) / 16000 * 20)
+    act = speech_activity(wav, n)
+    t = np.arange(n) / 20
+    spoken = np.zeros(n, bool)
+    for w in words:
+        spoken |= (t >= w.start) & (t < w.end) & ((t < 20) | (t >= 23))
+    quiet = (t >= 20.5) & (t < 22.5)
+    assert act[spoken].mean() > 0.85 and act[quiet].max() < 0.1, (act[spoken].mean(), act[quiet].max())
+    np.testing.assert_allclose(speech_activity(0.1 * wav, n), act, atol=1e-3)  # level-independent
+    assert speech_activity(np.zeros_like(wav), n).max() < 0.01  # digital silence
+
+
+def test_a_timed_transcripts_pauses_are_silence_in_a_noisy_recording(shared_data):
+    """The MFA corpus recording's pauses are only ~3 dB below its words: the recording alone calls
+    them speech; with the TextGrid's word times they are silent, while the words stay spoken, and
+    beyond the transcript's first and last word the recording decides as without one."""
+    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
+    words = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
+    n = int(len(wav) / 16000 * 20)
+    t = (np.arange(n) + 0.5) / 20
+    spans = word_spans(words)
+    gaps = [(a, b) for (_, a), (b, _) in zip(spans[:-1], spans[1:]) if b - a >= 0.6]
+    assert gaps, spans
+    middle = np.zeros(n, bool)
+    for a, b in gaps:
+        middle |= (t >= a + 0.3) & (t < b - 0.3)  # the pause, away from the hold and smoothing
+    spoken = np.zeros(n, bool)
+    for a, b in spans:
+        spoken |= (t >= a + 0.1) & (t < b - 0.1)
+    alone, timed = speech_activity(wav, n), speech_activity(wav, n, words=spans)
+    assert alone[middle].mean() > 0.9  # what the recording's energy says
+    assert timed[middle].max() < 0.1, timed[middle].max()
+    assert timed[spoken].mean() > 0.9 and np.abs(timed[spoken] - alone[spoken]).mean() < 0.05
+    outside = (t < spans[0, 0] - 0.5) | (t >= spans[:, 1].max() + 0.5)
+    np.testing.assert_array_equal(timed[outside], alone[outside])
+    # A reroll's frames get the whole clip's values.
+    np.testing.assert_allclose(speech_activity(wav, n, frames=(100, 180), words=spans), timed[100:180], atol=1e-12)
+
+
+def test_dynamics_calm_silence_and_keep_speech():
+    rng = np.random.default_rng(0)
+    aa = np.cumsum(rng.normal(0, 0.03, (1, 200, 21, 3)), axis=1)
+    q = aa_to_quat(aa)
+    base = aa_to_quat(np.zeros((21, 3)))
+    activity = np.r_[np.ones(100), np.zeros(100)]
+    out = apply_speech_dynamics(q, base, activity, quiet=0.3)
+    np.testing.assert_allclose(np.abs(np.sum(out[:, :100] * q[:, :100], -1)), 1.0, atol=1e-9)  # speech: as is
+    np.testing.assert_allclose(quat_to_aa(out[:, 100:]), 0.3 * aa[:, 100:], atol=1e-6)  # silence: 30 %
+    assert apply_speech_dynamics(q, base, activity, quiet=1.0) is q
+
+
+def test_smoothing_removes_frame_noise_and_keeps_strokes():
+    t = np.arange(200) / 20
+    stroke = np.sin(2 * np.pi * 0.8 * t)  # a gesture-like 1.25 s cycle
+    noise = np.random.default_rng(1).normal(0, 0.05, 200)
+    x = (stroke + noise)[None, :, None]
+    y = smooth_frames(x, 1.0)[0, :, 0]
+    assert np.abs(np.diff(y, 3)).mean() < 0.3 * np.abs(np.diff(x[0, :, 0], 3)).mean()
+    assert np.abs(y - stroke)[5:-5].max() < 0.2
+    assert smooth_frames(x, 0.0) is x

@@ -1,0 +1,270 @@
+"""core/speech/transcript.py: TextGrid (long, short, UTF-16), SRT, VTT, JSON, plain-text estimation."""
+
+from __future__ import annotations
+
+import difflib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from speech_gestures.core.speech.audio import load_audio
+from speech_gestures.errors import TranscriptError
+from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_textgrid, guess_kind, load_transcript, parse_transcript_text)
+from speech_gestures.core.speech.word_timing import estimate_word_times
+from speech_gestures.core.speech.words import Word, normalize_word, split_words, words_to_frames
+
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLE = REPO / "examples" / "example_speech"
+
+# First words of each real file, read off the files by hand.
+FIRST_WORDS = {
+    "speech/acoustic_corpus.TextGrid": ["this", "is", "the", "acoustic", "corpus"],
+    "speech/mfa_michael.TextGrid": ["montreal", "forced", "aligner"],
+    "speech/61-70968-0000.TextGrid": ["he", "began", "a", "confused", "complaint"],
+    "beat2/2_scott_0_1_1.TextGrid": ["the", "first", "thing", "i", "like"],
+    "beat2/2_scott_0_2_2.TextGrid": ["so", "when", "i"],
+    "beat2/2_scott_0_3_3.TextGrid": ["well", "in", "my"],
+    "beat2/2_scott_0_4_4.TextGrid": ["my", "favorite", "kind"],
+}
+
+
+def _xmax(path: Path) -> float:
+    return max(b for t in _read_textgrid_tiers(path.read_text("utf-8")) for _, b, _ in t.items)
+
+
+@pytest.mark.parametrize("name", sorted(FIRST_WORDS))
+def test_real_textgrids(shared_data: Path, name: str) -> None:
+    path = shared_data / name
+    words = load_transcript(path)
+    first = FIRST_WORDS[name]
+    assert [normalize_word(w.text) for w in words[:len(first)]] == first
+    xmax = _xmax(path)
+    starts = np.array([w.start for w in words])
+    ends = np.array([w.end for w in words])
+    assert np.all(np.diff(starts) > 0) and np.all(ends > starts)
+    assert np.all(ends[:-1] <= starts[1:] + 1e-9)  # no overlaps
+    assert starts[0] >= 0 and ends[-1] <= xmax + 1e-9
+
+
+def test_word_counts_and_first_times(shared_data: Path) -> None:
+    ac = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
+    assert len(ac) == 58  # 71 intervals minus 13 silences
+    assert (ac[0].start, ac[0].end) == (1.05, 1.2) and ac[-1].text == "thanks"
+    beat = load_transcript(shared_data / "beat2" / "2_scott_0_1_1.TextGrid")
+    assert len(beat) > 150 and (beat[0].start, beat[0].end) == (1.42, 1.52)
+    assert all(w.text != "" for w in beat)
+
+
+def test_utterance_tier_is_split(shared_data: Path, caplog) -> None:
+    with caplog.at_level(logging.INFO):
+        words = load_transcript(shared_data / "speech" / "61-70968-0000.TextGrid")
+    lab = (shared_data / "speech" / "61-70968-0000.lab").read_text().split()
+    assert [w.text for w in words] == lab
+    assert words[0].start == 0.0 and abs(words[-1].end - 4.905) < 1e-9
+    # Longer words get longer spans.
+    dur = {w.text: w.end - w.start for w in words}
+    assert dur["COMPLAINT"] > dur["HE"]
+    assert any("several words per interval" in r.message for r in caplog.records)
+
+
+def test_short_and_long_format_agree(shared_data: Path, tmp_path: Path) -> None:
+    long_path = shared_data / "beat2" / "2_scott_0_3_3.TextGrid"
+    words = load_transcript(long_path)
+    short_text = format_textgrid(words, _xmax(long_path), short=True)
+    assert "xmin =" not in short_text and "<exists>" in short_text
+    short_path = tmp_path / "short.TextGrid"
+    short_path.write_text(short_text)
+    assert load_transcript(short_path) == words
+    # And the other way round on the short-format MFA file.
+    sc = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
+    assert parse_transcript_text(format_textgrid(sc, 26.72325)) == sc
+
+
+def test_utf16_textgrid_and_unicode(tmp_path: Path, shared_data: Path) -> None:
+    text = (shared_data / "speech" / "mfa_michael.TextGrid").read_text("utf-8")  # has IPA phones
+    text = text.replace('"montreal"', '"Montréal,"')
+    path = tmp_path / "u16.TextGrid"
+    path.write_bytes(text.encode("utf-16"))  # with BOM, as Praat writes non-ASCII files
+    words = load_transcript(path)
+    assert [w.text for w in words] == ["Montréal,", "forced", "aligner"]
+    assert normalize_word(words[0].text) == "montréal"
+
+
+def test_word_tier_chosen_by_content() -> None:
+    """No tier named words: the first interval tier of single words wins, and a multi-word
+    (utterance) tier before it is passed over."""
+    tiers = format_textgrid([Word("hello world", 0.0, 1.0)], 2.0, short=True, tier_name="utt")
+    words_tier = format_textgrid([Word("hello", 0.0, 0.4), Word("world", 0.5, 1.0)], 2.0,
+                                 short=True, tier_name="tokens")
+    # Splice a second tier into the first file (short format: size line, then tiers).
+    body2 = words_tier.split("<exists>\n1\n", 1)[1]
+    two = tiers.replace("<exists>\n1\n", "<exists>\n2\n", 1) + body2
+    words = parse_transcript_text(two)
+    assert [(w.text, w.start, w.end) for w in words] == [("hello", 0.0, 0.4), ("world", 0.5, 1.0)]
+
+
+def test_srt() -> None:
+    srt = ("1\n00:00:01,000 --> 00:00:02,000\nHello <i>there</i>,\n\n"
+           "2\n00:00:03,500 --> 00:00:05,500\nHow are\nyou today?\n")
+    words = parse_transcript_text(srt)
+    assert guess_kind(srt) == "srt"
+    assert [w.text for w in words] == ["Hello", "there,", "How", "are", "you", "today?"]
+    # "hello" and "there" weigh 6 each: the cue is split in half.
+    assert words[0].start == 1.0 and abs(words[0].end - 1.5) < 1e-9 and words[1].end == 2.0
+    assert words[2].start == 3.5 and abs(words[-1].end - 5.5) < 1e-9
+    assert all(b.start >= a.end - 1e-9 for a, b in zip(words, words[1:]))
+
+
+def test_vtt_with_inline_timestamps() -> None:
+    vtt = ("WEBVTT\n\nNOTE a comment\n\ncue-1\n00:01.000 --> 00:03.000 align:start\n"
+           "<v Ann>Big <00:01.800>wide <00:02.400>hands\n\n"
+           "01:00:00.000 --> 01:00:01.000\nend\n")
+    words = parse_transcript_text(vtt)
+    assert [w.text for w in words] == ["Big", "wide", "hands", "end"]
+    assert (words[0].start, words[0].end) == (1.0, 1.8)
+    assert (words[1].start, words[1].end) == (1.8, 2.4)
+    assert (words[2].start, words[2].end) == (2.4, 3.0)
+    assert words[3].start == 3600.0
+
+
+def test_json_whisper_and_list(tmp_path: Path) -> None:
+    whisper = {"text": " Hello world.", "segments": [
+        {"start": 0.0, "end": 1.2, "text": " Hello world.",
+         "words": [{"word": " Hello", "start": 0.1, "end": 0.5},
+                   {"word": " world.", "start": 0.6, "end": 1.1}]},
+        {"start": 2.0, "end": 3.0, "text": " Bye now"}]}
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps(whisper))
+    words = load_transcript(path)
+    assert [(w.text, w.start, w.end) for w in words[:2]] == [("Hello", 0.1, 0.5), ("world.", 0.6, 1.1)]
+    assert [w.text for w in words[2:]] == ["Bye", "now"] and words[2].start == 2.0
+    flat = [{"text": "one", "start": 0.0, "end": 0.3}, {"word": "two", "start": 0.4, "end": 0.8},
+            {"word": "2019"}, {"word": "three", "start": 1.0, "end": 1.2}]
+    words = parse_transcript_text(json.dumps(flat))
+    assert [w.text for w in words] == ["one", "two", "2019", "three"]
+    assert words[2].start == 0.8 and words[2].end == 1.0  # untimed word fills the gap
+
+
+def test_errors(tmp_path: Path, shared_data: Path) -> None:
+    with pytest.raises(TranscriptError, match="not found"):
+        load_transcript(tmp_path / "nope.TextGrid")
+    empty = tmp_path / "empty.srt"
+    empty.write_text("1\n00:00:01,000 --> 00:00:02,000\n...\n")
+    with pytest.raises(TranscriptError, match="No words"):
+        load_transcript(empty)
+    with pytest.raises(TranscriptError, match="Unknown transcript format"):
+        parse_transcript_text("hello", kind="docx")
+    with pytest.raises(TranscriptError, match="binary") as info:
+        load_transcript(shared_data / "speech" / "mfa_michael.flac")
+    assert "TextGrid" in info.value.hint
+    with pytest.raises(TranscriptError, match="no audio"):
+        parse_transcript_text("just some words")
+    with pytest.raises(TranscriptError, match="needs the audio"):
+        estimate_word_times(["a", "b"], None, 16000)
+    broken = tmp_path / "broken.TextGrid"
+    broken.write_text('File type = "ooTextFile"\nObject class = "TextGrid"\n0\n1\n<exists>\n3\n')
+    with pytest.raises(TranscriptError, match="could not be read"):
+        load_transcript(broken)
+
+
+def test_normalize_and_split() -> None:
+    assert normalize_word("Don't!") == "don't"
+    assert normalize_word("'quoted'") == "quoted"
+    assert normalize_word("I\u2019m") == "i'm"
+    assert normalize_word("--") == ""
+    assert normalize_word("HELLO,") == "hello"
+    assert split_words("well-known -- fact, isn't it?") == ["well", "known", "fact,", "isn't", "it?"]
+
+
+def _midpoint_errors(est: list[Word], ref: list[Word]) -> np.ndarray:
+    a = [normalize_word(w.text) for w in est]
+    b = [normalize_word(w.text) for w in ref]
+    errs = []
+    for blk in difflib.SequenceMatcher(a=a, b=b, autojunk=False).get_matching_blocks():
+        for k in range(blk.size):
+            e, r = est[blk.a + k], ref[blk.b + k]
+            errs.append(abs((e.start + e.end) / 2 - (r.start + r.end) / 2))
+    return np.array(errs)
+
+
+def test_plain_text_estimation_real_speech(shared_data: Path, caplog) -> None:
+    base = shared_data / "speech" / "acoustic_corpus"
+    wav = load_audio(base.with_suffix(".wav"))
+    with caplog.at_level(logging.INFO):
+        est = load_transcript(base.with_suffix(".lab"), wav=wav)
+    assert any("ESTIMATED" in r.message for r in caplog.records)
+    ref = load_transcript(base.with_suffix(".TextGrid"))
+    lab = base.with_suffix(".lab").read_text().split()
+    assert [w.text for w in est] == lab
+    starts = np.array([w.start for w in est])
+    assert np.all(np.diff(starts) > 0) and est[-1].end <= len(wav) / 16000
+    errs = _midpoint_errors(est, ref)
+    assert len(errs) >= 55  # the .lab has one extra "uh" and "words" for "word"
+    # Measured 2025: mean 0.55 s, median 0.55 s, 84 % within 1 s, max 1.9 s. A uniform spread
+    # over the whole clip gives mean 2.2 s; over voiced time only, 1.6 s.
+    assert errs.mean() < 0.8
+    assert np.mean(errs < 1.0) > 0.75
+    # No word straddles the long pause 17.2-18.35 s (silence in the reference).
+    assert not any(w.start < 17.4 and w.end > 18.2 for w in est)
+
+
+def test_plain_text_estimation_example(caplog) -> None:
+    """The synthetic example has exact times; estimation from its .txt should be close."""
+    wav = load_audio(EXAMPLE.with_suffix(".wav"))
+    est = load_transcript(EXAMPLE.with_suffix(".txt"), wav=wav)
+    ref = load_transcript(EXAMPLE.with_suffix(".TextGrid"))
+    assert len(est) == len(ref)
+    errs = _midpoint_errors(est, ref)
+    assert errs.mean() < 0.5
+
+
+def test_example_files_consistent() -> None:
+    words = load_transcript(EXAMPLE.with_suffix(".TextGrid"))
+    txt = EXAMPLE.with_suffix(".txt").read_text()
+    assert [normalize_word(w.text) for w in words] == [normalize_word(t) for t in split_words(txt)]
+    wav = load_audio(EXAMPLE.with_suffix(".wav"))
+    duration = len(wav) / 16000
+    assert 12.0 <= duration <= 20.0
+    assert abs(duration - _xmax(EXAMPLE.with_suffix(".TextGrid"))) < 0.05
+    # Every word interval holds sound, the silences between sentences do not.
+    sr = 16000
+    for w in words:
+        seg = wav[int(w.start * sr):int(w.end * sr)]
+        assert np.sqrt(np.mean(seg ** 2)) > 0.01, w
+    assert np.abs(wav[: int(words[0].start * sr)]).max() == 0
+
+
+def test_words_to_frames_on_example() -> None:
+    words = load_transcript(EXAMPLE.with_suffix(".TextGrid"))
+    fps = 20.0
+    frames = words_to_frames(words, 40, fps=fps)
+    assert len(frames) == 40
+    for i, f in enumerate(frames):
+        t = i / fps
+        inside = [w for w in words if w.start <= t < w.end]
+        assert f == (normalize_word(inside[0].text) if inside else None)
+    assert frames[0] is None  # lead-in silence
+    assert "hi" in frames and "there" in frames
+    # Offset start: frame 0 at words[3]'s midpoint is that word.
+    mid = (words[3].start + words[3].end) / 2
+    assert words_to_frames(words, 1, fps=fps, start=mid) == [normalize_word(words[3].text)]
+    # Past the end: all silence.
+    assert words_to_frames(words, 5, start=words[-1].end + 0.01) == [None] * 5
+
+
+def test_words_to_frames_boundaries() -> None:
+    words = [Word("A", 0.0, 0.1), Word("b.", 0.1, 0.3), Word("?", 0.3, 0.5)]
+    assert words_to_frames(words, 8, fps=20.0) == ["a", "a", "b", "b", "b", "b", None, None]
+
+
+def test_word_times_from_audio_are_analysed_in_blocks_exactly_as_in_one_pass(shared_data: Path, monkeypatch) -> None:
+    import speech_gestures.core.speech.word_timing as word_timing
+
+    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
+    words = (shared_data / "speech" / "acoustic_corpus.lab").read_text().split()
+    whole = estimate_word_times(words, wav, 16000)
+    monkeypatch.setattr(word_timing, "_BLOCK_ROWS", 100)  # 27 s: hundreds of blocks of frames
+    assert [(w.start, w.end) for w in estimate_word_times(words, wav, 16000)] == [(w.start, w.end) for w in whole]

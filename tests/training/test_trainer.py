@@ -1,0 +1,139 @@
+"""Training on the real BEAT2 clip: losses drop, checkpoints reload without pickle, resume continues."""
+
+import csv
+import json
+import pickle
+from pathlib import Path
+
+import pytest
+import torch
+
+from speech_gestures.core.training.trainer import TrainOptions, apply_overrides, train_prior, train_vae
+from speech_gestures.errors import InputError, ModelError
+from speech_gestures.models.checkpoint import load_module
+from speech_gestures.models.config import PriorConfig, RQVAEConfig
+from speech_gestures.models.rqvae import RQVAE
+
+TINY_VAE = RQVAEConfig(hidden=(32, 64, 64), attn_blocks=1, res_blocks=1)
+TINY_PRIOR = PriorConfig(width=64, heads=4, temporal_layers=2, depth_layers=1, tcn_blocks=2, tcn_channels=64)
+
+
+def _log(folder: Path, part: str) -> list[dict]:
+    with (folder / f"{part}_log.csv").open() as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, shared_data):
+    folder = tmp_path_factory.mktemp("trained")
+    # A higher learning rate than the paper's so that a handful of epochs shows the drop.
+    train_vae(shared_data / "beat2", folder, TINY_VAE, TrainOptions(epochs=16, lr=2e-3, progress=False))
+    train_prior(shared_data / "beat2", folder, TINY_PRIOR, TrainOptions(epochs=6, lr=2e-3, progress=False))
+    return folder
+
+
+def test_vae_loss_clearly_drops_on_real_beat2(trained):
+    rows = _log(trained, "rqvae")
+    assert len(rows) == 16
+    assert rows[-1]["train_recon_loss"] < 0.85 * rows[0]["train_recon_loss"]
+    assert all(0 < rows[-1][f"usage_d{d}"] <= 1 for d in range(1, 5))
+    assert (trained / "rqvae_loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_prior_loss_clearly_drops_on_real_beat2(trained):
+    rows = _log(trained, "prior")
+    assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
+    vocab = json.loads((trained / "vocab.json").read_text())
+    assert len(vocab["words"]) > 50  # the BEAT2 transcript's words
+
+
+def test_checkpoint_reloads_without_pickle(trained, monkeypatch):
+    # Any attempt to unpickle during loading fails the test.
+    def refuse(*a, **k):
+        raise AssertionError("model loading tried to unpickle")
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr(torch, "load", refuse)
+    model, meta = load_module(trained, "rqvae", RQVAE)
+    assert meta["config"] == TINY_VAE
+    assert meta["epoch"] == 16
+
+
+def test_resume_continues_from_the_saved_epoch(tmp_path, shared_data):
+    opts = TrainOptions(epochs=2, progress=False)
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, opts)
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=4, progress=False, resume=True))
+    rows = _log(tmp_path, "rqvae")
+    assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
+
+
+def test_same_seed_same_weights(tmp_path, shared_data):
+    opts = TrainOptions(epochs=1, progress=False)
+    for name in ("a", "b"):
+        train_vae(shared_data / "beat2", tmp_path / name, TINY_VAE, opts)
+    a = (tmp_path / "a" / "rqvae.safetensors").read_bytes()
+    assert a == (tmp_path / "b" / "rqvae.safetensors").read_bytes()
+
+
+def test_config_overrides_are_typed_and_checked():
+    cfg = apply_overrides(RQVAEConfig(), {"hidden": "16,32,32", "depth": "2", "beta": "0.5"})
+    assert cfg.hidden == (16, 32, 32) and cfg.depth == 2 and cfg.beta == 0.5
+    with pytest.raises(InputError, match="Unknown config field"):
+        apply_overrides(RQVAEConfig(), {"nope": "1"})
+    with pytest.raises(InputError):
+        apply_overrides(RQVAEConfig(), {"depth": "four"})
+
+
+def test_missing_model_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(ModelError, match="rqvae.json"):
+        load_module(tmp_path, "rqvae", RQVAE)
+
+
+def test_resume_with_another_config_says_which_fields_differ(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    other = RQVAEConfig(hidden=(32, 32, 32), attn_blocks=1, res_blocks=1)
+    with pytest.raises(InputError, match=r"hidden=\(32, 64, 64\)") as info:
+        train_vae(shared_data / "beat2", tmp_path, other, TrainOptions(epochs=2, progress=False, resume=True))
+    assert "--set" in info.value.hint
+
+
+def test_resume_with_nothing_left_returns_the_last_epoch(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False, resume=True))
+    assert row["epoch"] == 1.0 and row["train_loss"] > 0
+    assert [r["epoch"] for r in _log(tmp_path, "rqvae")] == [1]
+
+
+def test_a_validation_part_shorter_than_a_window_is_skipped(tmp_path, shared_data):
+    # 3 % of the 63.5 s clip is 1.9 s, less than one 3.2 s window: train anyway, without validation.
+    row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
+                    TrainOptions(epochs=1, progress=False, train_fraction=0.97))
+    assert row["epoch"] == 1 and "val_recon_loss" not in row
+
+
+def test_prior_resume_without_prior_state_rebuilds_vocabulary_and_vectors(tmp_path, shared_data):
+    # A prior run stopped in its first epoch leaves vocab.json but no prior state: resuming must
+    # start afresh with the data's vocabulary (and its word vectors), not the stale file.
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
+    (tmp_path / "vocab.json").write_text(json.dumps({"words": ["<pad>", "<unk>", "zzz"]}))
+    train_prior(shared_data / "beat2", tmp_path, TINY_PRIOR, TrainOptions(epochs=1, progress=False, resume=True))
+    assert len(json.loads((tmp_path / "vocab.json").read_text())["words"]) > 50
+
+
+def test_learning_rate_warm_up_and_cosine_schedule():
+    from speech_gestures.core.training.trainer import lr_factor
+    assert [lr_factor(s, 10) for s in range(10)] == [1.0] * 10  # off by default
+    assert [lr_factor(s, 10, warmup=4) for s in range(5)] == [0.25, 0.5, 0.75, 1.0, 1.0]
+    cos = [lr_factor(s, 11, warmup=1, cosine=True) for s in range(11)]
+    assert cos[0] == 1.0 and cos[1] == 1.0 and 0 < cos[-1] < 0.03  # 0 one step after the last
+    assert all(a >= b for a, b in zip(cos[1:], cos[2:]))
+
+
+def test_schedule_reaches_the_optimizer_and_cuda_is_refused_without_a_gpu(tmp_path, shared_data):
+    train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
+              TrainOptions(epochs=1, progress=False, warmup_steps=2, cosine=True, cache=str(tmp_path / "cache")))
+    groups = json.loads((tmp_path / "rqvae.train.json").read_text())["param_groups"]
+    assert 0 < groups[0]["lr"] < 5e-4 * 0.2  # the last step of a cosine run
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="no CUDA GPU"):
+            train_vae(shared_data / "beat2", tmp_path / "gpu", TINY_VAE, TrainOptions(epochs=1, device="cuda"))
