@@ -59,6 +59,10 @@ class PriorConfig:
     dropout: float = 0.1          # attention / residual / TCN dropout
     cond_dropout: float = 0.0     # training: share of windows whose condition is replaced by a learned
                                   # "no speech" one, so sampling can use classifier-free guidance (> 0)
+    word_dropout: float = 0.0     # training: share of windows whose words are all hidden (silence ids), so
+                                  # the prior learns to time motion from the audio, not only from words
+    tempo_augment: float = 1.0    # training: each window is read at a random tempo in [1/x, x] (log-uniform),
+                                  # audio, words and motion stretched together; 1 = off
     speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition
                                   # (set from the corpus at training); () = none (models before speakers)
 

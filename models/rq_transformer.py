@@ -90,6 +90,10 @@ class RQTransformer(nn.Module):
         """wav (B, S), word_ids (B, F) long, speaker (B,) long (None: speaker 0) -> condition
         (B, F, cfg.condition_features). The speaker embedding is part of the condition, so condition
         dropout and guidance's "no speech" branch leave out the speaker too."""
+        if self.training and self.cfg.word_dropout > 0:
+            # Word dropout: whole windows heard without their words (PAD = silence id 0).
+            hide = torch.rand(word_ids.shape[0], 1, device=word_ids.device) < self.cfg.word_dropout  # (B, 1)
+            word_ids = torch.where(hide, torch.zeros_like(word_ids), word_ids)
         parts = [self.audio_encoder(wav)]
         if self.prosody is not None:
             parts.append(self.prosody(wav))

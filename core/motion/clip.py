@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import MotionError
-from .rotations import aa_to_6d, aa_to_quat, quat_slerp, quat_to_aa, sixd_to_aa
+from .rotations import aa_to_6d, aa_to_quat, quat_normalize, quat_slerp, quat_to_aa, sixd_to_aa
 from .skeleton import MIRROR_JOINTS
 
 log = logging.getLogger(__name__)
@@ -230,6 +230,39 @@ def quats_at(q: np.ndarray, pos: np.ndarray) -> np.ndarray:
     exact = frac == 0
     out[exact] = q[i0[exact]]
     return out
+
+
+def quats_at_smooth(q: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Like :func:`quats_at`, with a Catmull-Rom spline through the four frames around each
+    position instead of a slerp of two: (N, J, 4) sign-continuous tracks, (M,) positions -> (M, J, 4).
+
+    Why: a slerp between model frames moves at a constant speed from one frame to the next, so the
+    speed jumps at every model frame; upsampled from 20 to 30 fps that showed as positional jerk
+    of the wrists 1.6x real mocap's. The spline is C1 (the speed is continuous) and passes through
+    every frame, so a whole position still copies its frame and nothing overshoots a held pose.
+    The ends are held (the frame beyond an end is the end frame).
+    """
+    q = np.asarray(q)
+    n = q.shape[0]
+    pos = np.clip(np.asarray(pos, np.float64), 0.0, n - 1)
+    i1 = np.floor(pos).astype(np.int64)
+    t = (pos - i1)[:, None, None]
+    p0, p1 = q[np.maximum(i1 - 1, 0)].astype(np.float64), q[i1].astype(np.float64)
+    p2, p3 = q[np.minimum(i1 + 1, n - 1)].astype(np.float64), q[np.minimum(i1 + 2, n - 1)].astype(np.float64)
+    # Neighbours into p1's hemisphere (tracks are sign-continuous; this guards a caller's that are not).
+    p0, p2 = (_same_hemisphere(x, p1) for x in (p0, p2))
+    p3 = _same_hemisphere(p3, p2)
+    out = 0.5 * (2 * p1 + (p2 - p0) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t ** 2
+                 + (3 * p1 - p0 - 3 * p2 + p3) * t ** 3)
+    out = quat_normalize(out).astype(q.dtype)
+    exact = t[:, 0, 0] == 0
+    out[exact] = q[i1[exact]]
+    return out
+
+
+def _same_hemisphere(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``q`` (..., 4) with each quaternion's sign flipped where it points away from ``ref``."""
+    return q * np.where(np.sum(q * ref, axis=-1, keepdims=True) < 0, -1.0, 1.0)
 
 
 def key_positions(key_frames: np.ndarray, frames: np.ndarray) -> np.ndarray:

@@ -382,14 +382,52 @@ class WindowSource:
             self._open.popitem(last=False)  # dropping the maps unmaps them
         return maps
 
-    def batch(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+    def _stretched(self, m: dict, motion: np.ndarray, a: int, tempo: float, audio: bool,
+                   words: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Window ``a`` read at ``tempo`` (> 1 faster): its F frames span F * tempo recorded frames,
+        audio, words and motion stretched together, so their timing relation is kept at a new tempo.
+
+        A faster window ends where the recorded one ends (it reads earlier frames, never later
+        ones, so a time-split training part never reads its validation frames). Returns normalised
+        features (F, 126), the audio (samples,) time-stretched with its pitch kept (phase vocoder),
+        and the take-local word index of each frame (F,)."""
+        import librosa
+
+        F, n = self.frames, motion.shape[0]
+        tempo = min(tempo, (a + F) / F)                 # a window near the take's start cannot reach back
+        s0 = a + F - F * tempo if tempo > 1 else float(a)
+        pos = np.clip(s0 + np.arange(F) * tempo, 0.0, n - 1)   # (F,) recorded frame positions
+        i0 = np.floor(pos).astype(np.int64)
+        i1 = np.minimum(i0 + 1, n - 1)
+        frac = (pos - i0)[:, None]
+        feats = self.norm.normalize((1 - frac) * motion[i0] + frac * motion[i1])
+        wav = None
+        if audio:
+            t0 = s0 / MODEL_FPS
+            src = slice_audio(m["wav"], t0, t0 + F * tempo / MODEL_FPS)
+            wav = librosa.util.fix_length(librosa.effects.time_stretch(np.asarray(src, np.float32), rate=tempo),
+                                          size=self.samples).astype(np.float32)
+        fw = m["frame_words"][np.clip(np.round(pos).astype(np.int64), 0, len(m["frame_words"]) - 1)] if words else None
+        return feats.astype(np.float32), wav, fw
+
+    def batch(self, rows: np.ndarray, tempos: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The arrays of windows ``rows``; ``tempos`` (B,) > 0 reads each window at that tempo
+        (:meth:`_stretched`; training augmentation), None or 1 as recorded."""
         F = self.frames
         feats = np.empty((len(rows), F, self.norm.mean.shape[0]), np.float32)
         wav = np.empty((len(rows), self.samples), np.float32) if self.audio else None
         ids = np.empty((len(rows), F), np.int64) if self.vocab is not None else None
         for j, (i, a, flip) in enumerate(np.asarray(rows).tolist()):
             m = self._maps(i)
-            feats[j] = self.norm.normalize(m["features_mirror" if flip else "features"][a:a + F])
+            motion = m["features_mirror" if flip else "features"]
+            if tempos is not None and tempos[j] != 1.0:
+                feats[j], w, fw = self._stretched(m, motion, a, float(tempos[j]), wav is not None, ids is not None)
+                if wav is not None:
+                    wav[j] = w
+                if ids is not None:
+                    ids[j] = m["lookup"][fw]
+                continue
+            feats[j] = self.norm.normalize(motion[a:a + F])
             if wav is not None:
                 t0 = a / MODEL_FPS
                 wav[j] = slice_audio(m["wav"], t0, t0 + self.samples / SAMPLE_RATE)[:self.samples]

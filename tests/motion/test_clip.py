@@ -267,3 +267,30 @@ def test_body_quats_are_converted_in_blocks_exactly_as_in_one_pass(monkeypatch) 
     whole = Motion.from_body_quats(q, 30.0).poses
     monkeypatch.setattr(motion_module, "_BLOCK_FRAMES", 7)  # 8 blocks, the last one short
     assert np.array_equal(Motion.from_body_quats(q, 30.0).poses, whole)
+
+
+def test_smooth_resampling_passes_through_frames_and_has_no_speed_jumps():
+    from speech_gestures.core.motion.clip import quats_at, quats_at_smooth
+    from speech_gestures.core.motion.rotations import aa_to_quat
+
+    # A joint turning with a changing speed, at 20 fps, upsampled 3x.
+    angle = np.sin(np.linspace(0, 3, 21)) * 1.2
+    q = aa_to_quat(np.stack([angle, 0 * angle, 0 * angle], -1)[:, None])  # (21, 1, 4)
+    pos = np.arange(0, 20.0001, 1 / 3)
+    smooth, linear = quats_at_smooth(q, pos), quats_at(q, pos)
+    whole = np.isclose(pos, np.round(pos))
+    np.testing.assert_allclose(smooth[whole], q[np.round(pos[whole]).astype(int)])  # through every frame
+    assert np.allclose(np.linalg.norm(smooth, axis=-1), 1.0)
+
+    def angle_of(track):
+        return 2 * np.arctan2(track[:, 0, 1], track[:, 0, 0])
+
+    # Speed changes from one output frame to the next: the slerp's jump at each model frame, the
+    # spline's follow the motion (the third difference, jerk, much smaller).
+    jerk = lambda x: np.abs(np.diff(x, n=3)).mean()
+    assert jerk(angle_of(smooth)) < 0.5 * jerk(angle_of(linear))
+    # Signs flipped on some frames (the same rotations) give the same rotations back.
+    flipped = q.copy()
+    flipped[::3] *= -1
+    a = quats_at_smooth(flipped, pos)
+    np.testing.assert_allclose(np.abs(np.sum(a * smooth, -1)), 1.0, atol=1e-6)

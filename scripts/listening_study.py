@@ -1,0 +1,113 @@
+"""Does the motion listen? Independent coupling measures (core/evaluation/coupling.py) of generated
+takes on held-out recordings, per setting, beside real BEAT2 mocap, with the wall time of each.
+
+    .venv/bin/python scripts/listening_study.py [--model DIR] [--seeds 0 1 2] [--takes 3] \
+        [--config beat=1,gain=1 --config beat=8,gain=1 ...] [--json out.json]
+
+A config sets ``beat`` (beat search choices) and ``gain`` (speech-activity gain strength, 0 = the
+model's motion alone). Each clip is scored against its own speech and, as the mismatched speech,
+the next clip's. Held-out recordings: the three BEAT2 clips without motion and the MFA corpus
+recording (none trains the bundled model). The real reference is the one BEAT2 clip with motion
+(2_scott_0_1_1, the training clip) against its own speech and 2_scott_0_2_2's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data"
+HELD_OUT = [("beat2/2_scott_0_2_2.wav", "beat2/2_scott_0_2_2.TextGrid"),
+            ("beat2/2_scott_0_3_3.wav", "beat2/2_scott_0_3_3.TextGrid"),
+            ("beat2/2_scott_0_4_4.wav", "beat2/2_scott_0_4_4.TextGrid"),
+            ("speech/acoustic_corpus.wav", "speech/acoustic_corpus.TextGrid")]
+FPS = 30.0
+
+
+def _config(text: str) -> dict:
+    out = {"beat": 1, "gain": 1.0}
+    for part in text.split(","):
+        key, _, value = part.partition("=")
+        out[key.strip()] = float(value) if key.strip() == "gain" else int(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from speech_gestures.core.evaluation.coupling import coupling
+    from speech_gestures.core.generation.generator import Generator
+    from speech_gestures.core.motion.clip import load_motion, resample_motion
+    from speech_gestures.core.speech.audio import load_audio
+    from speech_gestures.core.speech.transcript import load_transcript
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--model", default=None)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--takes", type=int, default=3)
+    p.add_argument("--config", action="append", default=None)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    configs = [_config(c) for c in (a.config or ["beat=1,gain=1", "beat=1,gain=0", "beat=8,gain=1", "beat=8,gain=0"])]
+
+    clips = []
+    for wav_name, grid_name in HELD_OUT:
+        wav = load_audio(DATA / wav_name)
+        clips.append((Path(wav_name).stem, wav, load_transcript(DATA / grid_name, wav)))
+
+    real_wav = load_audio(DATA / "beat2/2_scott_0_1_1.wav")
+    real_words = load_transcript(DATA / "beat2/2_scott_0_1_1.TextGrid", real_wav)
+    real = resample_motion(load_motion(DATA / "beat2/2_scott_0_1_1.npz"), FPS)
+    real_scores = coupling(real.poses, FPS, real_wav, real_words, clips[0][1], clips[0][2])
+    print("real BEAT2 2_scott_0_1_1:", json.dumps({k: round(v, 4) for k, v in real_scores.items()}))
+
+    gen = Generator(a.model)
+    rows = []
+    for cfg in configs:
+        gain_setting = _gain_setter(gen, cfg["gain"])
+        t_total, per = 0.0, []
+        for seed in a.seeds:
+            for i, (name, wav, words) in enumerate(clips):
+                _, other_wav, other_words = clips[(i + 1) % len(clips)]
+                settings = SamplingSettings(candidates=a.takes, seed=seed, beat_choices=cfg["beat"], **gain_setting)
+                t0 = time.perf_counter()
+                takes = gen.generate(wav, words, settings, fps=FPS)
+                t_total += time.perf_counter() - t0
+                for k in range(a.takes):
+                    s = coupling(takes.motion(k).poses, FPS, wav, words, other_wav, other_words)
+                    per.append({"clip": name, "seed": seed, **s})
+        keys = [k for k in per[0] if k not in ("clip", "seed")]
+        mean = {k: float(np.nanmean([r[k] for r in per])) for k in keys}
+        seed_means = {k: [float(np.nanmean([r[k] for r in per if r["seed"] == s])) for s in a.seeds] for k in keys}
+        rows.append({"config": cfg, "mean": mean, "seed_means": seed_means, "generate_s": t_total, "per_take": per})
+        print(f"beat={cfg['beat']} gain={cfg['gain']:g}  generate {t_total:.1f} s  "
+              + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()), flush=True)
+    print("\nratios to real: wrist_jerk, arm_speed; real words/pauses speed "
+          f"{real_scores['words_pause_speed']:.2f}")
+    for r in rows:
+        m = r["mean"]
+        print(f"beat={r['config']['beat']} gain={r['config']['gain']:g}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
+              f"arm speed x{m['arm_speed'] / real_scores['arm_speed']:.2f}, words/pauses {m['words_pause_speed']:.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"real": real_scores, "rows": rows}, indent=1))
+    return 0
+
+
+def _gain_setter(gen, gain: float) -> dict:
+    """Sampling-settings fields for speech-gain strength ``gain`` (the setting when it exists)."""
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    if "speech_gain" in SamplingSettings.__dataclass_fields__:
+        return {"speech_gain": gain}
+    from speech_gestures.core.generation.speech_gain import QUIET_GAIN
+    gen.quiet_gain = 1.0 - gain * (1.0 - QUIET_GAIN)
+    return {}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
