@@ -8,7 +8,7 @@ message, and never checked again.
 
 ``speaker`` is the one field without a range: which names are valid depends on the model, so here
 it is only checked to be a name (or None, the model's first speaker); the model checks the name
-(``Generator.speaker_index``, and the engine before any work: ``core/engine_request.check_speaker``).
+(``Generator.speaker_index``, and the engine before any work: ``core/engine/request.check_speaker``).
 """
 
 from __future__ import annotations

@@ -162,7 +162,8 @@ def _attend_few(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
 
     q (B, H, 1, C/H), k and v (B, H, L, C/H) -> (B, H, 1, C/H). The same as
     F.scaled_dot_product_attention up to float rounding, for the depth transformer's steps (L <= D
-    keys): the attention kernel's fixed cost is ~3x these few multiply-adds (measured, one thread).
+    keys): the attention kernel's fixed cost is several times these few multiply-adds
+    (docs/performance.md, "Sampling and decoding internals").
     """
     w = torch.softmax((k * q).sum(-1, keepdim=True) * q.shape[-1] ** -0.5, dim=2)  # (B, H, L, 1)
     return (w * v).sum(2, keepdim=True)
@@ -172,9 +173,9 @@ def linear(layer: nn.Linear, x: Tensor) -> Tensor:
     """``layer(x)`` for x (..., in) -> (..., out).
 
     Without autograd (sampling, evaluation) through a contiguous (in, out) copy of the weight,
-    made once per weight version: the product (rows, in) @ (in, out) is 15-35 % faster than
-    F.linear's transposed view of the (out, in) weight for the 55-110 rows of a sampling step
-    (measured, one thread), and equal to it up to float rounding. The copy costs the memory of
+    made once per weight version: the product (rows, in) @ (in, out) is faster than F.linear's
+    transposed view of the (out, in) weight for the few rows of a sampling step
+    (docs/performance.md, "Sampling and decoding internals"), and equal to it up to float rounding. The copy costs the memory of
     the weight once more; with autograd the weight itself is used, so gradients are as usual.
     """
     w = layer.weight

@@ -111,7 +111,7 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
     was_training = model.training
     model.eval()
     try:
-        with torch.inference_mode():  # less per-op bookkeeping than no_grad (measured: 4%)
+        with torch.inference_mode():  # less per-op bookkeeping than no_grad (docs/performance.md)
             codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates,
                             guidance if guided else None, stop)
         if guided:

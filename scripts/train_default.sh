@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Train the bundled default model and its D = 1 (plain VQ) twin on the BEAT2 clip in
-# ../shared/data/beat2, then evaluate both. These are the exact commands the model card quotes.
+# Train the bundled default model and its D = 1 (plain VQ) twin on the BEAT2 clip 2_scott_0_1_1
+# (DATA: a folder holding its .npz, .wav and .TextGrid), then evaluate both. These are the exact
+# commands the model card quotes.
 # Sizes are reduced from the paper's where 54 s of training motion cannot feed them (see
 # models/pretrained/default/MODEL_CARD.md). A stage whose checkpoint already reached its epoch count
 # is skipped, so the script can be re-run after an interruption (add --resume by hand to continue one).
@@ -11,7 +12,7 @@
 # on the validation part, top-k 10, 5 takes; see the model card).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${DATA:-../shared/data/beat2}
+DATA=${DATA:?set DATA to a folder holding the BEAT2 take 2_scott_0_1_1 (.npz, .wav, .TextGrid)}
 RUNS=${RUNS:-runs}
 SG=".venv/bin/speech-gestures"
 VAE_EPOCHS=307

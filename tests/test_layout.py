@@ -1,4 +1,4 @@
-"""Layering rules of DESIGN.md section 1, checked on the real package."""
+"""Layering rules of docs/design.md, "Layers", checked on the real package."""
 
 import ast
 import subprocess
@@ -60,7 +60,7 @@ def test_console_script_and_module_entry_point():
         assert r.returncode == 0 and "generate" in r.stdout and "train-vae" in r.stdout, r.stderr
 
 
-# Which top-level parts of the package each layer may import (DESIGN.md section 1: operators/ and
+# Which top-level parts of the package each layer may import (docs/design.md, "Layers": operators/ and
 # panels/ -> core/ -> models/; the package-root leaf modules such as errors.py are for everyone).
 _FORBIDDEN_LAYERS = {
     "models": {"core", "operators", "panels"},

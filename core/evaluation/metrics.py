@@ -278,7 +278,7 @@ def beat_consistency(joints: np.ndarray, wav: np.ndarray | None, fps: float, sr:
 
     Direction: the mean runs over AUDIO beats (EMAGE's ``GAHR(pose_bt, audio_bt)``), i.e. "does the
     motion have a kinematic beat near each speech onset". That is the definition EMAGE publishes
-    and the brief for this project asks for. Absolute values still depend on the data, frame rate,
+    (docs/design.md, "Listening"). Absolute values still depend on the data, frame rate,
     joints and onset detector, so compare only numbers computed by this function with the same
     settings, not with the paper's table. Its weakness: motion with many minima (jitter) scores
     high; ``order_s`` and ``threshold`` limit that, and FGD / wrist speed catch jitter. Speech has

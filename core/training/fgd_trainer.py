@@ -102,8 +102,7 @@ def train_fgd_autoencoder(windows: np.ndarray, cfg: FGDConfig = FGDConfig(), epo
         progress: optional ``progress(epoch, epochs, mean_loss)`` called after each epoch (1-based).
         num_threads: torch intra-op threads while training (restored afterwards); None keeps the
             current setting. Default 1: the model is so small that thread start-up and, on a busy
-            machine, oversubscription cost far more than they give (measured: 8 ms per step with
-            one thread, 1 s with two on a loaded 2-core machine).
+            machine, oversubscription cost far more than they give (docs/performance.md, "Threads").
     Returns:
         the trained model in eval mode.
     """

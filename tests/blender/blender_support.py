@@ -2,7 +2,7 @@
 the artist's own keyed object. Imported by conftest.py after it pointed Blender at a throw-away
 user folder (so importing bpy here is safe).
 
-Sound strips (DESIGN.md section 5): the PyPI bpy 4.2 wheel has no Audaspace, so ``new_sound``
+Sound strips (docs/design.md, "Blender versions"): the PyPI bpy 4.2 wheel has no Audaspace, so ``new_sound``
 fails there, but it reads sound strips from a file. :data:`FIXTURE` opens
 ``tests/fixtures/speech_strips_42.blend`` (made by scripts/make_blend_fixture.py under bpy 4.5,
 readable by 4.2 and 5.0) and :data:`CREATED` makes the strip with ``new_sound``; tests that need a

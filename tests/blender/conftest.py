@@ -314,7 +314,7 @@ _torch_reported = False
 
 @pytest.fixture(autouse=True)
 def _no_torch_in_blender():
-    """The Blender side never imports torch (DESIGN.md section 1): the first test that does errors."""
+    """The Blender side never imports torch (docs/design.md, "Layers"): the first test that does errors."""
     global _torch_reported
     yield
     if "torch" in sys.modules and not _torch_reported:

@@ -189,7 +189,7 @@ def test_actions(ext, record_property) -> None:
     scene.frame_set(50)
     got = np.array([arm.pose.bones[n].rotation_quaternion for n in names])
     assert np.abs(got - quats[49]).max() < 1e-6, np.abs(got - quats[49]).max()
-    # Slotted (layered) actions from 4.4 on; 4.2 has only the legacy API (DESIGN.md section 6).
+    # Slotted (layered) actions from 4.4 on; 4.2 has only the legacy API (docs/design.md, "Blender versions").
     slotted = actions.SLOTTED
     assert slotted == (bpy.app.version[:2] != (4, 2)) and hasattr(act, "fcurves") == (not slotted)
     if slotted:

@@ -22,8 +22,9 @@ TINY = RQVAEConfig(
 
 @pytest.fixture(autouse=True)
 def _seed_and_one_thread():
-    # Tiny models gain nothing from intra-op threads, and on a shared 2-core machine thread
-    # oversubscription made them ~20x slower; restore the caller's setting afterwards.
+    # Tiny models gain nothing from intra-op threads, and on a shared machine thread
+    # oversubscription makes them far slower (docs/performance.md, "Threads"); restore the caller's
+    # setting afterwards.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     torch.manual_seed(0)
