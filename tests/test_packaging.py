@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 REQUIRED = ("__init__.py", "blender_manifest.toml", "core/", "models/", "operators/", "panels/")
 # Nothing of these may ship: development files, caches, virtual environments, downloaded wheels.
-FORBIDDEN_PARTS = {"tests", ".venv", ".venv-bpy42", ".git", "__pycache__", "scripts", ".ci", "build",
+FORBIDDEN_PARTS = {"tests", ".venv", ".venv-bpy42", ".git", "__pycache__", "scripts", "docs", ".ci", "build",
                    "dist", "runs", "out"}
 FORBIDDEN_TOP_FILES = {"pyproject.toml", "requirements.txt", "requirements-dev.txt", ".gitignore"}
 
@@ -75,7 +75,7 @@ def test_light_build_validates_and_ships_only_the_package(extension_build: dict)
     model = REPO / "models" / "pretrained" / "default"
     assert {f"models/pretrained/default/{n}" for n in ("rqvae.safetensors", "prior.safetensors", "vocab.json")} <= set(names)
     assert not [n for n in names if n.endswith(".train.safetensors")], "optimizer state is not shipped"
-    presets = sorted(p.relative_to(REPO).as_posix() for p in (REPO / "core" / "bone_map_presets").glob("*.json"))
+    presets = sorted(p.relative_to(REPO).as_posix() for p in (REPO / "core" / "rig" / "bone_map_presets").glob("*.json"))
     assert len(presets) >= 7 and set(presets) <= set(names), "the bone map presets ship"
     model_bytes = sum(f.stat().st_size for f in model.iterdir())
     assert extension_build["size_bytes"] < model_bytes + 2_000_000
