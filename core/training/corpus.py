@@ -389,10 +389,9 @@ class WindowSource:
 
         A faster window ends where the recorded one ends (it reads earlier frames, never later
         ones, so a time-split training part never reads its validation frames). Returns normalised
-        features (F, 126), the audio (samples,) time-stretched with its pitch kept (phase vocoder),
-        and the take-local word index of each frame (F,)."""
-        import librosa
-
+        features (F, 126), the audio (samples,) resampled to the window's length (its pitch moves
+        with the tempo, as a higher or lower voice: a phase vocoder keeping the pitch cost 200 ms a
+        window, more than the training step), and the take-local word index of each frame (F,)."""
         F, n = self.frames, motion.shape[0]
         tempo = min(tempo, (a + F) / F)                 # a window near the take's start cannot reach back
         s0 = a + F - F * tempo if tempo > 1 else float(a)
@@ -404,9 +403,9 @@ class WindowSource:
         wav = None
         if audio:
             t0 = s0 / MODEL_FPS
-            src = slice_audio(m["wav"], t0, t0 + F * tempo / MODEL_FPS)
-            wav = librosa.util.fix_length(librosa.effects.time_stretch(np.asarray(src, np.float32), rate=tempo),
-                                          size=self.samples).astype(np.float32)
+            src = np.asarray(slice_audio(m["wav"], t0, t0 + F * tempo / MODEL_FPS), np.float32)
+            at = np.arange(self.samples) * (len(src) / self.samples)  # (samples,) positions in src
+            wav = np.interp(at, np.arange(len(src)), src).astype(np.float32)
         fw = m["frame_words"][np.clip(np.round(pos).astype(np.int64), 0, len(m["frame_words"]) - 1)] if words else None
         return feats.astype(np.float32), wav, fw
 
