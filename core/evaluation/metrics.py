@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from ...errors import InputError
+from ..generation.beat_search import EMAGE_UPPER_BODY_JOINTS, audio_beats  # beat detection generation uses too
 
 log = logging.getLogger(__name__)
 
@@ -32,8 +33,6 @@ WRIST_JOINTS = (LEFT_WRIST, RIGHT_WRIST)
 # Shoulders, elbows, wrists: the joints the paper names for kinematic beats ("the shoulder, elbow,
 # and wrist rotations are used to obtain the local optima as kinematic beats").
 ARM_JOINTS = (16, 17, 18, 19, 20, 21)
-# EMAGE's ``upper_body`` list: spine1-3, neck, collars, head, shoulders, elbows, wrists.
-EMAGE_UPPER_BODY_JOINTS = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -116,45 +115,6 @@ def wrist_speed_ratio(gen_joints: np.ndarray, real_joints: np.ndarray, fps: floa
 # --------------------------------------------------------------------------------------------------
 # Beat consistency
 # --------------------------------------------------------------------------------------------------
-
-ONSET_BLOCK_S = 60.0   # audio analysed at a time by audio_beats (bounds its memory on long clips)
-
-
-def audio_beats(wav: np.ndarray, sr: int = 16000, hop_length: int = 512) -> np.ndarray:
-    """Audio beats: librosa onset times in seconds, (K,) float64.
-
-    Same call as EMAGE: ``onset_detect(y, sr, hop_length=512, units='time')`` on the raw waveform.
-    At 16 kHz librosa's default peak-picking windows (given in seconds, converted to frames) round
-    down to 0 frames, so one sharp onset can be reported in two adjacent 32 ms frames; we keep
-    EMAGE's call rather than tune it, so scores stay comparable with that definition.
-
-    The mel spectrogram is computed in blocks of ONSET_BLOCK_S seconds (overlapping by a margin
-    whose frames are discarded) and joined, then turned into onset strength and peak-picked over the
-    whole clip exactly as librosa does: the same onsets, but a 20-minute clip needs ~20 MB of mel
-    frames instead of ~0.5 GB of spectrogram at once.
-    """
-    import librosa  # imported here: librosa import is slow and only this function needs it
-
-    y = np.asarray(wav)
-    if y.ndim != 1 or y.size == 0:
-        raise InputError(f"wav must be a non-empty mono array (S,), got shape {y.shape}.",
-                         "Load audio with core.speech.audio.load_audio.")
-    n_fft = 2048  # librosa's onset_strength default
-    block = int(ONSET_BLOCK_S * sr) // hop_length * hop_length  # whole frames
-    margin = 4 * n_fft  # frames near a block's edge see its padding: analysed twice, kept once
-    frames = 1 + y.size // hop_length  # librosa's frame count (centred frames)
-    mel = None
-    for a in range(0, y.size, block):
-        lo = max(0, a - margin)
-        part = librosa.feature.melspectrogram(y=y[lo:min(y.size, a + block + margin)], sr=sr, n_fft=n_fft,
-                                              hop_length=hop_length)  # (128, frames of the part) power
-        mel = np.empty((part.shape[0], frames), part.dtype) if mel is None else mel
-        f0, f1 = a // hop_length, min(frames, (a + block) // hop_length)
-        mel[:, f0:f1] = part[:, f0 - lo // hop_length:f1 - lo // hop_length]
-    env = librosa.onset.onset_strength(S=librosa.power_to_db(mel), sr=sr, hop_length=hop_length, n_fft=n_fft)
-    onsets = librosa.onset.onset_detect(onset_envelope=env, sr=sr, hop_length=hop_length, units="time")
-    return np.asarray(onsets, dtype=np.float64)
-
 
 def _local_minima(x: np.ndarray, order: int) -> np.ndarray:
     """Indices i with x[i] < x[k] for all 0 < |k - i| <= order (scipy's argrelextrema with
