@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.evaluation import metrics as M
+from speech_gestures.core.generation.beat_search import EMAGE_UPPER_BODY_JOINTS, audio_beats
 from speech_gestures.errors import InputError
 from speech_gestures.core.motion.skeleton import REST_JOINTS
 
@@ -34,7 +35,7 @@ def beat2(shared_data):
     motion = load_motion(shared_data / "beat2" / f"{CLIP}.npz")
     joints = np.asarray(joint_positions(motion.poses, motion.trans))
     wav = load_audio(shared_data / "beat2" / f"{CLIP}.wav")
-    return {"motion": motion, "joints": joints, "wav": wav, "onsets": M.audio_beats(wav, SR)}
+    return {"motion": motion, "joints": joints, "wav": wav, "onsets": audio_beats(wav, SR)}
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +166,7 @@ def test_beat_consistency_synthetic_click_track():
     clicks = 1.0 + np.cumsum(rng.uniform(1.0, 1.6, 12))
     clicks = clicks[clicks < duration - 1.0]
     wav = _click_track(clicks, duration)
-    onsets = M.audio_beats(wav, SR)
+    onsets = audio_beats(wav, SR)
     # onset detection finds every click and nothing else. (At 16 kHz librosa's default peak-picking
     # windows round to 0 frames, so one click may give onsets in two adjacent 32 ms frames; EMAGE
     # calls it the same way, so we keep that.)
@@ -213,7 +214,7 @@ def test_motion_beats_threshold_ignores_still_joints():
     beats = M.motion_beats(still, fps, reference_speed=ref)
     assert all(len(b) == 0 for b in beats)
     beats = M.motion_beats(moving, fps)
-    assert len(beats) == len(M.EMAGE_UPPER_BODY_JOINTS)
+    assert len(beats) == len(EMAGE_UPPER_BODY_JOINTS)
     np.testing.assert_allclose(beats[0], [1.0, 2.0], atol=1.5 / fps)
 
 
@@ -337,15 +338,3 @@ def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_wind
         encode_windows(model, w[:, :32])
     assert isinstance(model, FGDAutoencoder) and not model.training
 
-
-def test_audio_beats_in_blocks_equal_librosa_on_the_whole_clip(shared_data):
-    """Past one block (60 s) the mel spectrogram is computed in blocks; the onsets stay librosa's."""
-    import librosa
-
-    from speech_gestures.core.speech.audio import load_audio
-    from speech_gestures.core.evaluation.metrics import ONSET_BLOCK_S, audio_beats
-
-    wav = np.concatenate([load_audio(shared_data / "beat2" / f"2_scott_0_{i}_{i}.wav") for i in (2, 3)])
-    assert len(wav) > 2 * ONSET_BLOCK_S * 16000  # three blocks
-    whole = librosa.onset.onset_detect(y=wav, sr=16000, hop_length=512, units="time")
-    np.testing.assert_array_equal(audio_beats(wav), whole)

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.speech.audio import load_audio
-from speech_gestures.core.generation.beat_search import Onsets, beat_scores
-from speech_gestures.core.evaluation.metrics import EMAGE_UPPER_BODY_JOINTS, audio_beats
+from speech_gestures.core.generation.beat_search import EMAGE_UPPER_BODY_JOINTS, Onsets, audio_beats, beat_scores
 
 FPS = 20.0
 
@@ -90,7 +89,7 @@ def test_a_cancel_is_seen_while_the_samples_are_scored(shared_data):
     wav = clip.wav[: 16000 * 20]
     gen = Generator(None)
     polls = {"scoring": 0}
-    real = gen._best_by_beats
+    real = gen.sampler.beats.best
 
     def scoring(*args, **kwargs):
         polls["scoring"] += 1
@@ -100,7 +99,7 @@ def test_a_cancel_is_seen_while_the_samples_are_scored(shared_data):
             polls["inside"] = True
             raise
 
-    gen._best_by_beats = scoring
+    gen.sampler.beats.best = scoring
     with pytest.raises(CancelledError):
         # True from the first poll inside the scorer on: the sampling loop before it never sees it.
         gen.generate(wav, clip.words, SamplingSettings(candidates=2, beat_choices=3),
@@ -134,7 +133,7 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
     """A second-pass window's samples are decoded in the take's context: the joints scored for the
     kept sample are the final take's joints over that window (decoded with its neighbours, blended,
     smoothed, with the speech dynamics), not its window decoded alone."""
-    from speech_gestures.core.generation import generator as generate_module
+    from speech_gestures.core.generation import beat_search
     from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
     from speech_gestures.core.generation.generator import Generator
     from speech_gestures.core.evaluation.listening import load_clip
@@ -154,11 +153,11 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
         calls.append((joints, onsets, scores))
         return scores
 
-    monkeypatch.setattr(generate_module, "beat_scores", spy)
+    monkeypatch.setattr(beat_search, "beat_scores", spy)
     k, n = 2, 3
     take = gen.generate(wav, clip.words, SamplingSettings(candidates=k, seed=4, beat_choices=n), fps=MODEL_FPS)
     plan = plan_windows(num_slots_for(len(wav) / 16000), gen.window_slots)
-    all_onsets = gen._onsets.of(wav)
+    all_onsets = gen.sampler.beats.onsets.of(wav)
     odd = [w for w in plan.passes()[1]]
     assert odd, plan
     checked = 0
@@ -167,9 +166,9 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
         if plan.starts.index(s) not in odd:
             continue
         frames = (s * SLOT_FRAMES, min(plan.num_slots, s + gen.window_slots) * SLOT_FRAMES)
-        q = gen.decode(take.tokens, plan, frames)  # the final take over the window
+        q = gen.decoder.decode(take.tokens, plan, frames)  # the final take over the window
         act = speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS, frames=frames, words=word_spans(clip.words))
-        q = apply_speech_dynamics(q, gen.mean_pose, act, gen.quiet_gain)
+        q = apply_speech_dynamics(q, gen.decoder.mean_pose, act, gen.decoder.quiet_gain)
         local = np.concatenate([np.broadcast_to(np.eye(3, dtype=np.float32), q.shape[:2] + (1, 3, 3)),
                                 quat_to_matrix(q)], axis=2)
         final = forward_kinematics(local)  # (K, F, 22, 3)
@@ -178,3 +177,15 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
             np.testing.assert_allclose(joints[take_k * n + best[take_k]], final[take_k], atol=1e-5)
         checked += 1
     assert checked == len(odd), (checked, odd)
+
+
+def test_audio_beats_in_blocks_equal_librosa_on_the_whole_clip(shared_data):
+    """Past one block (60 s) the mel spectrogram is computed in blocks; the onsets stay librosa's."""
+    import librosa
+
+    from speech_gestures.core.generation.beat_search import ONSET_BLOCK_S
+
+    wav = np.concatenate([load_audio(shared_data / "beat2" / f"2_scott_0_{i}_{i}.wav") for i in (2, 3)])
+    assert len(wav) > 2 * ONSET_BLOCK_S * 16000  # three blocks
+    whole = librosa.onset.onset_detect(y=wav, sr=16000, hop_length=512, units="time")
+    np.testing.assert_array_equal(audio_beats(wav), whole)

@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from speech_gestures.core.generation import finger_model as hand_model
+from speech_gestures.core.generation import finger_model
 from speech_gestures.core.speech.audio import load_audio
 from speech_gestures.core.cli import main
 from speech_gestures.core.generation.generator import DEFAULT_MODEL, Generator
@@ -18,7 +18,7 @@ from speech_gestures.sampling_settings import SamplingSettings
 
 def test_fit_predicts_held_out_fingers_better_than_their_mean(shared_data):
     clip = shared_data / "beat2" / "2_scott_0_1_1.npz"
-    model, stats = hand_model.fit([clip])
+    model, stats = finger_model.fit([clip])
     assert stats["validation_r2"] > 0.05 and 1.0 <= stats["scale"] <= 3.0, stats
     m = resample_motion(load_motion(clip), 20.0)
     body = aa_to_quat(m.poses[:, 1:22].astype(np.float64))
@@ -26,25 +26,25 @@ def test_fit_predicts_held_out_fingers_better_than_their_mean(shared_data):
     assert pred.shape == (len(body), 30, 3) and np.isfinite(pred).all()
     assert np.abs(np.diff(pred, axis=0)).mean() > 0.1 * np.abs(np.diff(m.poses[:, 25:55], axis=0)).mean()
     # JSON round trip gives the same model.
-    again = hand_model.HandModel.from_json(json.loads(json.dumps(model.to_json())))
+    again = finger_model.HandModel.from_json(json.loads(json.dumps(model.to_json())))
     np.testing.assert_allclose(again.predict(body), pred)
 
 
 def test_damaged_or_fingerless_inputs_are_clear_errors(shared_data, tmp_path):
     (tmp_path / "hands.json").write_text('{"__type__": "HandModel", "mean": [1, 2]}')
     with pytest.raises(ModelError, match="hands.json"):
-        hand_model.load(tmp_path)
+        finger_model.load(tmp_path)
     (tmp_path / "hands.json").write_text("{not json")
     with pytest.raises(ModelError, match="cannot be read"):
-        hand_model.load(tmp_path)
-    assert hand_model.load(tmp_path / "none") is None
+        finger_model.load(tmp_path)
+    assert finger_model.load(tmp_path / "none") is None
     m = load_motion(shared_data / "beat2" / "2_scott_0_1_1.npz")
     flat = tmp_path / "flat.npz"
     poses = m.poses.reshape(len(m.poses), -1).copy()
     poses[:, 75:] = 0.0
     np.savez(flat, poses=poses, trans=m.trans, mocap_frame_rate=30, betas=np.zeros(10))
     with pytest.raises(MotionError, match="no finger motion"):
-        hand_model.fit([flat])
+        finger_model.fit([flat])
 
 
 def test_generation_with_the_bundled_finger_model_moves_the_fingers(shared_data, tmp_path):
@@ -65,4 +65,4 @@ def test_cli_train_hands_writes_the_model(tiny_model, shared_data, tmp_path, cap
     folder = tmp_path / "m"
     shutil.copytree(tiny_model, folder)
     assert main(["train-hands", "--model", str(folder), "--motion", str(shared_data / "beat2" / "2_scott_0_1_1.npz")]) == 0
-    assert "validation_r2" in capsys.readouterr().out and hand_model.load(folder) is not None
+    assert "validation_r2" in capsys.readouterr().out and finger_model.load(folder) is not None

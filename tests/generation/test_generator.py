@@ -113,13 +113,13 @@ def test_local_reroll_returns_exactly_the_full_rerolls_frames(gen, shared_data):
     words = [w for w in load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid") if w.start < 60]
     take = gen.generate(wav, words, S(candidates=1, seed=2), fps=30.0)
     conditioned = []
-    real_condition = gen.condition
+    real_condition = gen.sampler.condition
 
     def counting_condition(wav_, words_, plan, windows, speaker=0):
         conditioned.append(list(windows))
         return real_condition(wav_, words_, plan, windows, speaker)
 
-    gen.condition = counting_condition
+    gen.sampler.condition = counting_condition
     try:
         for slot, span in ((150, (438, 474)), (14, (30, 66)), (0, (0, 12)), (take.tokens.shape[1] - 1, (1785, 1800))):
             full = gen.reroll(wav, words, take.tokens[0], [slot], S(seed=5), fps=30.0)
@@ -133,7 +133,7 @@ def test_local_reroll_returns_exactly_the_full_rerolls_frames(gen, shared_data):
             assert dots.min() > 1 - 1e-5
             assert not np.array_equal(full.tokens[0, slot], take.tokens[0, slot]) or slot == 0
     finally:
-        gen.condition = real_condition
+        gen.sampler.condition = real_condition
     with pytest.raises(InputError, match="frames"):
         gen.reroll(wav, words, take.tokens[0], [3], S(seed=5), fps=30.0, frames=(10, 5))
 
@@ -176,17 +176,3 @@ def test_empty_audio_and_negative_frame_counts_are_input_errors(gen, speech):
     # A float frame count (as JSON may carry it) is taken as the whole number it is.
     assert gen.generate(wav[:16000], words, S(candidates=1), fps=20.0, num_frames=7.0).num_frames == 7
 
-
-def test_decoding_a_slice_of_the_slot_grid_gives_the_whole_takes_frames(gen, shared_data):
-    """decode() on the slots decode_reads names gives exactly the frames of decoding the whole take
-    (beat search decodes its samples that way), and a slice that misses some of them is refused."""
-    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")[: 30 * 16000]
-    take = gen.generate(wav, [], S(candidates=2, seed=1, beat_choices=1), fps=20.0)
-    plan = plan_windows(take.tokens.shape[1], gen.window_slots)
-    for frames in ((0, 64), (56, 120), (300, 360), (plan.num_slots * 4 - 40, plan.num_slots * 4)):
-        r0, r1 = gen.decode_reads(plan, frames)
-        assert r1 - r0 < plan.num_slots
-        whole = gen.decode(take.tokens, plan, frames)
-        np.testing.assert_array_equal(gen.decode(take.tokens[:, r0:r1], plan, frames, first_slot=r0), whole)
-        with pytest.raises(ValueError, match="reads slots"):
-            gen.decode(take.tokens[:, r0 + 1:r1], plan, frames, first_slot=r0 + 1)

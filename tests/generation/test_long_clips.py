@@ -1,6 +1,7 @@
 """Long clips (issue 10, items 2 and 9): memory flat in clip length apart from the audio and the
-output, sizes checked against the audio and a memory budget before any work, chunked decoding equal
-to one decode of the whole clip, and a cancel (or a parent that has gone) stopping work at once.
+output, sizes refused by the engine before any work, and a cancel (or a parent that has gone)
+stopping work at once. (The size check itself: test_take_size.py; chunked decoding equal to one
+decode of the whole clip: test_decoding.py.)
 
 The long speech is a real BEAT2 recording repeated (tests/support/common.py ``long_speech``); memory is the
 peak resident size of a child process (``os.wait4``), never a time.
@@ -16,17 +17,13 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 
 import common
 from speech_gestures.core.speech.audio import SAMPLE_RATE, load_audio
 from speech_gestures.core.engine.client import EngineClient
-from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
-from speech_gestures.core.generation.generator import CHUNK_ROWS, Generator, check_take_size, output_quats
-from speech_gestures.core.motion.clip import output_positions
+from speech_gestures.core.generation.generator import Generator
 from speech_gestures.core.speech.transcript import load_transcript
-from speech_gestures.core.motion.windows import SLOT_FRAMES
 from speech_gestures.errors import CancelledError, InputError
 from speech_gestures.sampling_settings import SamplingSettings as S
 
@@ -64,37 +61,6 @@ def test_memory_grows_only_by_the_audio_and_the_output(tiny_model, speech_dir, t
     inherent_mb = (extra_s * SAMPLE_RATE * 4 + 5 * extra_s * 30 * 21 * 4 * 4) / 2**20
     growth = peaks[20] - peaks[1]
     assert growth < 1.3 * inherent_mb, (peaks, inherent_mb)
-
-
-def test_chunked_decoding_equals_one_decode_of_the_whole_clip(gen, shared_data):
-    wav = load_audio(shared_data / "beat2" / "2_scott_0_1_1.wav")
-    words = load_transcript(shared_data / "beat2" / "2_scott_0_1_1.TextGrid")
-    k = 5  # 128 s with 5 takes: several decode chunks of CHUNK_ROWS // 5 windows
-    for fps in (30.0, 24.0, 10.0):  # below 20 fps a chunk may skip model frames
-        takes = gen.generate(wav, words, S(candidates=k, seed=1), fps=fps)
-        plan = gen._plan(wav, fps, None, k)[2]
-        assert len(plan.starts) > CHUNK_ROWS // k  # more than one decode chunk
-        n = takes.num_frames
-        m0, m1, pos = output_positions(0, n, fps, plan.num_slots * SLOT_FRAMES)
-        activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, words=word_spans(words))[m0:m1]  # the speech dynamics stage too
-        decoded = apply_speech_dynamics(gen.decode(takes.tokens, plan, (m0, m1)), gen.mean_pose, activity,
-                                        gen.quiet_gain)
-        whole = output_quats(decoded, pos)
-        np.testing.assert_allclose(takes.quats, whole, atol=2e-5)
-
-
-def test_sizes_are_checked_against_the_audio_and_the_memory_budget(monkeypatch):
-    frames = int(np.ceil(60 * 30))
-    assert check_take_size(60.0, 5, 30, None) == frames
-    assert check_take_size(60.0, 5, 30, frames + 6) == frames + 6  # a strip's rounding: one slot more
-    for num_frames in (frames * 10, 10**9, -3, 2.5):
-        with pytest.raises(InputError, match=f"num_frames must be a whole number from 1 to {frames + 6} "):
-            check_take_size(60.0, 5, 30, num_frames)
-    with pytest.raises(InputError, match="audio range"):
-        check_take_size(1e7, 1, 30, None)
-    monkeypatch.setenv("SG_MEMORY_BUDGET_MB", "100")
-    with pytest.raises(InputError, match="memory budget"):
-        check_take_size(20 * 60, 32, 240, None)
 
 
 def test_the_engine_refuses_sizes_before_the_work(tiny_model, shared_data, tmp_path):

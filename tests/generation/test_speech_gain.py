@@ -4,7 +4,7 @@ import numpy as np
 
 from speech_gestures.core.speech.audio import load_audio
 from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
-from speech_gestures.core.generation.generator import smooth_frames
+from speech_gestures.core.motion.clip import smooth_frames
 from speech_gestures.core.motion.rotations import aa_to_quat, quat_to_aa
 from speech_gestures.core.speech.transcript import load_transcript
 

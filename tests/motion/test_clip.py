@@ -246,20 +246,6 @@ def test_continuous_quats_removes_sign_flips_and_keeps_rotations():
     assert np.allclose(np.abs(np.sum(out * flipped, axis=-1)), 1.0)
 
 
-def test_generator_output_is_sign_continuous():
-    # Decoded rotations come from matrices (w >= 0 per frame); the output must not flip sign between keys.
-    from speech_gestures.core.generation.generator import output_quats
-    from speech_gestures.core.motion.clip import output_positions
-    rng = np.random.default_rng(1)
-    q20 = aa_to_quat(np.cumsum(rng.normal(0, 0.05, (1, 40, 21, 3)), axis=1))
-    q20 = q20 * np.where(rng.random((1, 40, 21, 1)) < 0.5, -1.0, 1.0)
-    m0, m1, pos = output_positions(0, 59, 30.0, 40)
-    assert (m0, m1) == (0, 40)
-    out = output_quats(q20, pos)
-    assert out.shape == (1, 59, 21, 4)
-    assert np.all(np.sum(out[:, 1:] * out[:, :-1], axis=-1) > 0)
-
-
 def test_body_quats_are_converted_in_blocks_exactly_as_in_one_pass(monkeypatch) -> None:
     import speech_gestures.core.motion.clip as motion_module
 
