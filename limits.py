@@ -36,7 +36,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     # Output of a generate / reroll request.
     "fps": (1, 240),
     # Seconds of audio one request may cover: 3 hours (a long lecture); the memory budget
-    # (core/generation/generator.py) may refuse less on a small machine.
+    # (core/generation/take_size.py) may refuse less on a small machine.
     "seconds": (0.01, 3 * 3600),
     # CPU threads of torch: 0 = torch's default; more threads than cores only thrash (measured:
     # 1000 threads on 2 cores took 145 s instead of 3 s).

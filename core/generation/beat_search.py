@@ -18,6 +18,10 @@ the same number of beats would score at random (so a jittery sample with many mi
 win). Onsets are librosa's, as EMAGE defines audio beats, found once per recording
 (:class:`Onsets`). Measured on held-out speech (the model card): scoring in context instead of
 alone raised the beat gain at 4 choices from 0.011 to 0.021.
+
+The beat detection both sides use lives here (``audio_beats``, ``EMAGE_UPPER_BODY_JOINTS``):
+core/evaluation/metrics.py imports it from generation, never the other way. Like the metrics this
+module imports no torch; :class:`BeatSearch` reaches the decoder only through the object it is given.
 """
 
 from __future__ import annotations

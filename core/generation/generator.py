@@ -2,17 +2,18 @@
 
 Pipeline for a clip of ``num_slots`` 0.2 s slots (core/motion/windows.py explains the window plan):
 
-1. condition: for each window, its 3.2 s of audio and the word at each 20 fps frame -> (W', F, C)
-2. tokens: sample (K, num_slots, D) codes in two passes (even windows, then odd windows with
-   their overlap slots locked); each pass runs in chunks of windows, candidates x windows of a
-   chunk in one batch
-3. decode: RQ-VAE decoder per window -> (K, W', F, 126) normalised -> de-normalise -> blend windows
-4. rotations: 6D -> quaternions (K, M, 21, 4) -> slerp to the requested rate
+1. condition (here): for each window, its 3.2 s of audio and the word at each 20 fps frame -> (W', F, C)
+2. tokens (sampling.py, choosing among samples with beat_search.py): sample (K, num_slots, D)
+   codes in two passes (even windows, then odd windows with their overlap slots locked); each
+   pass runs in chunks of windows, candidates x windows of a chunk in one batch
+3. decode (decoding.py): RQ-VAE decoder per window -> (K, W', F, 126) normalised -> de-normalise
+   -> blend windows
+4. rotations (decoding.py): 6D -> quaternions (K, M, 21, 4) -> slerp to the requested rate
 
 Memory is flat in clip length apart from the output (K, N, 21, 4) itself: steps 1-2 hold one chunk
 of windows at a time (its condition, its batch and KV caches), steps 3-4 decode one chunk of output
 frames at a time into the preallocated output. Requests that cannot fit are refused up front
-(:func:`check_take_size`). A cancel is seen between chunks and between sampling steps.
+(take_size.py :func:`check_take_size`). A cancel is seen between chunks and between sampling steps.
 
 A reroll is the same pipeline with every token locked except the chosen slots, and it is local:
 step 1-2 run only for windows that hold a free slot (up to the last free slot), steps 3-4 only for

@@ -6,7 +6,7 @@ slots. The paper blends 10 frames; we use 2 slots = 8 frames so that every windo
 global 0.2 s grid: each global slot then has exactly one stack of D tokens, which is what a reroll
 addresses and what the .blend stores.
 
-Sampling order (see core/generation/generator.py): even windows do not overlap each other (stride * 2 >= window),
+Sampling order (see core/generation/sampling.py): even windows do not overlap each other (stride * 2 >= window),
 so they are sampled together in one batch; odd windows are sampled in a second batch with their
 overlap slots locked to the tokens the even windows chose. Two batched passes, whatever the length.
 """
