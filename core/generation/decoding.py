@@ -127,7 +127,7 @@ class Decoder:
         """Decoded rotations (K, M, 21, 4) of model frames ``frames`` of a ``total``-frame clip,
         their amplitude following the speech activity (of the audio ``wav`` and the words' ``spans``
         (W, 2) seconds, ``word_spans``): the take's motion there, as the whole take has it."""
-        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=spans)  # (M,): local, as the whole clip's
+        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=spans)  # (M,): as the whole clip's
         return apply_speech_dynamics(q, self.mean_pose, activity, self.quiet_gain)
 
     def decode_span(self, wav: np.ndarray, spans: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,

@@ -115,7 +115,8 @@ class Generator:
         self.window_samples = int(round(cfg.frames / MODEL_FPS * SAMPLE_RATE))
         # Steps 3-4 (tokens -> motion, fingers from the arms when the folder has hands.json) and
         # step 2 (tokens, choosing among samples by their decoded beats).
-        self.decoder = Decoder(self.vae, self.norm, self.device, cfg.slots, cfg.depth, finger_model.load(self.model_dir))
+        hands = finger_model.load(self.model_dir)  # None for a folder without hands.json
+        self.decoder = Decoder(self.vae, self.norm, self.device, cfg.slots, cfg.depth, hands)
         self.sampler = Sampler(self.prior, self.condition, BeatSearch(self.decoder), self.device, use_cache)
 
     # -- 1. condition ---------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Request sizing: a request's output frame count, refused up front when it cannot fit the limits or the memory budget."""
+"""Request sizing: a request's output frame count, refused up front beyond the limits or the memory budget."""
 
 from __future__ import annotations
 
