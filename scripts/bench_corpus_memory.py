@@ -65,7 +65,7 @@ def peak_rss(cmd: list[str], env: dict) -> tuple[float, float]:
     return peak / 2**20, time.monotonic() - t0
 
 
-IN_MEMORY = ("import sys; from speech_gestures.core.training.dataset import Normalizer, load_split, make_windows; "
+IN_MEMORY = ("import sys; from speech_gestures.core.motion.normalizer import Normalizer; from speech_gestures.core.training.dataset import load_split, make_windows; "
              "tr, va = load_split(sys.argv[1]); w = make_windows(tr, Normalizer.fit(tr)); print(len(w))")
 
 

@@ -21,7 +21,7 @@ from ...errors import InputError, ModelError
 from ...models.checkpoint import REINSTALL, load_module, read_json
 from ...models.rq_transformer import RQTransformer
 from ...models.rqvae import RQVAE
-from ..training.dataset import Normalizer
+from ..motion.normalizer import Normalizer
 from ..speech.vocab import Vocabulary
 
 log = logging.getLogger(__name__)

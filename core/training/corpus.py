@@ -42,7 +42,8 @@ import numpy as np
 
 from ...errors import DataError
 from ..speech.audio import SAMPLE_RATE, load_audio, slice_audio
-from .dataset import Clip, Normalizer, find_triplets, take_warnings
+from ..motion.normalizer import Normalizer
+from .dataset import Clip, find_triplets, take_warnings
 from ..motion.clip import body_features, load_motion, mirror_poses, resample_motion
 from ..progress import ProgressBar
 from ..speech.transcript import load_transcript, transcript_span

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..speech.audio import SAMPLE_RATE, load_audio, slice_audio
 from ...errors import DataError
+from ..motion.normalizer import Normalizer
 from ..motion.clip import body_features, load_motion, mirror_poses, resample_motion
 from ..speech.input_checks import check_take_lengths, check_transcript_span, check_words
 from ..speech.transcript import load_transcript, transcript_span
@@ -123,30 +124,6 @@ def load_split(folder: str | Path, train_fraction: float = 0.85, mirror: bool = 
         if mirror:
             train.append(split_clip(load_clip(npz, audio, tg, mirror=True), train_fraction)[0])
     return train, val
-
-
-@dataclass
-class Normalizer:
-    """Per-feature mean / std of the training frames; the RQ-VAE works on normalised features."""
-
-    mean: np.ndarray  # (126,)
-    std: np.ndarray   # (126,)
-
-    @classmethod
-    def fit(cls, clips: list[Clip]) -> "Normalizer":
-        x = np.concatenate([c.features for c in clips]).astype(np.float64)
-        # Floor the std: some 6D components of near-static joints barely move.
-        return cls(x.mean(0).astype(np.float32), np.maximum(x.std(0), 1e-2).astype(np.float32))
-
-    def normalize(self, x: np.ndarray) -> np.ndarray:
-        return ((x - self.mean) / self.std).astype(np.float32)
-
-    def denormalize(self, x: np.ndarray) -> np.ndarray:
-        return (x * self.std + self.mean).astype(np.float32)
-
-    def to_json(self) -> dict:
-        """JSON-able form; read back, validated, by core.generation.model_folder.load_normalizer."""
-        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
 
 @dataclass

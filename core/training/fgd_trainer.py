@@ -20,7 +20,7 @@ from ...models.checkpoint import save_module
 from ...models.config import FGDConfig
 from ...models.fgd import FGDAutoencoder, as_windows
 from .corpus import Corpus, WindowSource, open_corpus
-from .dataset import Normalizer
+from ..motion.normalizer import Normalizer
 from .trainer import check_epochs
 
 FGD_WINDOW_STEP = 10  # frames between training windows (0.5 s), as the evaluation's windows

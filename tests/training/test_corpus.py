@@ -11,7 +11,8 @@ import soundfile as sf
 
 from speech_gestures.core.training import corpus as corpus_mod
 from speech_gestures.core.training.corpus import WindowSource, open_corpus, speaker_of
-from speech_gestures.core.training.dataset import Normalizer, load_split, make_windows
+from speech_gestures.core.motion.normalizer import Normalizer
+from speech_gestures.core.training.dataset import load_split, make_windows
 from speech_gestures.core.speech.vocab import build_vocabulary
 from synthetic_beat2 import build_corpus
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from speech_gestures.core.training.dataset import Normalizer, find_triplets, load_split, make_windows
+from speech_gestures.core.motion.normalizer import Normalizer
+from speech_gestures.core.training.dataset import find_triplets, load_split, make_windows
 from speech_gestures.errors import DataError
 
 
