@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ...errors import ModelError
-from ..motion.clip import continuous_quats, output_positions, quats_at, smooth_frames
+from ..motion.clip import continuous_quats, output_positions, quats_at_smooth, smooth_frames
 from ..motion.rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
 from ..motion.windows import MODEL_FPS, SLOT_FRAMES, WindowPlan, blend_windows, plan_windows
 from .callbacks import Cancelled, Progress, report, stop_if
@@ -158,27 +158,30 @@ class Decoder:
             b = min(a + step, end)
             report(progress, 0.85 + 0.14 * (a - first) / (end - first), "decoding motion")
             m0, m1, pos = output_positions(a, b, fps, total)
-            if prev is not None and m0 > prev[0] + prev[1].shape[1] - 1:
-                # Below 20 fps a chunk may skip model frames: start at the last one decoded before.
-                pos, m0 = pos + m0 - (prev[0] + prev[1].shape[1] - 1), prev[0] + prev[1].shape[1] - 1
-            # (K, M, 21, 4); ref (K, 21, 4): model frame m0 as the chunk before decoded it.
-            decoded = self.with_speech_dynamics(_finite(self.decode(tokens, plan, (m0, m1))), wav, total, (m0, m1),
+            # One more model frame each side: the spline of quats_at_smooth reads four around a position.
+            lo, hi = max(0, m0 - 1), min(total, m1 + 1)
+            if prev is not None:
+                # Start on a frame the chunk before decoded (below 20 fps a chunk may skip some).
+                lo = min(lo, prev[0] + prev[1].shape[1] - 1)
+            pos = pos + (m0 - lo)
+            # (K, M, 21, 4); ref (K, 21, 4): model frame lo as the chunk before decoded it.
+            decoded = self.with_speech_dynamics(_finite(self.decode(tokens, plan, (lo, hi))), wav, total, (lo, hi),
                                                 spans)
-            q20 = continuous_takes(decoded, None if prev is None else prev[1][:, m0 - prev[0]])
-            out[:, a - first:b - first] = np.stack([quats_at(q, pos) for q in q20])
+            q20 = continuous_takes(decoded, None if prev is None else prev[1][:, lo - prev[0]])
+            out[:, a - first:b - first] = np.stack([quats_at_smooth(q, pos) for q in q20])
             if hands is not None:  # fingers follow the (final) arm motion, at the model rate
                 h20 = np.stack([aa_to_quat(self.hands.predict(q)) for q in q20])  # (K, M, 30, 4)
-                hands[:, a - first:b - first] = np.stack([quat_to_aa(quats_at(continuous_quats(h), pos))
+                hands[:, a - first:b - first] = np.stack([quat_to_aa(quats_at_smooth(continuous_quats(h), pos))
                                                           for h in h20])
-            prev = (m0, q20)
+            prev = (lo, q20)
         return out, hands
 
 
 def output_quats(q20: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """Model-rate rotations (K, M, 21, 4) -> (K, len(pos), 21, 4) float32 at the output positions
-    (core.motion.clip.output_positions), sign-continuous along time so keys never interpolate through a
+    (core.motion.clip.output_positions; a C1 spline between model frames, quats_at_smooth), sign-continuous along time so keys never interpolate through a
     spurious turn (decoded quaternions come from matrices, w >= 0 per frame)."""
-    return np.stack([quats_at(q, pos) for q in continuous_takes(q20)]).astype(np.float32)
+    return np.stack([quats_at_smooth(q, pos) for q in continuous_takes(q20)]).astype(np.float32)
 
 
 def continuous_takes(q20: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:

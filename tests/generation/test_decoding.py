@@ -71,6 +71,7 @@ def test_chunked_decoding_equals_one_decode_of_the_whole_clip(gen, shared_data):
         assert len(plan.starts) > CHUNK_ROWS // k  # more than one decode chunk
         n = takes.num_frames
         m0, m1, pos = output_positions(0, n, fps, plan.num_slots * SLOT_FRAMES)
+        m1 = min(plan.num_slots * SLOT_FRAMES, m1 + 1)  # the spline's neighbour past the last position
         activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, words=word_spans(words))[m0:m1]  # the speech dynamics stage too
         decoded = apply_speech_dynamics(gen.decoder.decode(takes.tokens, plan, (m0, m1)), gen.decoder.mean_pose,
                                         activity, gen.decoder.quiet_gain)
