@@ -33,6 +33,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "seed": (0, 2**31 - 1),
     "guidance": (0.0, 5.0),  # "Follow speech": classifier-free guidance; 1 = as trained
     "beat_choices": (1, 16),  # samples per window and take for beat-aware sampling; 1 = off (cost grows with it)
+    "speech_gain": (0.0, 1.0),  # strength of the speech-activity gain (core/generation/speech_gain.py); 0 = off
     # Output of a generate / reroll request.
     "fps": (1, 240),
     # Seconds of audio one request may cover: 3 hours (a long lecture); the memory budget
@@ -56,6 +57,7 @@ HINTS: dict[str, str] = {
     "seed": "Use any whole number in the range; the same seed gives the same takes.",
     "guidance": "1 samples as trained, higher follows the speech more closely, 0 ignores it.",
     "beat_choices": "1 samples each window once (fastest); 8 is the default; fewer is faster and lands fewer beats on the speech.",
+    "speech_gain": "0 keeps the model's motion through pauses, 1 calms it fully where no one speaks.",
     "fps": "Use the scene's frame rate, e.g. 24 or 30.",
     "seconds": "Generate a long recording in parts (e.g. one request per chapter).",
     "threads": f"Use 1 (steady on a busy machine) up to this machine's {_cores()} cores; 0 = torch's default.",

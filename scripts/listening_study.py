@@ -69,12 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     gen = Generator(a.model)
     rows = []
     for cfg in configs:
-        gain_setting = _gain_setter(gen, cfg["gain"])
         t_total, per = 0.0, []
         for seed in a.seeds:
             for i, (name, wav, words) in enumerate(clips):
                 _, other_wav, other_words = clips[(i + 1) % len(clips)]
-                settings = SamplingSettings(candidates=a.takes, seed=seed, beat_choices=cfg["beat"], **gain_setting)
+                settings = SamplingSettings(candidates=a.takes, seed=seed, beat_choices=cfg["beat"],
+                                            speech_gain=cfg["gain"])
                 t0 = time.perf_counter()
                 takes = gen.generate(wav, words, settings, fps=FPS)
                 t_total += time.perf_counter() - t0
@@ -98,15 +98,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _gain_setter(gen, gain: float) -> dict:
-    """Sampling-settings fields for speech-gain strength ``gain`` (the setting when it exists)."""
-    from speech_gestures.sampling_settings import SamplingSettings
-
-    if "speech_gain" in SamplingSettings.__dataclass_fields__:
-        return {"speech_gain": gain}
-    from speech_gestures.core.generation.speech_gain import QUIET_GAIN
-    gen.quiet_gain = 1.0 - gain * (1.0 - QUIET_GAIN)
-    return {}
 
 
 if __name__ == "__main__":

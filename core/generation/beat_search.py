@@ -35,6 +35,7 @@ from ...errors import InputError
 from ..motion.rotations import quat_to_matrix
 from ..motion.skeleton import forward_kinematics
 from ..motion.windows import MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, plan_windows
+from .speech_gain import SpeechGain
 from .callbacks import Cancelled, stop_if
 
 if TYPE_CHECKING:
@@ -168,11 +169,11 @@ class BeatSearch:
 
     def best(self, wav: np.ndarray, plan: WindowPlan, tokens: np.ndarray, codes: np.ndarray, starts: list[int],
              free: np.ndarray, run: int, cancelled: Cancelled | None = None,
-             spans: np.ndarray | None = None) -> np.ndarray:
+             gain: SpeechGain = SpeechGain()) -> np.ndarray:
         """(K, Wc) int64 index of the best-aligned of the n samples ``codes`` (K, n, Wc, run, D) of
         each take's window starting at slot ``starts[j]``, given the clip's ``tokens`` (K,
         padded_slots, D) (-1 where free) and the slots ``free`` (padded_slots,) bool this pass
-        samples; ``spans``: the words' (W, 2) times, for the speech dynamics.
+        samples; ``gain``: the request's speech-activity gain, as the take gets it.
 
         Each sample is scored against the recording's onsets as the take will move there: decoded
         in the take's context (the half-overlapping decoding windows around it, blended, as
@@ -207,7 +208,7 @@ class BeatSearch:
                 q = self.decoder.decode(alone, plan_windows(t, t), (0, frames[1] - frames[0]))
             # The take's speech dynamics, as the take's decoding applies them (they set which minima
             # pass the beat threshold in quiet stretches), then the body on a resting root.
-            q = self.decoder.with_speech_dynamics(q, wav, total, frames, spans)
+            q = self.decoder.with_speech_dynamics(q, wav, total, frames, gain)
             local = np.empty((k * n, q.shape[1], 22, 3, 3), np.float32)  # root + body: the joints beats use
             local[:, :, 0] = np.eye(3, dtype=np.float32)
             local[:, :, 1:] = quat_to_matrix(q)

@@ -20,7 +20,7 @@ from ..motion.clip import continuous_quats, output_positions, quats_at_smooth, s
 from ..motion.rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
 from ..motion.windows import MODEL_FPS, SLOT_FRAMES, WindowPlan, blend_windows, plan_windows
 from .callbacks import Cancelled, Progress, report, stop_if
-from .speech_gain import QUIET_GAIN, apply_speech_dynamics, speech_activity
+from .speech_gain import SpeechGain, apply_speech_dynamics, speech_activity
 
 if TYPE_CHECKING:
     from ...models.rqvae import RQVAE
@@ -65,7 +65,6 @@ class Decoder:
         self.overlap = window_slots // 2  # see windows_for()
         # The model's mean pose (its feature normalisation) for the speech dynamics, (21, 4) wxyz.
         self.mean_pose = matrix_to_quat(sixd_to_matrix(norm.mean.reshape(21, 6).astype(np.float64)))
-        self.quiet_gain = QUIET_GAIN
 
     def windows_for(self, plan: WindowPlan, m0: int, m1: int) -> DecodeWindows:
         """The decoding windows, frames and slots that decoding model frames [m0, m1) of ``plan``'s clip takes."""
@@ -123,14 +122,16 @@ class Decoder:
         return matrix_to_quat(mats).astype(np.float32)
 
     def with_speech_dynamics(self, q: np.ndarray, wav: np.ndarray, total: int, frames: tuple[int, int],
-                             spans: np.ndarray | None) -> np.ndarray:
+                             gain: SpeechGain) -> np.ndarray:
         """Decoded rotations (K, M, 21, 4) of model frames ``frames`` of a ``total``-frame clip,
-        their amplitude following the speech activity (of the audio ``wav`` and the words' ``spans``
-        (W, 2) seconds, ``word_spans``): the take's motion there, as the whole take has it."""
-        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=spans)  # (M,): as the whole clip's
-        return apply_speech_dynamics(q, self.mean_pose, activity, self.quiet_gain)
+        their amplitude following the speech activity (of the audio ``wav`` and the words' spans)
+        as strongly as ``gain`` says: the take's motion there, as the whole take has it."""
+        if gain.quiet >= 1.0:  # strength 0: the model's motion alone
+            return q
+        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=gain.spans)  # (M,): as the whole clip's
+        return apply_speech_dynamics(q, self.mean_pose, activity, gain.quiet)
 
-    def decode_span(self, wav: np.ndarray, spans: np.ndarray, tokens: np.ndarray, plan: WindowPlan, fps: float,
+    def decode_span(self, wav: np.ndarray, gain: SpeechGain, tokens: np.ndarray, plan: WindowPlan, fps: float,
                     span: tuple[int, int], progress: Progress | None,
                     cancelled: Cancelled | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """Steps 3-4 for output frames ``span`` = [first, end): (K, end - first, 21, 4) float32, and
@@ -166,7 +167,7 @@ class Decoder:
             pos = pos + (m0 - lo)
             # (K, M, 21, 4); ref (K, 21, 4): model frame lo as the chunk before decoded it.
             decoded = self.with_speech_dynamics(_finite(self.decode(tokens, plan, (lo, hi))), wav, total, (lo, hi),
-                                                spans)
+                                                gain)
             q20 = continuous_takes(decoded, None if prev is None else prev[1][:, lo - prev[0]])
             out[:, a - first:b - first] = np.stack([quats_at_smooth(q, pos) for q in q20])
             if hands is not None:  # fingers follow the (final) arm motion, at the model rate

@@ -44,7 +44,7 @@ from .callbacks import Cancelled, Progress, report
 from .decoding import Decoder
 from .model_folder import load_prior, load_vae
 from .sampling import Sampler
-from .speech_gain import word_spans
+from .speech_gain import SpeechGain, word_spans
 from .take_size import check_take_size
 
 log = logging.getLogger(__name__)
@@ -174,10 +174,11 @@ class Generator:
         speaker = self.speaker_name(settings.speaker)  # an unknown name fails here, before any work
         settings = settings.replace(guidance=self.effective_guidance(settings))  # decided (and logged) once
         report(progress, 0.02, "encoding speech")
-        spans = word_spans(words)  # when the transcript says someone speaks (the speech dynamics)
+        # When the transcript says someone speaks, and how strongly motion calms outside speech.
+        gain = SpeechGain(word_spans(words), settings.speech_gain)
         tokens = self.sampler.sample(wav, words, plan, settings, self.speaker_index(settings.speaker), locked=locked,
-                                     progress=progress, cancelled=cancelled, spans=spans)
-        quats, hands = self.decoder.decode_span(wav, spans, tokens, plan, fps, span, progress, cancelled)
+                                     progress=progress, cancelled=cancelled, gain=gain)
+        quats, hands = self.decoder.decode_span(wav, gain, tokens, plan, fps, span, progress, cancelled)
         report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],
                                guidance=settings.guidance, hands=hands, speaker=speaker)

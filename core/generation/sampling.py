@@ -21,6 +21,7 @@ from ..speech.words import Word
 from .beat_search import BeatSearch
 from .callbacks import Cancelled, Progress
 from .decoding import chunk_windows
+from .speech_gain import SpeechGain
 
 # Rows (candidates x beat choices x windows) of one sampling batch: beat search multiplies a
 # window's rows by its choices (5 takes x 4 = 20), and at 64 a chunk held only 3 windows, paying the
@@ -47,9 +48,9 @@ class Sampler:
     @torch.no_grad()
     def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                speaker: int = 0, locked: np.ndarray | None = None, progress: Progress | None = None,
-               cancelled: Cancelled | None = None, spans: np.ndarray | None = None) -> np.ndarray:
+               cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain()) -> np.ndarray:
         """Token stacks (K, num_slots, D) as spoken by speaker row ``speaker``; ``locked`` (K,
-        num_slots, D) with -1 where free; ``spans``: ``word_spans(words)``, for the speech dynamics
+        num_slots, D) with -1 where free; ``gain``: the request's speech-activity gain, for beat search's scoring
         beat search scores with. ``settings.guidance`` is used as given (the caller has decided it:
         Generator.effective_guidance).
 
@@ -74,12 +75,12 @@ class Sampler:
                 if progress:
                     progress(0.1 + 0.7 * (i + n / len(chunks)) / len(passes),
                              f"sampling tokens (pass {i + 1}/{len(passes)}, part {n + 1}/{len(chunks)})")
-                self._sample_chunk(wav, words, plan, settings, speaker, tokens, chunk, free, gen, cancelled, spans)
+                self._sample_chunk(wav, words, plan, settings, speaker, tokens, chunk, free, gen, cancelled, gain)
         return tokens[:, : plan.num_slots].numpy()
 
     def _sample_chunk(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                       speaker: int, tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator,
-                      cancelled: Cancelled | None = None, spans: np.ndarray | None = None) -> None:
+                      cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain()) -> None:
         """Sample the free tokens of windows ``wins`` (one batch) into ``tokens`` (K, padded_slots, D).
 
         ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
@@ -104,7 +105,7 @@ class Sampler:
                              stop=cancelled).cpu().reshape(k, n, len(wins), run, d)
         if n > 1:
             best = torch.from_numpy(self.beats.best(wav, plan, tokens.numpy(), codes.numpy(), starts, free.numpy(),
-                                                    run, cancelled, spans))  # (K, Wc)
+                                                    run, cancelled, gain))  # (K, Wc)
             codes = codes[torch.arange(k)[:, None], best, torch.arange(len(wins))[None]]  # (K, Wc, run, D)
         else:
             codes = codes[:, 0]

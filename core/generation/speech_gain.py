@@ -17,6 +17,8 @@ rotation and the audio around it, so a reroll still changes only its slot plus t
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..speech.audio import SAMPLE_RATE
@@ -37,6 +39,21 @@ _SMOOTH_S = 0.12        # std of the Gaussian that smooths the gain (no jerk at 
 def _frame_db(frames: np.ndarray) -> np.ndarray:
     """(n, hop) samples -> (n,) frame energy in dB (sum of squares in one float64 pass, no copy)."""
     return 10.0 * np.log10(np.einsum("ij,ij->i", frames, frames, dtype=np.float64) / frames.shape[1] + 1e-10)
+
+
+@dataclass(frozen=True)
+class SpeechGain:
+    """The speech-activity gain of one request: when its transcript says someone speaks, and how
+    strongly the motion calms outside speech (``strength`` 0 = the model's motion alone, 1 = the
+    full calming, motion amplitude QUIET_GAIN in silence)."""
+
+    spans: np.ndarray | None = None  # (W, 2) seconds of the words (word_spans), None: the audio alone
+    strength: float = 1.0
+
+    @property
+    def quiet(self) -> float:
+        """Motion amplitude in silence: 1 (unchanged) at strength 0, QUIET_GAIN at strength 1."""
+        return 1.0 - self.strength * (1.0 - QUIET_GAIN)
 
 
 def word_spans(words) -> np.ndarray:

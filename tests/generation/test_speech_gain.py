@@ -1,6 +1,7 @@
 """Speech dynamics (core/generation/speech_gain.py) and the decoder-noise smoothing, on real speech."""
 
 import numpy as np
+import pytest
 
 from speech_gestures.core.speech.audio import load_audio
 from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
@@ -74,3 +75,38 @@ def test_smoothing_removes_frame_noise_and_keeps_strokes():
     assert np.abs(np.diff(y, 3)).mean() < 0.3 * np.abs(np.diff(x[0, :, 0], 3)).mean()
     assert np.abs(y - stroke)[5:-5].max() < 0.2
     assert smooth_frames(x, 0.0) is x
+
+
+def test_speech_gain_setting_scales_the_calming_and_leaves_the_tokens(shared_data):
+    """The "Calm in pauses" setting: 0 is the model's motion alone (the decoded rotations as they
+    are), 1 the full calming; tokens do not depend on it without beat search."""
+    from speech_gestures.core.generation.generator import Generator
+    from speech_gestures.core.speech.audio import load_audio
+    from speech_gestures.core.speech.transcript import load_transcript
+    from speech_gestures.sampling_settings import SamplingSettings
+    from speech_gestures.errors import InputError
+
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")[: 16000 * 20]
+    words = [w for w in load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid", wav) if w.end < 20]
+    gen = Generator()
+    takes = {g: gen.generate(wav, words, SamplingSettings(candidates=2, seed=3, beat_choices=1, speech_gain=g), fps=20.0)
+             for g in (0.0, 0.5, 1.0)}
+    for g in (0.5, 1.0):
+        np.testing.assert_array_equal(takes[g].tokens, takes[0.0].tokens)
+    # Distance from the model's mean pose, inside pauses: largest with the gain off.
+    base = gen.decoder.mean_pose
+    t = (np.arange(takes[0.0].num_frames) + 0.5) / 20.0
+    speaking = np.zeros(len(t), bool)
+    for w in words:
+        speaking |= (t >= w.start - 0.2) & (t < w.end + 0.2)
+    def away(q):
+        return np.abs(np.sum(q[:, ~speaking] * base, -1)).mean()  # |cos| of half the angle: 1 = at the mean
+    assert (~speaking).sum() >= 10, (~speaking).sum()
+    assert away(takes[0.0].quats) < away(takes[0.5].quats) < away(takes[1.0].quats)
+    # Strength 0 leaves the decoded motion as it is.
+    plan = gen._plan(wav, 20.0, None, 2)[2]
+    raw = gen.decoder.decode(takes[0.0].tokens, plan)
+    np.testing.assert_allclose(np.abs(np.sum(takes[0.0].quats * raw[:, :takes[0.0].num_frames], -1)), 1.0, atol=1e-4)
+    for bad in (-0.1, 1.5, float("nan"), "high"):
+        with pytest.raises(InputError, match="speech_gain"):
+            SamplingSettings(speech_gain=bad)
