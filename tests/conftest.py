@@ -72,6 +72,18 @@ def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -
                                 lambda data: build_corpus(data, shared_data / "beat2", common.SPEAKER_TAKES, split=None))
 
 
+# A test that needs a trained model (the tiny models train for a minute on first use) or the full
+# extension zip is slow by that alone: `pytest -m "not slow"` (the fast loop) leaves it out. Tests
+# slow for other reasons (they train, or run for more than a few seconds) carry the mark themselves.
+_SLOW_FIXTURES = {"tiny_model", "speaker_model", "extension_build_full"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_configure(config):
     # The preprocessed corpus of a read-only data folder (../shared/data) goes to a cache folder of
     # this test session, not ~/.cache (core/training/corpus.py); training subprocesses inherit it.

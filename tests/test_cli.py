@@ -42,6 +42,7 @@ def test_a_second_run_replaces_the_first_runs_files_and_nothing_else(generate_ar
     assert sorted(json.loads((out / "tokens.json").read_text())["tokens"]) == ["candidate_1", "candidate_2"]
 
 
+@pytest.mark.slow
 def test_a_failed_write_leaves_the_earlier_run_as_it_was(generate_args, tmp_path):
     out = tmp_path / "takes"
     assert main(generate_args(out, candidates=2)) == 0  # 4.9 s: files of about 100 kB

@@ -62,6 +62,7 @@ def test_committed_manifest_is_the_light_one() -> None:
     assert "files" in manifest["permissions"]
 
 
+@pytest.mark.slow
 def test_light_build_validates_and_ships_only_the_package(extension_build: dict) -> None:
     assert "Success" in extension_build["validate"], extension_build["validate"]
     assert "Success" in extension_build["validate_zip"], extension_build["validate_zip"]
@@ -91,6 +92,7 @@ def test_validate_with_each_blender_builder(python: Path) -> None:
     assert "Success" in out
 
 
+@pytest.mark.slow
 def test_wheels_stage_lists_wheels_and_leaves_manifest_alone(tmp_path: Path) -> None:
     """The staged manifest of a wheels build lists the wheels and validates; the committed one is unchanged.
 
@@ -158,6 +160,7 @@ def test_install_full_zip_with_wheels(python: Path, extension_build_full: dict, 
              tests["test_cold_enable_registers_again"].get("enable_s"))
 
 
+@pytest.mark.slow
 def test_build_script_cli_light(tmp_path: Path) -> None:
     """The script's command line works as documented and writes where it is told."""
     summary = build_extension_zip(tmp_path)

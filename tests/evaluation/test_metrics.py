@@ -286,6 +286,7 @@ def test_metrics_module_does_not_import_torch():
 # -- FGD ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_windows):
     torch = pytest.importorskip("torch")
     from speech_gestures.models.config import FGDConfig

@@ -48,6 +48,7 @@ def peak_rss_mb(cmd: list[str]) -> float:
     return usage.ru_maxrss / 1024
 
 
+@pytest.mark.slow
 def test_memory_grows_only_by_the_audio_and_the_output(tiny_model, speech_dir, tmp_path):
     peaks = {}
     for minutes in (1, 20):

@@ -190,6 +190,7 @@ def test_epochs_below_one_is_an_error_and_writes_nothing(tmp_path, shared_data, 
     assert "--epochs" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_epochs_zero_never_replaces_a_trained_models_normalization(stages, shared_data):
     before = (stages / "normalization.json").read_bytes()
     with pytest.raises(InputError):
@@ -197,6 +198,7 @@ def test_epochs_zero_never_replaces_a_trained_models_normalization(stages, share
     assert (stages / "normalization.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_resume_keeps_the_normalization_it_was_trained_with(stages, shared_data):
     # Another train fraction fits other statistics: a resumed model must keep its own.
     before = (stages / "normalization.json").read_bytes()
@@ -208,6 +210,7 @@ def test_resume_keeps_the_normalization_it_was_trained_with(stages, shared_data)
     assert json.loads((stages / "normalization.json").read_text()) == json.loads(before)
 
 
+@pytest.mark.slow
 def test_a_prior_trained_on_another_vae_is_refused(stages, shared_data):
     Generator(stages)  # the pair as trained loads
     train_vae(shared_data / "beat2", stages, TINY_VAE, TrainOptions(epochs=1, seed=7, **QUIET))
@@ -226,6 +229,7 @@ def test_a_normalization_from_another_training_is_refused(stages):
     _refused(stages, "normalization.json")
 
 
+@pytest.mark.slow
 def test_an_interrupted_save_leaves_the_previous_set(stages, shared_data, monkeypatch):
     """A prior run stopped while saving (here: the vocabulary of other data fails to be written)
     leaves the earlier prior, vocabulary and weights as they were."""
@@ -272,6 +276,7 @@ def test_damaged_fasttext_file(tmp_path, name, content):
     assert name in info.value.message and "fasttext" in info.value.hint.lower()
 
 
+@pytest.mark.slow
 def test_the_engine_answers_a_damaged_model_with_a_model_error(model, shared_data):
     """What Blender shows: a typed ModelError naming the file, not 'Internal engine error'."""
     from speech_gestures.core.engine.client import EngineClient

@@ -77,6 +77,7 @@ def test_smoothing_removes_frame_noise_and_keeps_strokes():
     assert smooth_frames(x, 0.0) is x
 
 
+@pytest.mark.slow
 def test_speech_gain_setting_scales_the_calming_and_leaves_the_tokens(shared_data):
     """The "Calm in pauses" setting: 0 is the model's motion alone (the decoded rotations as they
     are), 1 the full calming; tokens do not depend on it without beat search."""

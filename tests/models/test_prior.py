@@ -363,6 +363,7 @@ def test_checkpoint_with_separate_query_key_value_loads_into_the_fused_projectio
 # Training and the paper's configuration
 
 
+@pytest.mark.slow
 def test_training_on_a_fixed_batch_reduces_loss():
     model = tiny_model(1).train()
     wav, ids, codes = tiny_batch(4, seed=1)

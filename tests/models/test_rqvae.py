@@ -254,6 +254,7 @@ def test_eval_mode_never_mutates_buffers() -> None:
 
 
 # ------------------------------------------------------------------------------------- real data
+@pytest.mark.slow
 def test_training_on_real_beat2_motion_reduces_loss(shared_data) -> None:
     # The project's own loading path: BEAT2 npz -> slerp to 20 fps -> 126 6D body features.
     motion = resample_motion(load_motion(shared_data / "beat2" / "2_scott_0_1_1.npz"), 20.0)

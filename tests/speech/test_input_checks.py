@@ -184,6 +184,7 @@ def test_a_matching_training_take_is_silent(tmp_path, shared_data, caplog):
 
 # ---- the command line shows them ----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_cli_generate_warns_about_a_transcript_past_the_end(shared_data, tmp_path, caplog):
     words = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
     late = tmp_path / "late.json"

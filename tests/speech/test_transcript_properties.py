@@ -118,6 +118,7 @@ JSON_VALUES = st.recursive(
     max_leaves=30)
 
 
+@pytest.mark.slow
 @FAST
 @given(JSON_VALUES)
 def test_any_json_value(value) -> None:
@@ -131,6 +132,7 @@ WORD_ENTRY = st.fixed_dictionaries({"word": st.text(max_size=10) | st.integers()
                                    optional={"start": ANY_TIME, "end": ANY_TIME})
 
 
+@pytest.mark.slow
 @FAST
 @given(st.lists(WORD_ENTRY, min_size=1, max_size=8), st.sampled_from(["list", "words", "segments"]))
 def test_json_word_entries_with_any_times(entries, layout: str) -> None:
@@ -140,6 +142,7 @@ def test_json_word_entries_with_any_times(entries, layout: str) -> None:
     _parse_or_refuse(json.dumps(doc), "json")
 
 
+@pytest.mark.slow
 @FAST
 @given(st.sampled_from(range(len(_seed_texts()))), st.data())
 def test_mutated_real_transcripts(index: int, data) -> None:
@@ -151,6 +154,7 @@ TIME = st.one_of(st.tuples(st.integers(0, 99), st.integers(0, 99), st.integers(0
                  st.just((10 ** 30, 0, 0, 0)))
 
 
+@pytest.mark.slow
 @FAST
 @given(st.lists(st.tuples(TIME, TIME, st.text(max_size=15)), min_size=1, max_size=8), st.booleans())
 def test_generated_subtitles(cues, vtt: bool) -> None:

@@ -62,6 +62,7 @@ def test_word_vectors_trained_deterministic(beat2_sentences) -> None:
     assert np.all(np.linalg.norm(a[2:], axis=1) > 0)
 
 
+@pytest.mark.slow
 def test_word_vectors_independent_of_hash_seed(tmp_path: Path, shared_data: Path) -> None:
     """gensim is given a stable hash: two processes with different PYTHONHASHSEED agree."""
     code = (

@@ -22,6 +22,7 @@ from speech_gestures.core.training.corpus import WindowSource, open_corpus
 from speech_gestures.core.training.distributed import World, global_batches, rank_chunks
 from synthetic_beat2 import build_corpus
 
+
 HERE = Path(__file__).resolve().parent
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
 
@@ -68,6 +69,7 @@ def test_global_batches_are_the_same_whatever_the_world_size():
     assert [len(b) for b in global_batches(9, 4, torch.Generator(), 2)] == [4, 4]
 
 
+@pytest.mark.slow  # trains
 def test_two_ranks_give_the_gradients_and_codebook_of_one_process(windows, tmp_path):
     one = _steps(windows, tmp_path / "one", 1, 3, threshold=0.0)[0]
     acc = _steps(windows, tmp_path / "acc", 1, 3, threshold=0.0, micro=3)[0]  # gradient accumulation
@@ -83,6 +85,7 @@ def test_two_ranks_give_the_gradients_and_codebook_of_one_process(windows, tmp_p
             torch.testing.assert_close(other[name], one[name], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow  # trains
 def test_dead_code_resets_keep_the_ranks_identical(windows, tmp_path):
     r0, r1 = _steps(windows, tmp_path / "reset", 2, 4, threshold=1.0)
     assert not torch.equal(r0["state.quantizer.codebook"], _initial_codebook())  # codes moved / were reset
@@ -97,6 +100,7 @@ def _initial_codebook() -> torch.Tensor:
     return RQVAE(RQVAEConfig(hidden=(16, 16, 16), attn_blocks=1, res_blocks=1, codebook_size=32)).quantizer.codebook
 
 
+@pytest.mark.slow  # trains
 def test_torchrun_trains_a_beat2_corpus_resumes_with_another_world_size_and_generates(tmp_path, shared_data):
     data, model = tmp_path / "beat2", tmp_path / "model"
     build_corpus(data, shared_data / "beat2", 4, split={3: "val"})
@@ -138,6 +142,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow  # trains
 def test_a_killed_worker_leaves_the_last_complete_checkpoint_to_resume_from(tmp_path, shared_data):
     import signal
     import time
@@ -169,6 +174,7 @@ def test_a_killed_worker_leaves_the_last_complete_checkpoint_to_resume_from(tmp_
     assert json.loads((model / "rqvae.json").read_text())["epoch"] == done + 1
 
 
+@pytest.mark.slow  # trains
 def test_an_error_on_a_rank_ends_the_torchrun_run_instead_of_hanging(tmp_path):
     r = subprocess.run(TORCHRUN + ["-m", "speech_gestures", "train-vae", "--data", str(tmp_path / "missing"),
                                    "--out", str(tmp_path / "m"), "--quiet"],

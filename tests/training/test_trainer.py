@@ -14,6 +14,7 @@ from speech_gestures.models.checkpoint import load_module
 from speech_gestures.models.config import PriorConfig, RQVAEConfig
 from speech_gestures.models.rqvae import RQVAE
 
+
 TINY_VAE = RQVAEConfig(hidden=(32, 64, 64), attn_blocks=1, res_blocks=1)
 TINY_PRIOR = PriorConfig(width=64, heads=4, temporal_layers=2, depth_layers=1, tcn_blocks=2, tcn_channels=64)
 
@@ -32,6 +33,7 @@ def trained(tmp_path_factory, shared_data):
     return folder
 
 
+@pytest.mark.slow  # trains
 def test_vae_loss_clearly_drops_on_real_beat2(trained):
     rows = _log(trained, "rqvae")
     assert len(rows) == 16
@@ -40,6 +42,7 @@ def test_vae_loss_clearly_drops_on_real_beat2(trained):
     assert (trained / "rqvae_loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow  # trains
 def test_prior_loss_clearly_drops_on_real_beat2(trained):
     rows = _log(trained, "prior")
     assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
@@ -47,6 +50,7 @@ def test_prior_loss_clearly_drops_on_real_beat2(trained):
     assert len(vocab["words"]) > 50  # the BEAT2 transcript's words
 
 
+@pytest.mark.slow  # trains
 def test_checkpoint_reloads_without_pickle(trained, monkeypatch):
     # Any attempt to unpickle during loading fails the test.
     def refuse(*a, **k):
@@ -59,6 +63,7 @@ def test_checkpoint_reloads_without_pickle(trained, monkeypatch):
     assert meta["epoch"] == 16
 
 
+@pytest.mark.slow  # trains
 def test_resume_continues_from_the_saved_epoch(tmp_path, shared_data):
     opts = TrainOptions(epochs=2, progress=False)
     train_vae(shared_data / "beat2", tmp_path, TINY_VAE, opts)
@@ -67,6 +72,7 @@ def test_resume_continues_from_the_saved_epoch(tmp_path, shared_data):
     assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow  # trains
 def test_same_seed_same_weights(tmp_path, shared_data):
     opts = TrainOptions(epochs=1, progress=False)
     for name in ("a", "b"):
@@ -89,6 +95,7 @@ def test_missing_model_folder_is_a_clear_error(tmp_path):
         load_module(tmp_path, "rqvae", RQVAE)
 
 
+@pytest.mark.slow  # trains
 def test_resume_with_another_config_says_which_fields_differ(tmp_path, shared_data):
     train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
     other = RQVAEConfig(hidden=(32, 32, 32), attn_blocks=1, res_blocks=1)
@@ -97,6 +104,7 @@ def test_resume_with_another_config_says_which_fields_differ(tmp_path, shared_da
     assert "--set" in info.value.hint
 
 
+@pytest.mark.slow  # trains
 def test_resume_with_nothing_left_returns_the_last_epoch(tmp_path, shared_data):
     train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False))
     row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE, TrainOptions(epochs=1, progress=False, resume=True))
@@ -104,6 +112,7 @@ def test_resume_with_nothing_left_returns_the_last_epoch(tmp_path, shared_data):
     assert [r["epoch"] for r in _log(tmp_path, "rqvae")] == [1]
 
 
+@pytest.mark.slow  # trains
 def test_a_validation_part_shorter_than_a_window_is_skipped(tmp_path, shared_data):
     # 3 % of the 63.5 s clip is 1.9 s, less than one 3.2 s window: train anyway, without validation.
     row = train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
@@ -111,6 +120,7 @@ def test_a_validation_part_shorter_than_a_window_is_skipped(tmp_path, shared_dat
     assert row["epoch"] == 1 and "val_recon_loss" not in row
 
 
+@pytest.mark.slow  # trains
 def test_prior_resume_without_prior_state_rebuilds_vocabulary_and_vectors(tmp_path, shared_data):
     # A prior run stopped in its first epoch leaves vocab.json but no prior state: resuming must
     # start afresh with the data's vocabulary (and its word vectors), not the stale file.
@@ -129,6 +139,7 @@ def test_learning_rate_warm_up_and_cosine_schedule():
     assert all(a >= b for a, b in zip(cos[1:], cos[2:]))
 
 
+@pytest.mark.slow  # trains
 def test_schedule_reaches_the_optimizer_and_cuda_is_refused_without_a_gpu(tmp_path, shared_data):
     train_vae(shared_data / "beat2", tmp_path, TINY_VAE,
               TrainOptions(epochs=1, progress=False, warmup_steps=2, cosine=True, cache=str(tmp_path / "cache")))
