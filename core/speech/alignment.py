@@ -1,0 +1,204 @@
+"""Forced alignment of untimed text to speech with pocketsphinx: where each word of a script is spoken.
+
+The recording is cut at pauses (core/speech/pauses.py) and aligned chunk by chunk. Which words
+belong to a chunk is left to the decoder: its grammar is the text from the first word not yet
+placed, and it may end after any word in a window around the count the chunk's voiced time
+predicts, so the acoustics, not a proportion, decide where the text crosses a pause. Words the
+dictionary lacks get a pronunciation (core/speech/pronounce.py). A chunk that cannot be aligned
+gets today's estimate (core/speech/word_timing.py) for its share of the words; the whole
+recording always gets times.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from ...errors import TranscriptError
+from .pauses import speech_chunks
+from .pronounce import pronounce
+from .sphinx import decode, decoder, spoken
+from .word_timing import estimate_word_times
+from .words import Word, normalize_word, spread_words
+
+log = logging.getLogger(__name__)
+
+_guessed: set[str] = set()  # words given a pronunciation here (or none found), not CMUdict's
+
+LOOKAHEAD_S = 5.0
+"""Seconds of the next chunk decoded with each chunk (and then decoded again as its own start)."""
+
+MAX_UNKNOWN_FRACTION = 0.5
+"""More unknown words than this (not English, or no real words) and the text is not aligned."""
+
+
+def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
+                warnings: list[str] | None = None) -> list[Word]:
+    """Word times for untimed ``tokens`` spoken in ``wav``.
+
+    Args:
+        tokens: words in spoken order, as written (see ``words.split_words``).
+        wav: (S,) float waveform at ``sr`` (16 kHz: the acoustic model's rate).
+        sr: sample rate; only 16000 is aligned, other rates get the estimate.
+        warnings: if given, what could not be aligned is appended here (else logged).
+
+    Returns:
+        one Word per non-empty token, in order, with the token's spelling.
+    """
+    tokens = [t for t in tokens if normalize_word(t)]
+    if not tokens or wav is None:
+        return estimate_word_times(tokens, wav, sr)  # raises the transcript errors it documents
+    wav = np.asarray(wav).reshape(-1)
+    if sr != 16000:
+        _warn(warnings, f"Audio at {sr} Hz cannot be aligned (16 kHz needed); word times are estimated.")
+        return estimate_word_times(tokens, wav, sr)
+    keys = [normalize_word(t) for t in tokens]
+    dec, lock = decoder("align")
+    with lock:
+        unknown = _add_pronunciations(dec, keys)
+        lacking = [k for k in keys if k in unknown]  # every occurrence counts
+        if len(lacking) > MAX_UNKNOWN_FRACTION * len(keys):
+            _warn(warnings, f"{len(lacking)} of {len(keys)} words are not English words the aligner knows "
+                            f"(e.g. '{lacking[0]}'); word times are estimated from the audio instead.")
+            return estimate_word_times(tokens, wav, sr)
+        unsayable = [k for k in lacking if dec.lookup_word(k) is None]
+        if lacking:
+            _warn(warnings, f"{len(lacking)} of {len(keys)} words are not in the pronouncing dictionary "
+                            f"(e.g. {', '.join(repr(u) for u in list(dict.fromkeys(lacking))[:3])}): "
+                            f"{len(lacking) - len(unsayable)} were aligned with a guessed pronunciation, "
+                            f"{len(unsayable)} timed between their neighbours.")
+        # Words with no pronunciation at all (another script) are left out of the grammar and
+        # timed between their aligned neighbours.
+        sayable = [i for i, k in enumerate(keys) if dec.lookup_word(k) is not None]
+        timed = _align_chunks(dec, [tokens[i] for i in sayable], [keys[i] for i in sayable], wav, sr, warnings)
+    return _between_neighbours(tokens, sayable, timed, len(wav) / sr)
+
+
+def _between_neighbours(tokens: list[str], sayable: list[int], timed: list[Word],
+                        duration: float) -> list[Word]:
+    """All ``tokens`` in order: the aligned ones (``tokens[sayable[i]]`` is ``timed[i]``) as they
+    are, each run of the others spread over the gap between its aligned neighbours (sharing the
+    previous word's time when the gap is shorter than 0.1 s a word)."""
+    if len(sayable) == len(tokens):
+        return timed
+    out: list[Word] = []
+    slot = dict(zip(sayable, timed))
+    i = 0
+    while i < len(tokens):
+        if i in slot:
+            out.append(slot[i])
+            i += 1
+            continue
+        j = i
+        while j < len(tokens) and j not in slot:
+            j += 1
+        run = tokens[i:j]
+        a = out[-1].end if out else 0.0
+        b = slot[j].start if j < len(tokens) else duration
+        if b - a < 0.1 * len(run) and out:
+            prev = out.pop()  # no room: the previous word shares its time with the run
+            run, a = [prev.text] + run, prev.start
+        out.extend(spread_words(run, a, max(a, b)))
+        i = j
+    return out
+
+
+def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: int,
+                  warnings: list[str] | None) -> list[Word]:
+    """Align chunk after chunk, each from the first word the previous ones left.
+
+    Each chunk is decoded together with up to ``LOOKAHEAD_S`` of the next one and keeps only the words that end in its own
+    time: the look-ahead makes the text cross the pause where the acoustics say. Decoded alone, a
+    chunk may end its text early and call the rest silence (a disfluency, a cough), and every later
+    chunk would start on the wrong word.
+    """
+    chunks = speech_chunks(wav, sr)
+    voiced = np.array([v for _, _, v in chunks]) + 1e-3  # (C,)
+    n = len(keys)
+    out: list[Word] = []
+    pos = 0  # first word not yet placed
+    for c, (t0, t1, _) in enumerate(chunks):
+        last = c == len(chunks) - 1
+        left = n - pos
+        own = left * voiced[c] / voiced[c:].sum()  # this chunk's share of the words by voiced time
+        span_end = t1 if last else min(chunks[c + 1][1], t1 + LOOKAHEAD_S)
+        if last:
+            ends = (n, n)
+        else:
+            expect = left * voiced[c:c + 2].sum() / voiced[c:].sum()
+            slack = 0.5 * expect + 6
+            ends = (max(pos, math.floor(expect - slack) + pos), min(n, math.ceil(expect + slack) + pos))
+        span = wav[int(round(t0 * sr)):int(round(span_end * sr))]
+        words = _align_chunk(dec, keys, pos, ends, span, t0) if left else []
+        if words is None:
+            take = left if last else min(left, int(round(own)))
+            _warn(warnings, f"Speech from {t0:.2f} s to {t1:.2f} s could not be aligned; its "
+                            f"{take} words have estimated times.")
+            if take:
+                piece = wav[int(round(t0 * sr)):int(round(t1 * sr))]
+                out.extend(Word(w.text, w.start + t0, w.end + t0)
+                           for w in estimate_word_times(tokens[pos:pos + take], piece, sr))
+            pos += take
+            continue
+        if not last:
+            words = [(a, b) for a, b in words if 0.5 * (a + b) < t1]  # the next chunk re-aligns the rest
+        out.extend(Word(tokens[pos + i], a, b) for i, (a, b) in enumerate(words))
+        pos += len(words)
+    return out
+
+
+def _align_chunk(dec, keys: list[str], pos: int, ends: tuple[int, int], piece: np.ndarray,
+                 t0: float) -> list[tuple[float, float]] | None:
+    """Times of ``keys[pos:e]`` in ``piece`` for the ``e`` in ``ends`` the decoder finds best.
+
+    The grammar is a chain of the words from ``pos`` with an exit after each word whose index is
+    in [ends[0], ends[1]]; fillers (silence, noise) may go between any two words.
+
+    Returns:
+        (start, end) s per aligned word, or None when the search reached no exit.
+    """
+    import pocketsphinx
+
+    lo, hi = ends
+    m = hi - pos  # words in the chain
+    final = m + 1
+    fsg = pocketsphinx.FsgModel("chunk", dec.get_logmath(), float(dec.config["lw"]), m + 2)
+    for i in range(m):
+        fsg.trans_add(i, i + 1, 0, fsg.word_add(keys[pos + i]))
+    for j in range(lo - pos, m + 1):
+        fsg.null_trans_add(j, final, 0)
+    fsg.set_start_state(0)
+    fsg.set_final_state(final)
+    dec.add_fsg("chunk", fsg)
+    dec.activate_search("chunk")
+    segments = list(spoken(decode(dec, piece, t0)))
+    words = [s.word for s in segments]
+    if not (lo - pos <= len(words) <= m) or words != keys[pos:pos + len(words)]:
+        return None  # the search stopped short of an exit and backtracked from elsewhere
+    return [(s.start, s.end) for s in segments]
+
+
+def _add_pronunciations(dec, keys: list[str]) -> set[str]:
+    """Give the decoder a pronunciation for each word it lacks; returns the words it lacked.
+
+    A word with no Latin letters or digits gets none (it is counted, and its chunk can still be
+    aligned only if it is rare: see ``MAX_UNKNOWN_FRACTION``).
+    """
+    for k in dict.fromkeys(keys):
+        if k in _guessed or dec.lookup_word(k) is not None:
+            continue
+        _guessed.add(k)  # the shared decoder keeps the word: remember it was not the dictionary's
+        phones = pronounce(k, dec.lookup_word)
+        if phones:
+            dec.add_word(k, phones)
+    return {k for k in keys if k in _guessed}
+
+
+def _warn(warnings: list[str] | None, message: str) -> None:
+    """Hand a warning to the caller's list, or log it when the caller gave none."""
+    if warnings is None:
+        log.warning("%s", message)
+    else:
+        warnings.append(message)
