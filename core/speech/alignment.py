@@ -55,7 +55,12 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
         _warn(warnings, f"Audio at {sr} Hz cannot be aligned (16 kHz needed); word times are estimated.")
         return estimate_word_times(tokens, wav, sr)
     keys = [normalize_word(t) for t in tokens]
-    dec, lock = decoder("align")
+    try:
+        dec, lock = decoder("align")
+    except ImportError:
+        _warn(warnings, "pocketsphinx is not installed, so plain text cannot be aligned; word times are "
+                        "estimated from the audio (pip install pocketsphinx into the engine's Python).")
+        return estimate_word_times(tokens, wav, sr)
     with lock:
         unknown = _add_pronunciations(dec, keys)
         lacking = [k for k in keys if k in unknown]  # every occurrence counts
@@ -131,7 +136,11 @@ def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: 
             slack = 0.5 * expect + 6
             ends = (max(pos, math.floor(expect - slack) + pos), min(n, math.ceil(expect + slack) + pos))
         span = wav[int(round(t0 * sr)):int(round(span_end * sr))]
-        words = _align_chunk(dec, keys, pos, ends, span, t0) if left else []
+        try:
+            words = _align_chunk(dec, keys, pos, ends, span, t0) if left else []
+        except RuntimeError as e:  # pocketsphinx refused the grammar or the audio: this chunk only
+            log.info("Alignment of %.2f-%.2f s failed: %s", t0, t1, e)
+            words = None
         if words is None:
             take = left if last else min(left, int(round(own)))
             _warn(warnings, f"Speech from {t0:.2f} s to {t1:.2f} s could not be aligned; its "

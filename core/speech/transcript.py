@@ -357,6 +357,30 @@ def format_textgrid(words: Iterable[Word], xmax: float, short: bool = False,
     return "\n".join(lines) + "\n"
 
 
+WRITABLE_SUFFIXES = (".TextGrid", ".srt", ".json")
+"""Transcript files :func:`format_words` writes (compared case-insensitively)."""
+
+
+def format_words(words: Iterable[Word], suffix: str, duration: float, source: str | None = None) -> str:
+    """Timed words as the content of a ``.TextGrid``, ``.srt`` or ``.json`` file (by ``suffix``).
+
+    Args:
+        words: timed words.
+        suffix: file suffix, one of :data:`WRITABLE_SUFFIXES`.
+        duration: the audio's length in seconds (a TextGrid's xmax).
+        source: where the times came from (``aligned``, ``recognised``...), kept in JSON only.
+    """
+    kind = suffix.lower()
+    if kind == ".textgrid":
+        return format_textgrid(words, duration)
+    if kind == ".srt":
+        return format_srt(words)
+    if kind == ".json":
+        return format_json(words, source)
+    raise TranscriptError(f"Cannot write a transcript as '{suffix}'.",
+                          f"Use one of {', '.join(WRITABLE_SUFFIXES)}.")
+
+
 # --------------------------------------------------------------------------------------------
 # Subtitles: SRT and WebVTT
 
@@ -394,6 +418,19 @@ def _cues(text: str) -> list[tuple[float, float, str]]:
                 cues.append((_ts_seconds(*g[:4]), _ts_seconds(*g[4:]), "\n".join(lines[i + 1:])))
                 break  # lines before the time line are a cue number / identifier
     return cues
+
+
+def format_srt(words: Iterable[Word]) -> str:
+    """Write words as SubRip subtitles, one cue per word, so :func:`parse_srt` reads the same times
+    back (to the millisecond) and an editor shows each word where it is spoken."""
+
+    def ts(x: float) -> str:
+        ms = int(round(max(x, 0.0) * 1000))
+        return f"{ms // 3600000:02d}:{ms // 60000 % 60:02d}:{ms // 1000 % 60:02d},{ms % 1000:03d}"
+
+    cues = [f"{i}\n{ts(w.start)} --> {ts(w.end)}\n{w.text}\n"
+            for i, w in enumerate(sorted(words, key=lambda w: w.start), 1)]
+    return "\n".join(cues)
 
 
 def parse_srt(text: str) -> list[Word]:
@@ -472,6 +509,16 @@ def parse_json(text: str) -> list[Word]:
             b = max(b, a)
         words.extend(spread_words(tokens, a, b))
     return words
+
+
+def format_json(words: Iterable[Word], source: str | None = None) -> str:
+    """Write words as ``{"words": [{"word", "start", "end"}, ...]}`` (what :func:`parse_json`
+    reads), with ``"source"`` (e.g. ``"aligned"``, ``"recognised"``) when given."""
+    data: dict = {"words": [{"word": w.text, "start": round(w.start, 3), "end": round(w.end, 3)}
+                            for w in sorted(words, key=lambda w: w.start)]}
+    if source is not None:
+        data["source"] = source
+    return json.dumps(data, ensure_ascii=False, indent=1) + "\n"
 
 
 def _num(x) -> float | None:
