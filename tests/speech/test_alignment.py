@@ -1,0 +1,111 @@
+"""core/speech/alignment.py (+ pauses.py, pronounce.py): plain text aligned to real speech vs forced-aligned TextGrids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from speech_gestures.core.evaluation.word_accuracy import start_errors, summary
+from speech_gestures.core.speech.alignment import align_words
+from speech_gestures.core.speech.audio import load_audio
+from speech_gestures.core.speech.pauses import speech_chunks
+from speech_gestures.core.speech.pronounce import letter_to_sound, number_words, pronounce
+from speech_gestures.core.speech.transcript import load_transcript
+from speech_gestures.core.speech.word_timing import estimate_word_times
+from speech_gestures.core.speech.words import split_words
+
+# (audio, reference TextGrid, plain text or None for the TextGrid's own words)
+RECORDINGS = [(f"beat2/2_scott_0_{k}.wav", f"beat2/2_scott_0_{k}.TextGrid", None)
+              for k in ("1_1", "2_2", "3_3", "4_4")]
+RECORDINGS.append(("speech/acoustic_corpus.wav", "speech/acoustic_corpus.TextGrid", "speech/acoustic_corpus.lab"))
+
+
+def _case(shared_data: Path, audio: str, grid: str, text: str | None):
+    """(waveform, reference words, plain-text tokens) of one recording."""
+    wav = load_audio(shared_data / audio)
+    ref = load_transcript(shared_data / grid)
+    tokens = split_words((shared_data / text).read_text()) if text else [w.text for w in ref]
+    return wav, ref, tokens
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("audio,grid,text", RECORDINGS, ids=[r[0].split("/")[1] for r in RECORDINGS])
+def test_alignment_matches_textgrid(shared_data: Path, audio: str, grid: str, text: str | None) -> None:
+    wav, ref, tokens = _case(shared_data, audio, grid, text)
+    warnings: list[str] = []
+    words = align_words(tokens, wav, warnings=warnings)
+    assert [w.text for w in words] == tokens  # every word kept, in order, as written
+    assert all(0 <= w.start <= w.end <= len(wav) / 16000 + 0.01 for w in words)
+    assert not any("could not be aligned" in m for m in warnings), warnings
+    got = summary(start_errors(words, ref))
+    est = summary(start_errors(estimate_word_times(tokens, wav), ref))
+    print(f"{audio}: aligned {got}, estimate {est}")
+    assert got["median_ms"] <= 40 and got["within_100"] >= 0.8, got
+    assert got["median_ms"] < est["median_ms"] and got["within_100"] > est["within_100"]
+
+
+def test_short_clip_and_unknown_word(shared_data: Path) -> None:
+    """mfa_michael (1.4 s): 'aligner' is not in CMUdict; it is aligned with a guessed pronunciation."""
+    wav = load_audio(shared_data / "speech/mfa_michael.flac")
+    ref = load_transcript(shared_data / "speech/mfa_michael.TextGrid")
+    warnings: list[str] = []
+    words = align_words([w.text for w in ref], wav, warnings=warnings)
+    assert [w.text for w in words] == [w.text for w in ref]
+    assert np.max(start_errors(words, ref)) <= 0.05
+    assert len(warnings) == 1 and "1 of 3 words" in warnings[0] and "'aligner'" in warnings[0]
+
+
+def test_text_that_cannot_fit_falls_back_to_the_estimate(shared_data: Path) -> None:
+    """Far more words than 1.4 s can hold: the chunk fails, gets the estimate and a warning with its
+    time range, and every word still gets a time."""
+    wav = load_audio(shared_data / "speech/mfa_michael.flac")
+    tokens = "montreal forced aligner".split() * 40
+    warnings: list[str] = []
+    words = align_words(tokens, wav, warnings=warnings)
+    assert [w.text for w in words] == tokens
+    assert words == estimate_word_times(tokens, wav)
+    assert any("from 0.00 s to 1.36 s could not be aligned; its 120 words" in m for m in warnings), warnings
+
+
+def test_non_english_text_gets_the_estimate(shared_data: Path) -> None:
+    wav = load_audio(shared_data / "speech/mfa_michael.flac")
+    tokens = ["蒙特利尔", "强制", "对齐器"]
+    warnings: list[str] = []
+    assert align_words(tokens, wav, warnings=warnings) == estimate_word_times(tokens, wav)
+    assert "3 of 3 words are not English words" in warnings[0]
+
+
+def test_unsayable_words_are_timed_between_neighbours(shared_data: Path) -> None:
+    wav = load_audio(shared_data / "speech/mfa_michael.flac")
+    warnings: list[str] = []
+    words = align_words(["montreal", "強制", "forced", "aligner"], wav, warnings=warnings)
+    assert [w.text for w in words] == ["montreal", "強制", "forced", "aligner"]
+    assert words[0].start <= words[1].start <= words[1].end <= words[2].start + 1e-9
+    assert "1 timed between their neighbours" in warnings[0]
+
+
+def test_speech_chunks_cut_in_pauses(shared_data: Path) -> None:
+    wav = load_audio(shared_data / "beat2/2_scott_0_1_1.wav")
+    ref = load_transcript(shared_data / "beat2/2_scott_0_1_1.TextGrid")
+    chunks = speech_chunks(wav, 16000, max_s=15.0)
+    assert chunks[0][0] == 0.0 and chunks[-1][1] == pytest.approx(len(wav) / 16000)
+    assert all(a[1] == b[0] for a, b in zip(chunks, chunks[1:]))  # they tile the recording
+    assert all(b - a <= 15.0 for a, b, _ in chunks) and len(chunks) >= 5
+    for _, cut, _ in chunks[:-1]:  # no reference word is cut in two
+        assert not any(w.start + 0.02 < cut < w.end - 0.02 for w in ref), cut
+
+
+def test_pronunciations_for_words_the_dictionary_lacks() -> None:
+    cmu = {"forty": "F AO R T IY", "two": "T UW", "gesture": "JH EH S CH ER", "bot": "B AA T",
+           "y": "W AY", "know": "N OW", "th": "T IY EY CH"}.get
+    assert number_words(42) == ["forty", "two"]
+    assert number_words(1905) == ["one", "thousand", "nine", "hundred", "five"]
+    assert number_words(2_000_013) == ["two", "million", "thirteen"]
+    assert pronounce("42", cmu) == "F AO R T IY T UW"
+    assert pronounce("gesturebot", cmu) == "JH EH S CH ER B AA T"
+    assert pronounce("y'know", cmu) == "W AY N OW"
+    assert letter_to_sound("blake") == "B L AE K"  # silent final e
+    assert letter_to_sound("shelley") == "SH EH L IY"  # one L for "ll"
+    assert pronounce("日本", cmu) == ""
