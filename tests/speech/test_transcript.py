@@ -12,7 +12,7 @@ import pytest
 
 from speech_gestures.core.speech.audio import load_audio
 from speech_gestures.errors import TranscriptError
-from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_textgrid, guess_kind, load_transcript, parse_transcript_text)
+from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_textgrid, format_words, guess_kind, load_transcript, parse_transcript_text)
 from speech_gestures.core.speech.word_timing import estimate_word_times
 from speech_gestures.core.speech.words import Word, normalize_word, split_words, words_to_frames
 
@@ -116,6 +116,21 @@ def test_srt() -> None:
     assert words[0].start == 1.0 and abs(words[0].end - 1.5) < 1e-9 and words[1].end == 2.0
     assert words[2].start == 3.5 and abs(words[-1].end - 5.5) < 1e-9
     assert all(b.start >= a.end - 1e-9 for a, b in zip(words, words[1:]))
+
+
+@pytest.mark.parametrize("suffix", [".TextGrid", ".srt", ".json"])
+def test_written_transcripts_read_back(shared_data: Path, tmp_path: Path, suffix: str) -> None:
+    """format_words writes what load_transcript reads back: the same words and times (ms)."""
+    words = load_transcript(shared_data / "speech/acoustic_corpus.TextGrid")
+    path = tmp_path / f"out{suffix}"
+    path.write_text(format_words(words, suffix, 26.72325, source="aligned"), encoding="utf-8")
+    back = load_transcript(path)
+    assert [w.text for w in back] == [w.text for w in words]
+    assert np.allclose([(w.start, w.end) for w in back], [(w.start, w.end) for w in words], atol=5e-4)
+    if suffix == ".json":
+        assert json.loads(path.read_text())["source"] == "aligned"
+    with pytest.raises(TranscriptError, match="Cannot write"):
+        format_words(words, ".vtt", 26.7)
 
 
 def test_vtt_with_inline_timestamps() -> None:
