@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # a script, not the add-on: tests/support/common.py makes the long speech
+sys.path.insert(0, str(ROOT / "tests" / "support"))  # a script, not the add-on: common.py makes the long speech
 
 import numpy as np  # noqa: E402
 
@@ -32,6 +32,7 @@ import common  # noqa: E402
 from speech_gestures.core.evaluation.word_accuracy import start_errors, summary  # noqa: E402
 from speech_gestures.core.speech.alignment import align_words  # noqa: E402
 from speech_gestures.core.speech.audio import load_audio  # noqa: E402
+from speech_gestures.core.speech.sphinx import decoder  # noqa: E402
 from speech_gestures.core.speech.transcript import load_transcript  # noqa: E402
 from speech_gestures.core.speech.word_timing import estimate_word_times  # noqa: E402
 from speech_gestures.core.speech.words import split_words  # noqa: E402
@@ -68,7 +69,7 @@ def error_table(base: float) -> None:
         wav = load_audio(DATA / audio)
         ref = load_transcript(DATA / grid)
         tokens = split_words((DATA / text).read_text()) if text else [w.text for w in ref]
-        align_words(["warm", "up"], wav[:16000])  # the decoder is built once per process, not per call
+        decoder("align")  # built once per process (0.2 s), not counted per recording
         t = time.perf_counter()
         words = align_words(tokens, wav, warnings=[])
         spent = time.perf_counter() - t
@@ -88,14 +89,17 @@ def memory(minutes: list[float]) -> None:
                     "from speech_gestures.core.speech.alignment import align_words\n"
                     "from speech_gestures.core.speech.audio import load_audio\n"
                     "from speech_gestures.core.speech.transcript import load_transcript\n"
-                    f"wav = load_audio({str(wav_path)!r}); words = [w.text for w in load_transcript({str(grid)!r})]\n"
-                    "t = time.perf_counter(); warn = []; out = align_words(words, wav, warnings=warn)\n"
+                    "from speech_gestures.core.evaluation.word_accuracy import start_errors, summary\n"
+                    f"wav = load_audio({str(wav_path)!r}); ref = load_transcript({str(grid)!r})\n"
+                    "t = time.perf_counter(); warn = []; out = align_words([w.text for w in ref], wav, warnings=warn)\n"
                     "print(len(out), time.perf_counter() - t, len(wav) * 4 / 2**20, "
-                    "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, len(warn))\n")
+                    "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, len(warn), "
+                    "summary(start_errors(out, ref))['within_100'])\n")
             res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-            n, spent, audio_mb, peak_mb, warned = res.stdout.split()
+            n, spent, audio_mb, peak_mb, warned, within = res.stdout.split()
             print(f"{m:g} min: {n} words in {float(spent):.0f} s ({float(spent) / (m * 60):.3f} x audio), "
-                  f"peak RSS {float(peak_mb):.0f} MB, audio {float(audio_mb):.0f} MB, {warned} warnings", flush=True)
+                  f"{float(within) * 100:.0f} % within 100 ms, peak RSS {float(peak_mb):.0f} MB, "
+                  f"audio {float(audio_mb):.0f} MB, {warned} warnings", flush=True)
 
 
 def main() -> int:

@@ -30,6 +30,17 @@ _guessed: set[str] = set()  # words given a pronunciation here (or none found), 
 LOOKAHEAD_S = 5.0
 """Seconds of the next chunk decoded with each chunk (and then decoded again as its own start)."""
 
+SKIP_PROB = 1e-12
+"""Prior probability of a word of the text not being said (a skipped line, a changed script).
+
+With it, 15 unsaid words inserted into a BEAT2 clip's text leave 87 % of its words within 100 ms
+(47 % without); on the clean texts it costs at most 2 points of that fraction. Speech the text
+lacks is not modelled: the words after it drift until a later chunk catches up.
+"""
+
+MAX_SKIPPED_FRACTION = 0.5
+"""A chunk that skips more of its words than this (and more than 3) gets the estimate instead."""
+
 MAX_UNKNOWN_FRACTION = 0.5
 """More unknown words than this (not English, or no real words) and the text is not aligned."""
 
@@ -77,31 +88,35 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
         # Words with no pronunciation at all (another script) are left out of the grammar and
         # timed between their aligned neighbours.
         sayable = [i for i, k in enumerate(keys) if dec.lookup_word(k) is not None]
-        timed = _align_chunks(dec, [tokens[i] for i in sayable], [keys[i] for i in sayable], wav, sr, warnings)
-    return _between_neighbours(tokens, sayable, timed, len(wav) / sr)
+        found = _align_chunks(dec, [tokens[i] for i in sayable], [keys[i] for i in sayable], wav, sr, warnings)
+    times: list[tuple[float, float] | None] = [None] * len(tokens)
+    for i, t in zip(sayable, found):
+        times[i] = t
+    skipped = sum(t is None for t in found)
+    if skipped:
+        _warn(warnings, f"{skipped} of {len(keys)} words were not found in the speech (not said, or said "
+                        "very differently); they are timed between their neighbours.")
+    return _between_neighbours(tokens, times, len(wav) / sr)
 
 
-def _between_neighbours(tokens: list[str], sayable: list[int], timed: list[Word],
+def _between_neighbours(tokens: list[str], times: list[tuple[float, float] | None],
                         duration: float) -> list[Word]:
-    """All ``tokens`` in order: the aligned ones (``tokens[sayable[i]]`` is ``timed[i]``) as they
-    are, each run of the others spread over the gap between its aligned neighbours (sharing the
-    previous word's time when the gap is shorter than 0.1 s a word)."""
-    if len(sayable) == len(tokens):
-        return timed
+    """One Word per token: ``times[i]`` where it is known, and each run of unknown ones spread over
+    the gap between its timed neighbours (sharing the previous word's time when the gap is shorter
+    than 0.1 s a word)."""
     out: list[Word] = []
-    slot = dict(zip(sayable, timed))
     i = 0
     while i < len(tokens):
-        if i in slot:
-            out.append(slot[i])
+        if times[i] is not None:
+            out.append(Word(tokens[i], *times[i]))
             i += 1
             continue
         j = i
-        while j < len(tokens) and j not in slot:
+        while j < len(tokens) and times[j] is None:
             j += 1
         run = tokens[i:j]
         a = out[-1].end if out else 0.0
-        b = slot[j].start if j < len(tokens) else duration
+        b = times[j][0] if j < len(tokens) else duration
         if b - a < 0.1 * len(run) and out:
             prev = out.pop()  # no room: the previous word shares its time with the run
             run, a = [prev.text] + run, prev.start
@@ -111,7 +126,7 @@ def _between_neighbours(tokens: list[str], sayable: list[int], timed: list[Word]
 
 
 def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: int,
-                  warnings: list[str] | None) -> list[Word]:
+                  warnings: list[str] | None) -> list[tuple[float, float] | None]:
     """Align chunk after chunk, each from the first word the previous ones left.
 
     Each chunk is decoded together with up to ``LOOKAHEAD_S`` of the next one and keeps only the words that end in its own
@@ -122,7 +137,7 @@ def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: 
     chunks = speech_chunks(wav, sr)
     voiced = np.array([v for _, _, v in chunks]) + 1e-3  # (C,)
     n = len(keys)
-    out: list[Word] = []
+    times: list[tuple[float, float] | None] = [None] * n  # (start, end) s per word; None: not aligned
     pos = 0  # first word not yet placed
     for c, (t0, t1, _) in enumerate(chunks):
         last = c == len(chunks) - 1
@@ -137,45 +152,55 @@ def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: 
             ends = (max(pos, math.floor(expect - slack) + pos), min(n, math.ceil(expect + slack) + pos))
         span = wav[int(round(t0 * sr)):int(round(span_end * sr))]
         try:
-            words = _align_chunk(dec, keys, pos, ends, span, t0) if left else []
+            words = _align_chunk(dec, keys, pos, ends, span, t0) if left else {}
         except RuntimeError as e:  # pocketsphinx refused the grammar or the audio: this chunk only
             log.info("Alignment of %.2f-%.2f s failed: %s", t0, t1, e)
             words = None
+        if words and not last:  # the next chunk re-aligns the rest
+            words = {i: ab for i, ab in words.items() if 0.5 * (ab[0] + ab[1]) < t1}
+        if words is not None:
+            spanned = (n if last else max(words, default=pos - 1) + 1) - pos
+            if spanned - len(words) > max(3.0, MAX_SKIPPED_FRACTION * spanned):
+                words = None  # most of its text skipped: the text does not fit this speech
         if words is None:
             take = left if last else min(left, int(round(own)))
             _warn(warnings, f"Speech from {t0:.2f} s to {t1:.2f} s could not be aligned; its "
                             f"{take} words have estimated times.")
             if take:
                 piece = wav[int(round(t0 * sr)):int(round(t1 * sr))]
-                out.extend(Word(w.text, w.start + t0, w.end + t0)
-                           for w in estimate_word_times(tokens[pos:pos + take], piece, sr))
+                for i, w in enumerate(estimate_word_times(tokens[pos:pos + take], piece, sr)):
+                    times[pos + i] = (w.start + t0, w.end + t0)
             pos += take
             continue
-        if not last:
-            words = [(a, b) for a, b in words if 0.5 * (a + b) < t1]  # the next chunk re-aligns the rest
-        out.extend(Word(tokens[pos + i], a, b) for i, (a, b) in enumerate(words))
-        pos += len(words)
-    return out
+        for i, (a, b) in words.items():
+            times[i] = (a, b)
+        pos = max(words) + 1 if words else pos
+    return times
 
 
 def _align_chunk(dec, keys: list[str], pos: int, ends: tuple[int, int], piece: np.ndarray,
-                 t0: float) -> list[tuple[float, float]] | None:
-    """Times of ``keys[pos:e]`` in ``piece`` for the ``e`` in ``ends`` the decoder finds best.
+                 t0: float) -> dict[int, tuple[float, float]] | None:
+    """Times of words of ``keys[pos:e]`` in ``piece`` for the ``e`` in ``ends`` the decoder finds best.
 
     The grammar is a chain of the words from ``pos`` with an exit after each word whose index is
-    in [ends[0], ends[1]]; fillers (silence, noise) may go between any two words.
+    in [ends[0], ends[1]]; fillers (silence, noise) may go between any two words, and a word may
+    be skipped at a cost of ``SKIP_PROB`` (text that was not said: the chain stays in step).
 
     Returns:
-        (start, end) s per aligned word, or None when the search reached no exit.
+        {index: (start, end) s} of the aligned words, or None when the search reached no exit.
     """
     import pocketsphinx
 
     lo, hi = ends
     m = hi - pos  # words in the chain
     final = m + 1
-    fsg = pocketsphinx.FsgModel("chunk", dec.get_logmath(), float(dec.config["lw"]), m + 2)
+    lmath = dec.get_logmath()
+    fsg = pocketsphinx.FsgModel("chunk", lmath, float(dec.config["lw"]), m + 2)
+    skip = lmath.log(SKIP_PROB)
     for i in range(m):
         fsg.trans_add(i, i + 1, 0, fsg.word_add(keys[pos + i]))
+        if SKIP_PROB > 0:
+            fsg.null_trans_add(i, i + 1, skip)
     for j in range(lo - pos, m + 1):
         fsg.null_trans_add(j, final, 0)
     fsg.set_start_state(0)
@@ -183,10 +208,16 @@ def _align_chunk(dec, keys: list[str], pos: int, ends: tuple[int, int], piece: n
     dec.add_fsg("chunk", fsg)
     dec.activate_search("chunk")
     segments = list(spoken(decode(dec, piece, t0)))
-    words = [s.word for s in segments]
-    if not (lo - pos <= len(words) <= m) or words != keys[pos:pos + len(words)]:
-        return None  # the search stopped short of an exit and backtracked from elsewhere
-    return [(s.start, s.end) for s in segments]
+    out: dict[int, tuple[float, float]] = {}
+    i = pos
+    for s in segments:  # the words are a subsequence of the chain: match them in order
+        while i < hi and keys[i] != s.word:
+            i += 1
+        if i == hi:
+            return None  # the search stopped short of an exit and backtracked from elsewhere
+        out[i] = (s.start, s.end)
+        i += 1
+    return out
 
 
 def _add_pronunciations(dec, keys: list[str]) -> set[str]:

@@ -48,7 +48,10 @@ def decoder(kind: str):
             # pronunciation, a disfluency) otherwise falls off the beam, and the only path left
             # calls the rest of the chunk silence. They cost ~2x time (0.12x of the audio on
             # BEAT2 clips, 2 shared cores) and turned one failed clip of four into a 10 ms median.
-            args = {"lm": None, "beam": 1e-80, "wbeam": 1e-60, "pbeam": 1e-80} if kind == "align" else {}
+            # Recognition caps the HMMs searched per frame (default 30000) and skips the second,
+            # flat-lexicon pass: half the time on the MFA corpus clip, word error rate 0.47 vs 0.46.
+            args = ({"lm": None, "beam": 1e-80, "wbeam": 1e-60, "pbeam": 1e-80} if kind == "align"
+                    else {"fwdflat": False, "maxhmmpf": 3000})
             _decoders[kind] = pocketsphinx.Decoder(loglevel="FATAL", **args)
     return _decoders[kind], _locks[kind]
 

@@ -109,3 +109,16 @@ def test_pronunciations_for_words_the_dictionary_lacks() -> None:
     assert letter_to_sound("blake") == "B L AE K"  # silent final e
     assert letter_to_sound("shelley") == "SH EH L IY"  # one L for "ll"
     assert pronounce("日本", cmu) == ""
+
+
+@pytest.mark.slow
+def test_words_that_were_not_said_are_skipped(shared_data: Path) -> None:
+    """A sentence in the text that the speaker never said does not pull the words after it off."""
+    wav, ref, tokens = _case(shared_data, *RECORDINGS[0])
+    unsaid = "and then we went to the market to buy some bread and milk".split()
+    warnings: list[str] = []
+    words = align_words(tokens[:100] + unsaid + tokens[100:], wav, warnings=warnings)
+    assert len(words) == len(tokens) + len(unsaid)
+    got = summary(start_errors(words[:100] + words[100 + len(unsaid):], ref))
+    assert got["median_ms"] <= 40 and got["within_100"] >= 0.8, got
+    assert any("were not found in the speech" in m for m in warnings), warnings
