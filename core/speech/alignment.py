@@ -3,10 +3,10 @@
 The recording is cut at pauses (core/speech/pauses.py) and aligned chunk by chunk. Which words
 belong to a chunk is left to the decoder: its grammar is the text from the first word not yet
 placed, and it may end after any word in a window around the count the chunk's voiced time
-predicts, so the acoustics, not a proportion, decide where the text crosses a pause. Words the
-dictionary lacks get a pronunciation (core/speech/pronounce.py). A chunk that cannot be aligned
-gets today's estimate (core/speech/word_timing.py) for its share of the words; the whole
-recording always gets times.
+predicts, so the acoustics, not a proportion, decide where the text crosses a pause; a word of
+the text may be skipped at a small prior (text that was not said). Words the dictionary lacks get
+a pronunciation (core/speech/pronounce.py). A chunk that cannot be aligned gets today's estimate
+(core/speech/word_timing.py) for its share of the words; the whole recording always gets times.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import math
 
 import numpy as np
 
-from ...errors import TranscriptError
 from .pauses import speech_chunks
 from .pronounce import pronounce
 from .sphinx import decode, decoder, spoken
@@ -33,9 +32,10 @@ LOOKAHEAD_S = 5.0
 SKIP_PROB = 1e-12
 """Prior probability of a word of the text not being said (a skipped line, a changed script).
 
-With it, 15 unsaid words inserted into a BEAT2 clip's text leave 87 % of its words within 100 ms
-(47 % without); on the clean texts it costs at most 2 points of that fraction. Speech the text
-lacks is not modelled: the words after it drift until a later chunk catches up.
+With it, 15 unsaid words inserted into a BEAT2 clip's text leave 81-87 % of its words within 100 ms
+(47-50 % without); on the clean texts it costs at most 3 points of that fraction. Speech the text
+lacks is not modelled: the text's next words are laid on it, so words after it come early (by up
+to its length; measured: 15 unscripted words left 52 % within 100 ms, the estimate 10 %).
 """
 
 MAX_SKIPPED_FRACTION = 0.5
@@ -59,9 +59,9 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
         one Word per non-empty token, in order, with the token's spelling.
     """
     tokens = [t for t in tokens if normalize_word(t)]
-    if not tokens or wav is None:
+    wav = None if wav is None else np.asarray(wav).reshape(-1)
+    if not tokens or wav is None or len(wav) == 0:
         return estimate_word_times(tokens, wav, sr)  # raises the transcript errors it documents
-    wav = np.asarray(wav).reshape(-1)
     if sr != 16000:
         _warn(warnings, f"Audio at {sr} Hz cannot be aligned (16 kHz needed); word times are estimated.")
         return estimate_word_times(tokens, wav, sr)

@@ -46,11 +46,13 @@ def decoder(kind: str):
             # FATAL: pocketsphinx logs every utterance to stderr otherwise. Alignment beams are
             # wider than the defaults (1e-48): a word said unlike its dictionary entry (a guessed
             # pronunciation, a disfluency) otherwise falls off the beam, and the only path left
-            # calls the rest of the chunk silence. They cost ~2x time (0.12x of the audio on
-            # BEAT2 clips, 2 shared cores) and turned one failed clip of four into a 10 ms median.
-            # Recognition caps the HMMs searched per frame (default 30000) and skips the second,
-            # flat-lexicon pass: half the time on the MFA corpus clip, word error rate 0.47 vs 0.46.
-            args = ({"lm": None, "beam": 1e-80, "wbeam": 1e-60, "pbeam": 1e-80} if kind == "align"
+            # skips it or calls the rest of the chunk silence. 1e-64 with the aligner's skip arcs
+            # cost what 1e-80 without them did (0.16x of the audio, BEAT2 clips, 2 loaded cores);
+            # with 1e-48, 15 unsaid words in 2_scott_0_2_2's text left 47 % of its words within
+            # 100 ms (81 % at 1e-64); 1e-80 doubled the time. Recognition caps the HMMs searched
+            # per frame (default 30000) and skips the second, flat-lexicon pass: half the time on
+            # the MFA corpus clip, word error rate 0.47 vs 0.46.
+            args = ({"lm": None, "beam": 1e-64, "wbeam": 1e-44, "pbeam": 1e-64} if kind == "align"
                     else {"fwdflat": False, "maxhmmpf": 3000})
             _decoders[kind] = pocketsphinx.Decoder(loglevel="FATAL", **args)
     return _decoders[kind], _locks[kind]

@@ -122,3 +122,11 @@ def test_words_that_were_not_said_are_skipped(shared_data: Path) -> None:
     got = summary(start_errors(words[:100] + words[100 + len(unsaid):], ref))
     assert got["median_ms"] <= 40 and got["within_100"] >= 0.8, got
     assert any("were not found in the speech" in m for m in warnings), warnings
+
+
+def test_no_words_or_no_audio_raise_as_the_estimate_does() -> None:
+    from speech_gestures.errors import TranscriptError
+
+    for tokens, wav in (([], np.zeros(16000, np.float32)), (["hi"], None), (["hi"], np.zeros(0, np.float32))):
+        with pytest.raises(TranscriptError):
+            align_words(tokens, wav)
