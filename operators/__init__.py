@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bpy
 
-from .rig import bone_map
+from .rig import map_operators, map_storage
 from . import batch_command as cli_command
 from .engine import jobs as engine_jobs
 from .takes.bake import SPEECH_GESTURES_OT_bake_to_action
@@ -26,7 +26,8 @@ from .transcript_source import SPEECH_GESTURES_OT_pick_transcript_file
 classes = (
     SpeechGesturesPreferences,
     SpeechGesturesSceneSettings,
-    *bone_map.classes,
+    *map_storage.classes,
+    *map_operators.classes,
     SPEECH_GESTURES_OT_generate,
     SPEECH_GESTURES_OT_reroll_slot,
     SPEECH_GESTURES_OT_load_model,
@@ -49,7 +50,7 @@ def register() -> None:
         name="Speech Gestures",
         description="Speech Gestures settings of this scene",
     )
-    bone_map.register_properties()
+    map_storage.register_properties()
     engine_jobs.register()
     cli_command.register()
 
@@ -57,6 +58,6 @@ def register() -> None:
 def unregister() -> None:
     cli_command.unregister()
     engine_jobs.unregister()
-    bone_map.unregister_properties()
+    map_storage.unregister_properties()
     del bpy.types.Scene.speech_gestures
     _unregister_classes()

@@ -27,8 +27,11 @@ from ..core.motion.body_mask import CUSTOM, MASK_NAMES, mask_joints
 from ..core.motion.skeleton import BODY_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
 from . import export
+from .preferences import get_preferences
 from .rig import armature as rig
+from .rig.map_storage import stored_map
 from .takes import store as takes
+from .takes.actions import assign_action
 from .rig.linked import named_object, overridden
 
 log = logging.getLogger(__name__)
@@ -123,9 +126,7 @@ def _pick_scene(name: str | None) -> Any:
 
 
 def _is_smplx(obj: Any) -> bool:
-    """An SMPL-X armature, or one with a stored bone map (operators/rig/bone_map.py)."""
-    from .rig.bone_map import stored_map
-
+    """An SMPL-X armature, or one with a stored bone map (operators/rig/map_storage.py)."""
     if stored_map(obj):
         return True
     try:
@@ -218,8 +219,6 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
 
 def _generate(context: Any, obj: Any, model: str | None) -> list:
     """Run the Generate operator on ``obj``; return the takes it made."""
-    from .preferences import get_preferences
-
     prefs = get_preferences(context)
     old_model = prefs.model_dir if prefs is not None else None
     if model:
@@ -249,8 +248,6 @@ def _generate(context: Any, obj: Any, model: str | None) -> list:
 
 def _export_all(context: Any, obj: Any, actions: list, out: Path, fmt: str) -> list[Path]:
     """Export each take (assigned in turn) to ``out``; the take assigned before is assigned again."""
-    from .takes.actions import assign_action
-
     adt = obj.animation_data
     assigned = adt.action if adt is not None else None
     paths = []

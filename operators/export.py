@@ -9,9 +9,9 @@ as the project's exceptions and reported by the operator.
 - BVH: Blender's exporter over the take's frames.
 - NPZ: the rig's pose over the take's frames as it plays (the take over the artist's action under
   it, so joints outside the take's body mask are the artist's, not the identity), the rest correction
-  of :func:`rig.smplx_to_bone_quats` undone, so the file holds SMPL-X local rotations whatever the
+  of ``smplx_to_bone_quats`` (operators/rig/armature.py) undone, so the file holds SMPL-X local rotations whatever the
   rig's bone orientations; at the scene rate. On a
-  retargeted rig (operators/rig/bone_map.py) the retargeting is undone (exact for joints mapped one to
+  retargeted rig (operators/rig/target.py) the retargeting is undone (exact for joints mapped one to
   one; a joint the rig lacks comes back as the identity).
 
 Everything the exporters need changed in the scene (frame range, selection, active object, the
@@ -30,11 +30,12 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
-from ..errors import InputError, MotionError, SpeechGesturesError
+from ..errors import InputError, MotionError
 from ..core.motion.clip import Motion, save_motion
-from ..core.motion.rotations import quat_conjugate, quat_mul, quat_normalize
-from .rig import armature as rig
+from ..core.motion.rotations import quat_normalize
 from . import sequencer
+from .reporting import ReportingOperator
+from .rig.target import rig_target
 from .takes import store as takes
 from .takes.bake import stack_bone_quats
 
@@ -176,19 +177,6 @@ def _export_bvh(context: Any, arm: Any, path: Path, first: int, last: int) -> No
     _run_exporter(bpy.ops.export_anim.bvh, path, frame_start=first, frame_end=last, rotate_mode="NATIVE")
 
 
-def bone_to_smplx_quats(armature_obj: Any, bone_names: list[str], quats: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rig.smplx_to_bone_quats`: bones' quaternions (N, B, 4) -> SMPL-X local (N, B, 4).
-
-    ``bone = C^-1 q C`` there, so ``q = C bone C^-1`` with the same per-bone rest correction C.
-    """
-    quats = np.asarray(quats, dtype=np.float64)
-    corr = rig.rest_correction(armature_obj, bone_names)  # (B, 4)
-    if np.allclose(corr, [1.0, 0.0, 0.0, 0.0], atol=1e-7):
-        return quats.copy()
-    corr = np.broadcast_to(corr, quats.shape)
-    return quat_mul(quat_mul(corr, quats), quat_conjugate(corr))
-
-
 def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     """The rig's body rotations over the take's frames as SMPL-X ``Motion`` (poses (N, 55, 3)) at the scene rate.
 
@@ -198,8 +186,6 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     them), as the FBX and BVH exports bake them. Joints other than the 21 body joints (root, jaw,
     eyes, hands) and the translation are zero, as the model generates none of them.
     """
-    from .rig.bone_map import rig_target  # bone_map imports this module
-
     target = rig_target(arm, detect_missing=False)
     if takes.active_take(arm) != action:
         raise InputError(f"{action.name!r} is not the take {arm.name!r} plays.", "Pick it in the Takes list first.")
@@ -241,7 +227,7 @@ def export_take(context: Any, obj: Any, filepath: str | os.PathLike, fmt: str) -
 # -- operator ---------------------------------------------------------------------------------
 
 
-class SPEECH_GESTURES_OT_export(bpy.types.Operator):
+class SPEECH_GESTURES_OT_export(ReportingOperator, bpy.types.Operator):
     """Export the active armature's assigned take as FBX, BVH or SMPL-X motion"""
 
     bl_idname = "speech_gestures.export"
@@ -299,12 +285,8 @@ class SPEECH_GESTURES_OT_export(bpy.types.Operator):
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            path = export_take(context, context.active_object, self.filepath, self.format)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
+    def run(self, context: bpy.types.Context) -> set[str]:
+        path = export_take(context, context.active_object, self.filepath, self.format)
         self.report({"INFO"}, f"Exported {path.name}")
         return {"FINISHED"}
 

@@ -32,7 +32,7 @@ from .engine.result import load_result_npz, result_bone_quats, result_finger_off
 from .engine.session import engine_params
 from .engine.job_operator import EngineJobOperator
 from .rig.linked import local_object
-from .rig.bone_map import rig_target
+from .rig.target import rig_target
 from .rig.pelvis import pelvis_bone, pelvis_keys
 from .rig.armature import active_armature_or_error
 from .takes import layers, rotation_modes

@@ -33,10 +33,11 @@ from .engine.jobs import EngineJob
 from .engine.result import load_result_npz, result_bone_quats, result_finger_offsets
 from .generate import request_params
 from .engine.job_operator import EngineJobOperator
+from .reporting import ArmatureOperator
 from .rig.linked import local_object
-from .rig.bone_map import rig_target
+from .rig.target import rig_target
 from .rig.pelvis import pelvis_keys
-from .rig.armature import find_armature
+from .rig.armature import active_armature_or_error
 from .sequencer import sound_strips, strip_range
 
 log = logging.getLogger(__name__)
@@ -79,7 +80,8 @@ def strip_drift(scene: Any, tags: tk.TakeTags) -> str:
 def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1,
                    fade: float = DEFAULT_FADE_S) -> EngineJob:
     """Validate and build the reroll job for the active armature's playing take; changes nothing."""
-    arm, bones = find_armature(context)
+    arm = active_armature_or_error(context)
+    bones = rig_target(arm).bones  # the bones a take keys: SMPL-X body joints, else the (detected) map
     action = tk.active_take(arm)
     if action is None:
         raise InputError(f"{arm.name!r} plays no Speech Gestures take.",
@@ -207,7 +209,7 @@ def apply_reroll(state: dict, result: dict) -> str:
             f"frames {first}-{last} rewritten")
 
 
-class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, bpy.types.Operator):
+class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, ArmatureOperator, bpy.types.Operator):
     """Resample one 0.2 s slot of the playing take, keeping the rest, and splice it in with a cross-fade"""
 
     bl_idname = "speech_gestures.reroll_slot"
@@ -222,11 +224,14 @@ class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, bpy.types.Operator):
                         description="Seconds on each side of the slot over which the new motion blends into the old",
                         default=DEFAULT_FADE_S, min=0.0, max=MAX_FADE_S)
 
+    no_armature = "The active object plays no Speech Gestures take; generate or pick one first"
+
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = context.active_object
-        if obj is None or obj.type != "ARMATURE" or tk.active_take(obj) is None:
-            cls.poll_message_set("The active object plays no Speech Gestures take; generate or pick one first")
+        if not cls.armature_poll(context):
+            return False
+        if tk.active_take(context.active_object) is None:
+            cls.poll_message_set(cls.no_armature)
             return False
         return cls.engine_poll(context)
 

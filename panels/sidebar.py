@@ -26,7 +26,9 @@ import numpy as np
 from bpy.props import IntProperty, PointerProperty
 
 from ..operators.takes import actions, layers
-from ..operators.rig import bone_map, linked
+from ..operators.rig import linked
+from ..operators.rig.map_storage import stored_map
+from ..operators.reporting import active_armature
 from ..operators.engine import jobs as engine_jobs, model_info
 from ..operators import sequencer
 from ..operators.takes import store as tk
@@ -38,11 +40,6 @@ _SLOT_LIST_ROWS = 6
 
 
 # ==== helpers (read only, cheap) ==================================================================
-
-def active_armature(context: bpy.types.Context) -> Any | None:
-    obj = context.active_object
-    return obj if obj is not None and obj.type == "ARMATURE" else None
-
 
 def _key_curve(action: Any, obj: Any) -> Any | None:
     """One F-curve of the take with a key per frame (the first body joint's w channel found)."""
@@ -58,7 +55,7 @@ def _key_curve(action: Any, obj: Any) -> Any | None:
         fc = fcurves.find(actions.bone_data_path(name), index=0)
         if fc is not None and len(fc.keyframe_points):
             return fc
-    for name in (bone_map.stored_map(obj) or {}).values():  # a retargeted rig: its mapped bones
+    for name in (stored_map(obj) or {}).values():  # a retargeted rig: its mapped bones
         fc = fcurves.find(actions.bone_data_path(name), index=0)
         if fc is not None and len(fc.keyframe_points) > 2:
             return fc

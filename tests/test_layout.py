@@ -111,3 +111,138 @@ def test_the_layering_check_sees_upward_imports(tmp_path):
                     "from . import blocks\n")
     assert _package_imports(fake, Path("models/probe.py")) == {"core.speech.audio", "models.config", "errors", "models",
                                                                "models.blocks"}
+
+
+# ---------------------------------------------------------------- the import graph of the whole package
+
+_PACKAGE_DIRS = ("core", "models", "operators", "panels")
+
+
+def _package_modules() -> dict[str, Path]:
+    """Every module of the package by dotted name relative to the root ('' the root's __init__)."""
+    paths = list(ROOT.glob("*.py")) + [p for d in _PACKAGE_DIRS for p in (ROOT / d).rglob("*.py")]
+    out = {}
+    for path in paths:
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _import_edges(path: Path, modules: dict[str, Path], where: Path | None = None) -> set[str]:
+    """The package modules ``path`` imports anywhere in it (module level and inside functions).
+
+    ``from P import a`` is an edge to the module P.a when there is one, else to P (``a`` is a name
+    in P); ``from P.m import a`` is an edge to P.m. The implicit import of a parent package's
+    __init__ is left out: the packages' __init__ files here only register, they import no sibling."""
+    parts = list((where or path.relative_to(ROOT)).with_suffix("").parts)
+    package = parts[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0:
+                if not node.module or node.module.split(".")[0] != "speech_gestures":
+                    continue
+                base = node.module.split(".")[1:]
+            else:
+                base = package[: len(package) - (node.level - 1)] + (node.module.split(".") if node.module else [])
+            for alias in node.names:
+                sub = ".".join(base + [alias.name])
+                found.add(sub if sub in modules else ".".join(base))
+        elif isinstance(node, ast.Import):
+            found |= {a.name.partition(".")[2] for a in node.names if a.name.split(".")[0] == "speech_gestures"}
+    return found & set(modules)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    modules = _package_modules()
+    return {name: _import_edges(path, modules) - {name} for name, path in modules.items()}
+
+
+def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import circle of ``graph`` as [a, b, ..., a], or None when it has none (depth-first)."""
+    done: set[str] = set()
+    for start in sorted(graph):
+        if start in done:
+            continue
+        path = [start]
+        stack = [iter(sorted(graph[start]))]
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:  # every import of path[-1] explored: no circle through it
+                stack.pop()
+                done.add(path.pop())
+            elif nxt in path:
+                return path[path.index(nxt):] + [nxt]
+            elif nxt not in done:
+                path.append(nxt)
+                stack.append(iter(sorted(graph.get(nxt, ()))))
+    return None
+
+
+def test_no_import_circles():
+    cycle = _find_cycle(_import_graph())
+    assert cycle is None, "import circle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_check_finds_a_circle_through_a_function_level_import(tmp_path):
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "a.py").write_text("from . import b\n")
+    (tmp_path / "pkg" / "b.py").write_text("def f():\n    from .a import g\n")
+    modules = {"pkg.a": tmp_path / "pkg" / "a.py", "pkg.b": tmp_path / "pkg" / "b.py"}
+    graph = {n: _import_edges(p, modules, Path(*n.split(".")).with_suffix(".py")) for n, p in modules.items()}
+    assert graph == {"pkg.a": {"pkg.b"}, "pkg.b": {"pkg.a"}}
+    assert _find_cycle(graph) == ["pkg.a", "pkg.b", "pkg.a"]
+    assert _find_cycle({"pkg.a": {"pkg.b"}, "pkg.b": set()}) is None
+
+
+def _subpackages(graph: dict[str, set[str]], layer: str) -> set[str]:
+    """The sub-packages of a layer (``operators.rig``), from the modules found in them."""
+    return {".".join(n.split(".")[:2]) for n in graph if n.startswith(layer + ".") and n.count(".") >= 2}
+
+
+def test_subpackages_import_only_shared_leaves_of_their_layer():
+    # operators/rig/x.py may import operators/errors_text.py (imports no sub-package of operators),
+    # never operators/export.py (imports operators/rig/...): that is how circles between layers' parts start.
+    graph = _import_graph()
+    offenders = []
+    for layer in _PACKAGE_DIRS:
+        subs = _subpackages(graph, layer)
+        parent_level = {n for n in graph if n.startswith(layer + ".") and n.count(".") == 1 and n not in subs}
+        for name in sorted(graph):
+            if not any(name.startswith(s + ".") for s in subs):
+                continue
+            for target in sorted(graph[name] & parent_level):
+                used = sorted(t for t in graph[target] if any(t == s or t.startswith(s + ".") for s in subs))
+                if used:
+                    offenders.append(f"{name} imports {target}, which imports {', '.join(used)}")
+    assert offenders == []
+
+
+# Which other parts of core a group of core may not import (DESIGN.md section 1). A parent-level
+# module of core (output_files.py, progress.py) is no group: the shared-leaf rule above covers those.
+_CORE_GROUP_RULES = {
+    "core.speech": None,  # None: no other group of core at all
+    "core.motion": None,
+    "core.generation": {"core.training", "core.evaluation", "core.engine", "core.cli"},
+}
+# Imports that break a group rule today, in files other engineers are changing (reported, not yet
+# moved). The test fails when one is gone too, so the entry is removed with the fix.
+_KNOWN_GROUP_BREAKS = {
+    "core.generation.beat_search imports core.evaluation.metrics",  # audio_beats, EMAGE_UPPER_BODY_JOINTS
+    "core.generation.model_folder imports core.training.dataset",   # Normalizer
+}
+
+
+def test_core_groups_import_what_they_may():
+    graph = _import_graph()
+    groups = _subpackages(graph, "core") | {"core.cli"}
+    offenders = set()
+    for group, forbidden in _CORE_GROUP_RULES.items():
+        for name in sorted(n for n in graph if n.startswith(group + ".")):
+            for target in graph[name]:
+                other = next((g for g in groups if target == g or target.startswith(g + ".")), group)
+                if other != group and (forbidden is None or other in forbidden):
+                    offenders.add(f"{name} imports {target}")
+    assert offenders == _KNOWN_GROUP_BREAKS

@@ -6,28 +6,28 @@ result is there. Background mode (``blender -b``, where timers never fire) runs 
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 import bpy
 
-from ...errors import CancelledError, SpeechGesturesError
+from ...errors import CancelledError
 from . import session as engine_session
 from . import jobs as engine_jobs
 from .jobs import EngineJob, JobRunner, busy, release_ui
-from ..errors_text import error_report
-
-log = logging.getLogger(__name__)
+from ..reporting import ReportingOperator
 
 TIMER_INTERVAL_S = 0.1  # how often a modal operator polls the engine
 
 
-class EngineJobOperator:
+class EngineJobOperator(ReportingOperator):
     """Mixin for operators that run an engine job: synchronous execute(), modal invoke().
 
     Subclasses implement ``prepare(context) -> EngineJob`` (validate everything and raise our
     errors; change nothing in the scene) and set ``bl_idname`` etc. as usual.
     """
+
+    # Every failure becomes a report, never a traceback (one not ours is logged with its traceback).
+    reported_errors = (Exception,)
 
     _runner: JobRunner | None = None
     _timer: Any = None
@@ -46,15 +46,9 @@ class EngineJobOperator:
             return False
         return True
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            job = self.prepare(context)
-            message = JobRunner(job, engine_session.client(context)).run_blocking()
-        except Exception as err:  # noqa: BLE001 - every failure becomes a report, never a traceback
-            if not isinstance(err, SpeechGesturesError):
-                log.exception("%s failed", self.bl_idname)
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+    def run(self, context: bpy.types.Context) -> set[str]:
+        job = self.prepare(context)
+        message = JobRunner(job, engine_session.client(context)).run_blocking()
         self.report(job.report_level(), job.report_text(message))
         return {"FINISHED"}
 
@@ -66,10 +60,7 @@ class EngineJobOperator:
             runner = JobRunner(job, engine_session.client(context))
             runner.start()
         except Exception as err:  # noqa: BLE001
-            if not isinstance(err, SpeechGesturesError):
-                log.exception("%s failed", self.bl_idname)
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+            return self.cancel_with(err)
         self._runner = runner
         wm = context.window_manager
         self._timer = wm.event_timer_add(TIMER_INTERVAL_S, window=context.window)
@@ -95,11 +86,8 @@ class EngineJobOperator:
             self.report({"WARNING"}, f"{runner.job.title}: cancelled, nothing was changed")
             return {"CANCELLED"}
         except Exception as err:  # noqa: BLE001
-            if not isinstance(err, SpeechGesturesError):
-                log.exception("%s failed", self.bl_idname)
             self._end(context)
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+            return self.cancel_with(err)
         if not done:
             self._show_status(context)
             return {"PASS_THROUGH"}

@@ -43,7 +43,7 @@ def result_bone_quats(result: dict, arm: Any, bones: list[str], candidates: int,
                       target: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """The engine's motion as the armature's bone quaternions (K, N, B, 4), and its tokens (K, S, D).
 
-    ``target`` (operators/bone_map.RigTarget) converts for any mapped rig; None: ``bones`` are SMPL-X
+    ``target`` (operators/rig/target.py RigTarget) converts for any mapped rig; None: ``bones`` are SMPL-X
     joints of an SMPL-X armature. Raises MotionError (with ``hint``) when the shapes are not the
     requested ``candidates`` x ``num_frames`` x 21 joints, or the tokens are not ``(K, *tokens_shape)`` (any (K, S, D) when None).
     """

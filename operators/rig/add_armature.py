@@ -5,12 +5,11 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, StringProperty
 
-from ...errors import SpeechGesturesError
-from ..errors_text import error_report
+from ..reporting import ReportingOperator
 from .armature import build_smplx_armature
 
 
-class SPEECH_GESTURES_OT_add_armature(bpy.types.Operator):
+class SPEECH_GESTURES_OT_add_armature(ReportingOperator, bpy.types.Operator):
     """Add an SMPL-X armature (with a simple mannequin mesh) at the 3D cursor"""
 
     bl_idname = "speech_gestures.add_armature"
@@ -31,12 +30,8 @@ class SPEECH_GESTURES_OT_add_armature(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            obj = build_smplx_armature(context, self.name or "SMPLX", mannequin=self.mannequin)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+    def run(self, context: bpy.types.Context) -> set[str]:
+        obj = build_smplx_armature(context, self.name or "SMPLX", mannequin=self.mannequin)
         obj.location = context.scene.cursor.location
         for other in context.view_layer.objects:
             if other.select_get():

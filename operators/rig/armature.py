@@ -195,6 +195,13 @@ def _aliases(joint: str) -> list[str]:
     return names
 
 
+def check_armature(obj: Any) -> None:
+    """InputError unless ``obj`` is an armature object."""
+    if obj is None or obj.type != "ARMATURE":
+        raise InputError(f"{getattr(obj, 'name', None)!r} is not an armature.",
+                         "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
+
+
 def find_smplx_bones(armature_obj: Any, required: Sequence[str] = BODY_JOINT_NAMES) -> dict[str, Any]:
     """Map SMPL-X joint name -> pose bone of ``armature_obj``.
 
@@ -203,9 +210,7 @@ def find_smplx_bones(armature_obj: Any, required: Sequence[str] = BODY_JOINT_NAM
     prefixed ones. Logs the joints it could not find; raises InputError if any of ``required``
     (default: the model's 21 body joints) is missing, naming them.
     """
-    if armature_obj is None or armature_obj.type != "ARMATURE":
-        raise InputError(f"{getattr(armature_obj, 'name', None)!r} is not an armature.",
-                         "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
+    check_armature(armature_obj)
     bones = list(armature_obj.pose.bones)
     lower = [pb.name.lower() for pb in bones]
     found: dict[str, Any] = {}
@@ -271,6 +276,19 @@ def smplx_to_bone_quats(armature_obj: Any, bone_names: Sequence[str], quats: np.
     return quat_mul(quat_mul(quat_conjugate(corr), quats), corr)
 
 
+def bone_to_smplx_quats(armature_obj: Any, bone_names: Sequence[str], quats: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`smplx_to_bone_quats`: bones' quaternions (N, B, 4) -> SMPL-X local (N, B, 4).
+
+    ``bone = C^-1 q C`` there, so ``q = C bone C^-1`` with the same per-bone rest correction C.
+    """
+    quats = np.asarray(quats, dtype=np.float64)
+    corr = rest_correction(armature_obj, bone_names)  # (B, 4)
+    if np.allclose(corr, [1.0, 0.0, 0.0, 0.0], atol=1e-7):
+        return quats.copy()
+    corr = np.broadcast_to(corr, quats.shape)
+    return quat_mul(quat_mul(corr, quats), quat_conjugate(corr))
+
+
 def active_armature_or_error(context: bpy.types.Context) -> Any:
     """The active armature object, one that can get takes (local, or an editable library override:
     operators/rig/linked.py); InputError saying what is active instead."""
@@ -281,15 +299,6 @@ def active_armature_or_error(context: bpy.types.Context) -> Any:
                          "Select the character's armature, or add one with 'Add SMPL-X Armature'.")
     check_animatable(obj)
     return obj
-
-
-def find_armature(context: bpy.types.Context) -> tuple[Any, list[str]]:
-    """(active armature object, the bones a take keys on it: the 21 SMPL-X body joints of an SMPL-X
-    armature, or the mapped bones of any other rig (operators/rig/bone_map.py, detected when unmapped))."""
-    from .bone_map import rig_target  # bone_map imports this module
-
-    obj = active_armature_or_error(context)
-    return obj, rig_target(obj).bones
 
 
 def finger_bones(armature_obj: Any) -> list[tuple[int, str]]:

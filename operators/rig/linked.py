@@ -11,7 +11,7 @@ file: Blender reloads it from there, so anything written to it is lost on reload
   edit), is refused by :func:`check_animatable` before anything changes.
 - The armature *data* (bones, rest pose, and the bone map stored on it) stays linked even under an
   override: it is only read. A map stored in the character's own file is used as it is; without
-  one, the map is detected anew each time (operators/rig/bone_map.py) and editing it is refused by
+  one, the map is detected anew each time (operators/rig/map_detection.py) and editing it is refused by
   :func:`check_map_editable`.
 - Objects are looked up by name with :func:`local_object` / :func:`named_object`: an override has
   the same name as the linked object it overrides, and both can be in the scene

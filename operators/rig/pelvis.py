@@ -22,7 +22,7 @@ from ...core.motion.weight_shift import pelvis_weight_shift
 from ...errors import InputError
 from . import armature as rig
 from ..takes.bake import stack_bone_quats
-from .bone_map import RigTarget
+from .target import RigTarget
 
 
 def pelvis_bone(target: RigTarget) -> str:

@@ -11,11 +11,11 @@ from typing import Any
 import bpy
 from bpy.props import IntProperty, StringProperty
 
-from ...errors import InputError, SpeechGesturesError
+from ...errors import InputError
 from . import layers, rotation_modes
 from . import store as tk
 from .actions import assign_action
-from ..errors_text import error_report
+from ..reporting import ArmatureOperator, ReportingOperator
 
 
 def use_take(obj: Any, index: int = 1, action_name: str = "") -> Any:
@@ -85,19 +85,20 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     return name
 
 
-class TakeOperator:
-    """Shared poll and execute of the operators that act on one take of the active armature.
+class TakeOperator(ArmatureOperator):
+    """Shared poll and run of the operators that act on one take of the active armature.
 
     Subclasses declare ``index`` and ``action`` properties and implement ``act_on(obj) -> str``
     (the INFO report; raise our errors to cancel with an ERROR report).
     """
 
+    no_armature = "Make the armature with the takes active"
+
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = context.active_object
-        if obj is None or obj.type != "ARMATURE":
-            cls.poll_message_set("Make the armature with the takes active")
+        if not cls.armature_poll(context):
             return False
+        obj = context.active_object
         if not tk.list_takes(obj):
             cls.poll_message_set(f"{obj.name} has no Speech Gestures takes; generate some first")
             return False
@@ -106,13 +107,8 @@ class TakeOperator:
     def act_on(self, obj: Any) -> str:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            message = self.act_on(context.active_object)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, message)
+    def run(self, context: bpy.types.Context) -> set[str]:
+        self.report({"INFO"}, self.act_on(context.active_object))
         return {"FINISHED"}
 
 
@@ -146,7 +142,7 @@ class SPEECH_GESTURES_OT_delete_take(TakeOperator, bpy.types.Operator):
         return f"Deleted {delete_take(obj, self.index, self.action)!r}"
 
 
-class SPEECH_GESTURES_OT_jump_to_slot(bpy.types.Operator):
+class SPEECH_GESTURES_OT_jump_to_slot(ReportingOperator, bpy.types.Operator):
     """Move the playhead to the first frame of a token slot of the playing take"""
 
     bl_idname = "speech_gestures.jump_to_slot"
@@ -165,12 +161,8 @@ class SPEECH_GESTURES_OT_jump_to_slot(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
+    def run(self, context: bpy.types.Context) -> set[str]:
         take = tk.active_take(context.active_object)
-        try:
-            first, _end = tk.slot_frame_range(tk.TakeTags.read(take), self.slot)
-        except SpeechGesturesError as err:
-            self.report({"ERROR"}, error_report(err))
-            return {"CANCELLED"}
+        first, _end = tk.slot_frame_range(tk.TakeTags.read(take), self.slot)
         context.scene.frame_set(first)
         return {"FINISHED"}

@@ -83,7 +83,12 @@ _common_spec.loader.exec_module(common)
 # operators/ and panels/ are being reorganised: when a module moves, change its path here only.
 INTERNALS = {
     "actions": "operators.takes.actions",
-    "bone_map": "operators.rig.bone_map",
+    "map_storage": "operators.rig.map_storage",
+    "map_detection": "operators.rig.map_detection",
+    "map_files": "operators.rig.map_files",
+    "map_operators": "operators.rig.map_operators",
+    "target": "operators.rig.target",
+    "bone_map_file": "core.rig.bone_map_file",
     "retarget": "core.rig.retarget",
     "bone_names": "core.rig.bone_names",
     "cli_command": "operators.batch_command",

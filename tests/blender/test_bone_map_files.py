@@ -22,7 +22,7 @@ def _numbered_rig(ext):
     """A Mixamo-shaped rig with its bones renamed ``jnt_NN`` (no naming scheme), mapped by hand
     through the map's rows as the panel does; returns (armature, its map)."""
     arm, _ = mixamo_armature(ext, prefix="", name="Numbered")
-    detected, _scheme = ext.bone_map.detect(arm)
+    detected, _scheme = ext.map_detection.detect(arm)
     renamed = {b.name: f"jnt_{i:02d}" for i, b in enumerate(arm.data.bones)}
     for bone in list(arm.data.bones):
         bone.name = renamed[bone.name]
@@ -37,7 +37,7 @@ def _numbered_rig(ext):
     mapping = {j: renamed[b] for j, b in detected.items()}
     for row in arm.data.speech_gestures.joints:
         row.bone = mapping.get(row.joint, "")
-    assert ext.bone_map.stored_map(arm) == mapping
+    assert ext.map_storage.stored_map(arm) == mapping
     return arm, mapping
 
 
@@ -76,7 +76,7 @@ def test_saved_bone_map_on_a_copy_moves_the_same(ext, tmp_path: Path) -> None:
     make_active(copy)
     ret, out = run_op(bpy.ops.speech_gestures.load_bone_map, filepath=str(path))
     assert ret == {"FINISHED"} and "Warning:" not in out, out
-    assert ext.bone_map.stored_map(copy) == mapping and copy.data.speech_gestures.scheme == "Manual"
+    assert ext.map_storage.stored_map(copy) == mapping and copy.data.speech_gestures.scheme == "Manual"
 
     rig = rig_snapshot(copy)
     take_a, tags_a, _ = generate_on(ext, arm, tmp_path)
@@ -107,7 +107,7 @@ def test_a_map_with_bones_the_rig_lacks_is_reported(ext, tmp_path: Path) -> None
     make_active(copy)
     ret, out = run_op(bpy.ops.speech_gestures.load_bone_map, filepath=str(odd))
     assert ret == {"FINISHED"} and out.startswith("Warning:") and "bones not found: Hand_from_another_rig" in out, out
-    stored = ext.bone_map.stored_map(copy)
+    stored = ext.map_storage.stored_map(copy)
     assert "left_wrist" not in stored and stored["left_elbow"] == mapping["left_elbow"]
 
     # Missing, damaged and foreign files: an ERROR saying what is wrong, the stored map unchanged.
@@ -117,7 +117,7 @@ def test_a_map_with_bones_the_rig_lacks_is_reported(ext, tmp_path: Path) -> None
                           ("foreign.json", "not a Speech Gestures bone map")):
         ret, out = run_op(bpy.ops.speech_gestures.load_bone_map, filepath=str(tmp_path / name))
         assert ret == {"CANCELLED"} and message in out, (name, out)
-        assert ext.bone_map.stored_map(copy) == stored, name
+        assert ext.map_storage.stored_map(copy) == stored, name
     # Saving where no file can go: an ERROR, no file.
     ret, out = run_op(bpy.ops.speech_gestures.save_bone_map, filepath=str(tmp_path / "missing" / "map.json"))
     assert ret == {"CANCELLED"} and "does not exist" in out, out
@@ -130,18 +130,18 @@ def test_presets(ext, tmp_path: Path) -> None:
 
     scene_with_strip(tmp_path)
     shipped = sorted(p.stem for p in (ext.root / "core" / "bone_map_presets").glob("*.json"))
-    assert shipped == sorted(ext.bone_map.presets()) and {"mixamo", "smplx", "rigify", "unity"} <= set(shipped)
+    assert shipped == sorted(ext.bone_map_file.presets()) and {"mixamo", "smplx", "rigify", "unity"} <= set(shipped)
     arm, _ = mixamo_armature(ext, prefix="mixamorig1:", name="Hero")
-    detected, _ = ext.bone_map.detect(arm)
+    detected, _ = ext.map_detection.detect(arm)
     arm.data.bones["mixamorig1:LeftHandPinky3"].name = "Pinky_tip_custom"
     make_active(arm)
     ret, out = run_op(bpy.ops.speech_gestures.apply_bone_map_preset, preset="mixamo")
     assert ret == {"FINISHED"} and "bones not found: mixamorig1:LeftHandPinky3" in out, out
     detected.pop("left_pinky3")
-    assert ext.bone_map.stored_map(arm) == detected and arm.data.speech_gestures.scheme == "Humanoid"
+    assert ext.map_storage.stored_map(arm) == detected and arm.data.speech_gestures.scheme == "Humanoid"
     ret, out = run_op(bpy.ops.speech_gestures.apply_bone_map_preset, preset="unreal_ue4")
     assert ret == {"CANCELLED"} and "None of the bones" in out, out
-    assert ext.bone_map.stored_map(arm) == detected
+    assert ext.map_storage.stored_map(arm) == detected
 
     drawn = _draw_all([ext.sidebar.VIEW3D_PT_speech_gestures_rig])
     assert ("operator_menu_enum", "Apply Preset") in drawn, drawn
@@ -152,7 +152,7 @@ def test_presets(ext, tmp_path: Path) -> None:
     smplx = bpy.context.active_object
     ret, out = run_op(bpy.ops.speech_gestures.apply_bone_map_preset, preset="smplx")
     assert ret == {"FINISHED"} and "Warning:" not in out, out
-    assert smplx.data.speech_gestures.scheme == "SMPL-X" and not ext.bone_map.rig_target(smplx).retargeted
+    assert smplx.data.speech_gestures.scheme == "SMPL-X" and not ext.target.rig_target(smplx).retargeted
 
 
 def test_file_browser_from_the_ui(ext, tmp_path: Path) -> None:
@@ -164,8 +164,8 @@ def test_file_browser_from_the_ui(ext, tmp_path: Path) -> None:
 
     from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-    bm = ext.bone_map
-    save, load = bm.SPEECH_GESTURES_OT_save_bone_map, bm.SPEECH_GESTURES_OT_load_bone_map
+    ops = ext.map_operators
+    save, load = ops.SPEECH_GESTURES_OT_save_bone_map, ops.SPEECH_GESTURES_OT_load_bone_map
     assert issubclass(save, ExportHelper) and issubclass(load, ImportHelper)
     for op in (bpy.ops.speech_gestures.save_bone_map, bpy.ops.speech_gestures.load_bone_map):
         props = op.get_rna_type().properties

@@ -50,7 +50,7 @@ def test_export_formats(ext, tmp_path: Path, record_property) -> None:
     err_vs_source = float(np.abs(got - want).max())
     names = [b.name for b in (ext.rig.find_smplx_bones(arm)[j] for j in body)]
     _frames, keys = ext.actions.read_bone_quaternions(action, arm, names)
-    from_keys = quat_to_matrix(exp.bone_to_smplx_quats(arm, names, keys))
+    from_keys = quat_to_matrix(ext.rig.bone_to_smplx_quats(arm, names, keys))
     err_vs_keys = float(np.abs(got - from_keys).max())
     assert err_vs_keys < 1e-4 and err_vs_source < 1e-4, (err_vs_keys, err_vs_source)
     assert np.all(motion.poses[:, 0] == 0) and np.all(motion.poses[:, 22:] == 0)

@@ -215,7 +215,7 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    assert ext.takes.is_take(take) and ext.bone_map.rig_target(arm).retargeted
+    assert ext.takes.is_take(take) and ext.target.rig_target(arm).retargeted
     fcurves = ext.actions.action_fcurves(take, arm, ensure=False)
     assert fcurves.find(ext.actions.bone_data_path("mixamorig:LeftForeArm"), index=0) is not None
     bpy.context.scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 5)[0])

@@ -263,7 +263,7 @@ def test_mixamo_named_rigs_generate_with_no_manual_step(ext, tmp_path: Path, rec
         assert own.use_fake_user  # kept, and never modified
         again = ext.actions.read_bone_quaternions(own, arm, [prefix + "Head"])
         assert all(np.array_equal(a, b) for a, b in zip(own_keys, again))
-        stored = ext.bone_map.stored_map(arm)
+        stored = ext.map_storage.stored_map(arm)
         assert stored["left_shoulder"] == prefix + "LeftArm" and arm.data.speech_gestures.scheme == "Humanoid"
         if ref is None:
             ref = engine_take(ext, tags, tmp_path)
@@ -279,7 +279,7 @@ def test_robot_expressive_detected(ext, tmp_path: Path, record_property) -> None
     arm = import_glb("RobotExpressive.glb")
     ret, out = run_op(bpy.ops.speech_gestures.map_bones) if make_active(arm) is None else (None, "")
     assert ret == {"FINISHED"}, out
-    stored = ext.bone_map.stored_map(arm)
+    stored = ext.map_storage.stored_map(arm)
     assert (stored["left_shoulder"], stored["left_elbow"], stored["left_wrist"]) == ("UpperArm.L", "LowerArm.L",
                                                                                       "Palm2.L")
     assert "spine2" not in stored and "folded" in out, out
@@ -296,7 +296,7 @@ def test_rigify_rig_fk_controls(ext, rigify, tmp_path: Path, record_property) ->
     take, tags, _ = generate_on(ext, rig, tmp_path)
     assert rig.data.speech_gestures.scheme == "Rigify"
     assert rig.pose.bones["upper_arm_parent.L"]["IK_FK"] == 1.0 and rig.pose.bones["thigh_parent.R"]["IK_FK"] == 1.0
-    keyed = set(ext.bone_map.rig_target(rig).bones)
+    keyed = set(ext.target.rig_target(rig).bones)
     assert {"upper_arm_fk.L", "forearm_fk.R", "spine_fk.003", "head"} <= keyed
     assert not any(b.startswith("DEF-") for b in keyed)
     ref = engine_take(ext, tags, tmp_path)
@@ -314,7 +314,7 @@ def test_manual_mapping_through_properties(ext, tmp_path: Path, record_property,
     ret, out = run_op(bpy.ops.speech_gestures.map_bones)
     assert ret == {"CANCELLED"} and "left_shoulder" in out, out
     settings = arm.data.speech_gestures
-    assert len(settings.joints) == len(ext.bone_map.MAP_JOINTS)
+    assert len(settings.joints) == len(ext.bone_names.MAP_JOINTS)
     for row in settings.joints:
         row.bone = mapping.get(row.joint, "")
     assert settings.scheme == "Manual"
@@ -342,7 +342,7 @@ def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_p
     scene, _ = scene_with_strip(tmp_path)
     arm, measure = mixamo_armature(ext)
     take, tags0, _ = generate_on(ext, arm, tmp_path)
-    target = ext.bone_map.rig_target(arm)
+    target = ext.target.rig_target(arm)
     bones = [target.bones[i] for i in target.masked(target.bones, tags0.joints)]  # the UPPER mask's bones
     assert tags0.mask == "UPPER" and 8 <= len(bones) < len(target.bones), bones
     assert not any("Leg" in b or "Foot" in b for b in bones), bones
@@ -380,7 +380,7 @@ def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_p
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     arm = bpy.data.objects[arm_name]
-    assert ext.bone_map.stored_map(arm)["left_elbow"] == "mixamorig:LeftForeArm"
+    assert ext.map_storage.stored_map(arm)["left_elbow"] == "mixamorig:LeftForeArm"
     make_active(arm)
     bpy.context.scene.frame_set(ext.takes.slot_frame_range(tags0, 14)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
@@ -404,7 +404,7 @@ def test_cli_armature_option_on_a_mapped_rig(ext, tmp_path: Path) -> None:
     """``--armature NAME`` runs the batch command on a Mixamo-named rig (detected on the way)."""
     scene_with_strip(tmp_path)
     arm, _ = mixamo_armature(ext, name="Hero")
-    ext.bone_map.map_bones(arm)
+    ext.map_detection.map_bones(arm)
     blend = tmp_path / "hero.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     out = tmp_path / "takes"
@@ -443,8 +443,8 @@ def test_rig_panel_shows_and_edits_the_map(ext, tmp_path: Path) -> None:
     fake = types.SimpleNamespace()
     for row in settings.joints:
         sb.SPEECH_GESTURES_UL_bone_map.draw_item(fake, bpy.context, CheckedLayout(rows), settings, row, 0, None, "", 0)
-    assert sum(1 for k, _ in rows if k == "prop_search") == len(ext.bone_map.MAP_JOINTS)
+    assert sum(1 for k, _ in rows if k == "prop_search") == len(ext.bone_names.MAP_JOINTS)
     # an unknown bone is reported by name when the map is used, not skipped
     with pytest.raises(Exception, match="Nope"):
-        ext.bone_map.rig_target(arm)
+        ext.target.rig_target(arm)
 
