@@ -75,7 +75,7 @@ import addon_utils  # noqa: E402  (on the path bpy sets up)
 pytest.register_assert_rewrite("blender_support")
 from blender_support import EXT_REPO, MODULE, REPO, raise_error, registered_class_names  # noqa: E402
 
-_common_spec = importlib.util.spec_from_file_location("sg_tests_common", REPO / "tests" / "common.py")
+_common_spec = importlib.util.spec_from_file_location("sg_tests_common", REPO / "tests" / "support" / "common.py")
 common = importlib.util.module_from_spec(_common_spec)
 _common_spec.loader.exec_module(common)
 
@@ -298,7 +298,7 @@ def speaker_model(installed: Install, tmp_path_factory: pytest.TempPathFactory) 
     """The tiny model trained on a BEAT2-layout corpus of three speakers (tests/support/common.py), the
     corpus written by tests/support/synthetic_beat2.py in the engine's Python (numpy + soundfile)."""
     run = _engine_run(installed)
-    build = str(REPO / "tests" / "synthetic_beat2.py")
+    build = str(REPO / "tests" / "support" / "synthetic_beat2.py")
     return common.speaker_model(
         tmp_path_factory.mktemp("speaker_model"),
         lambda argv: run(["-m", "speech_gestures", *argv], "training the speaker model"),

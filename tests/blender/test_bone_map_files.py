@@ -129,7 +129,7 @@ def test_presets(ext, tmp_path: Path) -> None:
     from test_sidebar import _draw_all
 
     scene_with_strip(tmp_path)
-    shipped = sorted(p.stem for p in (ext.root / "core" / "bone_map_presets").glob("*.json"))
+    shipped = sorted(p.stem for p in (ext.root / "core" / "rig" / "bone_map_presets").glob("*.json"))
     assert shipped == sorted(ext.bone_map_file.presets()) and {"mixamo", "smplx", "rigify", "unity"} <= set(shipped)
     arm, _ = mixamo_armature(ext, prefix="mixamorig1:", name="Hero")
     detected, _ = ext.map_detection.detect(arm)
