@@ -202,10 +202,9 @@ def _subpackages(graph: dict[str, set[str]], layer: str) -> set[str]:
     return {".".join(n.split(".")[:2]) for n in graph if n.startswith(layer + ".") and n.count(".") >= 2}
 
 
-def test_subpackages_import_only_shared_leaves_of_their_layer():
-    # operators/rig/x.py may import operators/errors_text.py (imports no sub-package of operators),
-    # never operators/export.py (imports operators/rig/...): that is how circles between layers' parts start.
-    graph = _import_graph()
+def _leaf_rule_breaks(graph: dict[str, set[str]]) -> list[str]:
+    """Imports of a parent-level module of a layer by one of its sub-packages' modules where that
+    parent-level module imports a sub-package of the layer (is no shared leaf)."""
     offenders = []
     for layer in _PACKAGE_DIRS:
         subs = _subpackages(graph, layer)
@@ -217,7 +216,20 @@ def test_subpackages_import_only_shared_leaves_of_their_layer():
                 used = sorted(t for t in graph[target] if any(t == s or t.startswith(s + ".") for s in subs))
                 if used:
                     offenders.append(f"{name} imports {target}, which imports {', '.join(used)}")
-    assert offenders == []
+    return offenders
+
+
+def test_subpackages_import_only_shared_leaves_of_their_layer():
+    # operators/rig/x.py may import operators/errors_text.py (imports no sub-package of operators),
+    # never operators/export.py (imports operators/rig/...): that is how circles between a layer's parts start.
+    assert _leaf_rule_breaks(_import_graph()) == []
+
+
+def test_the_leaf_rule_sees_a_parent_level_module_that_is_no_leaf():
+    graph = {"operators.rig.a": {"operators.export", "operators.errors_text"},
+             "operators.export": {"operators.rig.b"}, "operators.errors_text": {"errors"},
+             "operators.rig.b": set(), "errors": set()}
+    assert _leaf_rule_breaks(graph) == ["operators.rig.a imports operators.export, which imports operators.rig.b"]
 
 
 # Which other parts of core a group of core may not import (DESIGN.md section 1). A parent-level
