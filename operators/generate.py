@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import uuid
+from dataclasses import dataclass
 from typing import Any
 
 import bpy
@@ -54,6 +55,22 @@ def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
 
 # ==== generate ====================================================================================
 
+@dataclass(frozen=True)
+class GenerateState:
+    """What :func:`apply_generate` needs from :func:`prepare_generate` besides the request."""
+
+    armature: str              # the armature object's name (looked up again: it may be gone by then)
+    bones: list[str]           # the keyed body bones when the request was made (rig_target(arm).bones)
+    strip_span: StripRange     # the strip's visible range the takes cover
+    generation: str            # one id shared by this request's takes
+    transcript: str            # where the words came from, for the report
+    mask: str                  # body mask name, upper case (UPPER / FULL / ARMS / CUSTOM)
+    joints: tuple[str, ...]    # the body joints the mask keys
+    influence: float           # the takes' influence over what plays under them
+    layer: bool                # keep the playing action under the takes (operators/takes/layers.py)
+    weight_shift: bool         # also key the pelvis weight shifts (operators/rig/pelvis.py)
+
+
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
                      guidance: float = SamplingSettings.guidance, beat_choices: int = SamplingSettings.beat_choices,
@@ -85,9 +102,9 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     params = request_params(context, audio=strip_span.filepath, start=strip_span.sound_start,
                             end=strip_span.sound_end, words=words, settings=settings, fps=strip_span.fps,
                             num_frames=strip_span.num_frames)
-    state = {"armature": arm.name, "bones": bone_names, "range": strip_span, "generation": uuid.uuid4().hex,
-             "transcript": source, "mask": str(mask).upper(), "joints": joints, "influence": float(influence),
-             "layer": bool(layer), "weight_shift": bool(weight_shift)}
+    state = GenerateState(armature=arm.name, bones=bone_names, strip_span=strip_span, generation=uuid.uuid4().hex,
+                          transcript=source, mask=str(mask).upper(), joints=joints, influence=float(influence),
+                          layer=bool(layer), weight_shift=bool(weight_shift))
     k = settings.candidates
     job = EngineJob("generate", params, f"Generating {k} take{'s' if k > 1 else ''}",
                     lambda result: apply_generate(state, params, result))
@@ -104,14 +121,14 @@ def request_params(context: bpy.types.Context | None, *, audio: str, start: floa
                 fps=float(fps), num_frames=int(num_frames), **words, **extra)
 
 
-def apply_generate(state: dict, params: dict, result: dict) -> str:
+def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
     """One new tagged Action per candidate, keyed on the strip's visible frames; the first assigned."""
-    arm = local_object(state["armature"])
+    arm = local_object(state.armature)
     if arm is None or arm.type != "ARMATURE":
-        raise InputError(f"The armature {state['armature']!r} is gone.", "Generate again with an armature selected.")
-    strip_span: StripRange = state["range"]
+        raise InputError(f"The armature {state.armature!r} is gone.", "Generate again with an armature selected.")
+    strip_span = state.strip_span
     target = rig_target(arm)
-    bones = state["bones"]
+    bones = state.bones
     if target.bones != bones:
         raise InputError(f"The bone map of {arm.name!r} changed while the takes were generated.", "Generate again.")
     model_info.remember(params["model"], result)  # the Speaker menu follows the model the engine loaded
@@ -127,13 +144,13 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
     previous = arm.animation_data.action if arm.animation_data is not None else None
     previous_state = layers.play_state(arm)
     # The body mask: only its joints' bones are keyed; the others keep what plays under the take.
-    keep = target.masked(bones, state["joints"])
+    keep = target.masked(bones, state.joints)
     bones, bone_quats = [bones[i] for i in keep], bone_quats[:, :, keep]
     # Fingers: the engine's finger motion on the relaxed hand, or the relaxed hand held (core/motion/hand_pose.py).
     finger_names, finger_q = target.finger_keys(result_finger_offsets(result, k, n))  # (F,), (K|1, N|1, F, 4)
-    fkeep = target.masked(finger_names, state["joints"])
+    fkeep = target.masked(finger_names, state.joints)
     finger_names, finger_q = [finger_names[i] for i in fkeep], finger_q[:, :, fkeep]
-    smplx_q = load_result_npz(result)[0] if state["weight_shift"] else None  # (K, N, 21, 4)
+    smplx_q = load_result_npz(result)[0] if state.weight_shift else None  # (K, N, 21, 4)
     centers = [torso_center(q, strip_span.fps) for q in smplx_q] if smplx_q is not None else []
     made = []
     protect = False
@@ -159,25 +176,25 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
                                        np.broadcast_to(finger_q[0, 0], (len(ends), *finger_q.shape[2:])), original)
             tk.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
-                tokens=tokens[c], generation=state["generation"], armature=arm.name, strip=strip_span.name,
+                tokens=tokens[c], generation=state.generation, armature=arm.name, strip=strip_span.name,
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
                 guidance=float(result.get("guidance", 1.0)), beat_choices=params["beat_choices"],
                 speaker=str(result.get("speaker") or ""),
-                words=result.get("words", []), mask=state["mask"],
-                mask_joints=tuple(state["joints"]), weight_shift=state["weight_shift"],
-                weight_shift_center=tuple(centers[c]) if state["weight_shift"] else ()).write(act)
+                words=result.get("words", []), mask=state.mask,
+                mask_joints=tuple(state.joints), weight_shift=state.weight_shift,
+                weight_shift_center=tuple(centers[c]) if state.weight_shift else ()).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user and previous.library is None)  # never write linked data
         if protect:
             # The artist's action would lose its only user and vanish on save: keep it.
             previous.use_fake_user = True
-        if state["layer"]:
+        if state.layer:
             track = layers.push_base(arm, (strip_span.frame_start, strip_span.frame_end - 1))
         assign_action(arm, made[0])
-        layers.play_take_on_top(arm, state["influence"])
-        if state["weight_shift"]:  # on top of what now plays under the takes (the stack is in place)
+        layers.play_take_on_top(arm, state.influence)
+        if state.weight_shift:  # on top of what now plays under the takes (the stack is in place)
             for c, act in enumerate(made):
                 bone, pelvis_q = pelvis_keys(target, smplx_q[c], frames, strip_span.fps, centers[c],
                                              {b: r.mode for b, r in original.items()})
@@ -199,9 +216,9 @@ def apply_generate(state: dict, params: dict, result: dict) -> str:
         # The bones this attempt keyed first go back (the earlier takes' bones stay: those still play).
         rotation_modes.restore(arm, {b: r for b, r in original.items() if b not in inherited})
         raise
-    under = layers.base_action(arm) if state["layer"] else None
+    under = layers.base_action(arm) if state.layer else None
     return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"
-            f"{strip_span.frame_end - 1} ({state['transcript']}, {state['mask'].lower()} body mask); playing "
+            f"{strip_span.frame_end - 1} ({state.transcript}, {state.mask.lower()} body mask); playing "
             f"{made[0].name!r}" + (f" over {under.name!r}" if under is not None else ""))
 
 

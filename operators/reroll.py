@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import bpy
@@ -77,6 +77,21 @@ def strip_drift(scene: Any, tags: tk.TakeTags) -> str:
             "follows the take, not the strip. Generate again to follow the strip")
 
 
+@dataclass(frozen=True)
+class RerollState:
+    """What :func:`apply_reroll` needs from :func:`prepare_reroll` besides the engine's answer."""
+
+    armature: str             # the armature object's name (looked up again: it may be gone by then)
+    action: str               # the take's Action name
+    bones: list[str]          # the keyed body bones when the request was made (rig_target(arm).bones)
+    tags: tk.TakeTags         # the take's tags as the request read them (a changed take is refused)
+    slot: int                 # the slot resampled
+    seed: int                 # the reroll's seed, for the report
+    fade: float               # cross-fade seconds on each side of the slot
+    span: tuple[int, int]     # take frames [first, end) the splice rewrites (splice_span)
+    model: str                # the model folder the request named (model_info.remember)
+
+
 def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1,
                    fade: float = DEFAULT_FADE_S) -> EngineJob:
     """Validate and build the reroll job for the active armature's playing take; changes nothing."""
@@ -111,8 +126,8 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
                             words={"words": tags.word_list()}, settings=settings, fps=tags.fps,
                             num_frames=tags.num_frames, tokens=tags.token_array().tolist(), slots=[int(slot)],
                             frames=list(span))
-    state = {"armature": arm.name, "action": action.name, "bones": bones, "tags": tags, "slot": int(slot),
-             "seed": seed, "fade": fade, "span": span, "model": params["model"]}
+    state = RerollState(armature=arm.name, action=action.name, bones=bones, tags=tags, slot=int(slot), seed=seed,
+                        fade=fade, span=span, model=params["model"])
     job = EngineJob("reroll", params, f"Rerolling slot {slot}", lambda result: apply_reroll(state, result))
     job.info["warning"] = strip_drift(context.scene, tags)
     return job
@@ -151,18 +166,18 @@ def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, sl
     return int(frames[0]), int(frames[-1])
 
 
-def apply_reroll(state: dict, result: dict) -> str:
+def apply_reroll(state: RerollState, result: dict) -> str:
     """Splice the engine's new motion into the take and update its tokens and reroll count."""
-    arm = local_object(state["armature"])
-    action = bpy.data.actions.get(state["action"])
+    arm = local_object(state.armature)
+    action = bpy.data.actions.get(state.action)
     if arm is None or action is None:
         raise InputError("The armature or take of this reroll is gone.", "Reroll again.")
-    model_info.remember(state["model"], result)
+    model_info.remember(state.model, result)
     try:
         tags = tk.TakeTags.read(action)
     except MotionError:
         tags = None
-    if tags is None or tags.tokens != state["tags"].tokens:
+    if tags is None or tags.tokens != state.tags.tokens:
         raise MotionError(f"{action.name!r} changed while its slot was rerolled.", "Reroll again.")
     if result.get("audio_hash") and result["audio_hash"] != tags.audio_hash:
         raise AudioError(f"The audio file {os.path.basename(tags.audio)} changed since this take was generated.",
@@ -171,19 +186,19 @@ def apply_reroll(state: dict, result: dict) -> str:
         raise ModelError(f"This take was made with model {tags.model}, but the engine now loads "
                          f"{result['model_id']}; rerolling would mix two models.",
                          "Set the model folder in the preferences back to the take's model, or generate new takes.")
-    first, end = state["span"]
+    first, end = state.span
     if int(result.get("first_frame", 0)) != first:
         raise MotionError(f"The engine returned frames from {result.get('first_frame')}, the splice starts at {first}.",
                           "The extension and engine versions may differ; restart Blender.")
     target = rig_target(arm)
-    if target.bones != state["bones"]:
+    if target.bones != state.bones:
         raise InputError(f"The bone map of {arm.name!r} changed while the slot was rerolled.", "Reroll again.")
-    bone_q, tokens = result_bone_quats(result, arm, state["bones"], 1, end - first,
+    bone_q, tokens = result_bone_quats(result, arm, state.bones, 1, end - first,
                                        (tags.num_slots, tags.depth),
                                        "The take's audio range or model changed; generate new takes.", target=target)
     # The take's body mask: only the bones it keys are spliced (the others play what is under it).
-    keep = target.masked(state["bones"], tags.joints)
-    bones, new_q = [state["bones"][i] for i in keep], bone_q[0][:, keep]  # (M, B, 4)
+    keep = target.masked(state.bones, tags.joints)
+    bones, new_q = [state.bones[i] for i in keep], bone_q[0][:, keep]  # (M, B, 4)
     offsets = result_finger_offsets(result, 1, end - first)
     if offsets is not None and not target.retargeted:  # the fingers follow the new arm motion too
         finger_names, finger_q = target.finger_keys(offsets)  # (1, M, F, 4)
@@ -203,9 +218,9 @@ def apply_reroll(state: dict, result: dict) -> str:
             new_q[:, bones.index(bone)] = pelvis_q
         else:
             bones, new_q = bones + [bone], np.concatenate([new_q, pelvis_q[:, None]], axis=1)
-    first, last = splice_reroll(action, arm, bones, tags, state["slot"], new_q, state["fade"], original)
+    first, last = splice_reroll(action, arm, bones, tags, state.slot, new_q, state.fade, original)
     replace(tags.rerolled(tokens[0]), bone_rotations=rotation_modes.to_tags(original)).write(action)
-    return (f"Rerolled slot {state['slot']} of {action.name!r} (seed {state['seed']}); "
+    return (f"Rerolled slot {state.slot} of {action.name!r} (seed {state.seed}); "
             f"frames {first}-{last} rewritten")
 
 
