@@ -232,8 +232,8 @@ def test_the_leaf_rule_sees_a_parent_level_module_that_is_no_leaf():
     assert _leaf_rule_breaks(graph) == ["operators.rig.a imports operators.export, which imports operators.rig.b"]
 
 
-# Which other parts of core a group of core may not import (DESIGN.md section 1). A parent-level
-# module of core (output_files.py, progress.py) is no group: the shared-leaf rule above covers those.
+# Which other parts of core a group of core may not import (docs/design.md, "Folders by stage"). A
+# parent-level module of core (output_files.py, progress.py) is no group: the shared-leaf rule covers those.
 _CORE_GROUP_RULES = {
     "core.speech": None,  # None: no other group of core at all
     "core.motion": None,
