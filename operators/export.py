@@ -180,7 +180,7 @@ def _export_bvh(context: Any, arm: Any, path: Path, first: int, last: int) -> No
 def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     """The rig's body rotations over the take's frames as SMPL-X ``Motion`` (poses (N, 55, 3)) at the scene rate.
 
-    One pose per frame of the take's range, as the rig plays it (operators/bake.evaluate_stack): the
+    One pose per frame of the take's range, as the rig plays it (operators/takes/bake.py evaluate_stack): the
     take's joints at the take influence over what is under them, and the joints outside its body
     mask as the artist's action under the take moves them (or their pose, when nothing animates
     them), as the FBX and BVH exports bake them. Joints other than the 21 body joints (root, jaw,

@@ -4,7 +4,7 @@ The logic is in plain functions (``prepare_generate``, ``request_params``, ``app
 scripts and tests can call exactly what the operator calls; the operator class only reads its
 properties, calls them and reports.
 
-Generate request (contract "Engine"): audio = the strip's file, start / end = the file seconds the
+Generate request (docs/engine-protocol.md, "generate and reroll"): audio = the strip's file, start / end = the file seconds the
 strip's visible range plays, fps = the scene rate, num_frames = the visible frame count; output
 frame ``i`` is keyed on scene frame ``frame_final_start + i``, so the keys cover exactly
 ``frame_final_start .. frame_final_end - 1``. Nothing in the scene changes until the result has
@@ -114,7 +114,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
 
 def request_params(context: bpy.types.Context | None, *, audio: str, start: float, end: float, words: dict,
                    settings: SamplingSettings, fps: float, num_frames: int, **extra: Any) -> dict:
-    """The engine request shared by generate and reroll (contract "Engine"): model and device from
+    """The engine request shared by generate and reroll (docs/engine-protocol.md): model and device from
     the preferences, the audio range in file seconds, ``words`` (one of ``words`` / ``transcript`` /
     ``transcript_text``), sampling settings, output rate and length; ``extra`` adds e.g. tokens and slots."""
     return dict(engine_params(context), audio=audio, start=float(start), end=float(end), **settings.to_dict(),

@@ -220,8 +220,8 @@ def _leaf_rule_breaks(graph: dict[str, set[str]]) -> list[str]:
 
 
 def test_subpackages_import_only_shared_leaves_of_their_layer():
-    # operators/rig/x.py may import operators/errors_text.py (imports no sub-package of operators),
-    # never operators/export.py (imports operators/rig/...): that is how circles between a layer's parts start.
+    # A module of operators/rig/ may import operators/errors_text.py (imports no sub-package of operators),
+    # never operators/export.py (imports operators/rig/target.py): that is how circles between a layer's parts start.
     assert _leaf_rule_breaks(_import_graph()) == []
 
 
@@ -239,22 +239,14 @@ _CORE_GROUP_RULES = {
     "core.motion": None,
     "core.generation": {"core.training", "core.evaluation", "core.engine", "core.cli"},
 }
-# Imports that break a group rule today, in files other engineers are changing (reported, not yet
-# moved). The test fails when one is gone too, so the entry is removed with the fix.
-_KNOWN_GROUP_BREAKS = {
-    "core.generation.beat_search imports core.evaluation.metrics",  # audio_beats, EMAGE_UPPER_BODY_JOINTS
-    "core.generation.model_folder imports core.training.dataset",   # Normalizer
-}
-
-
 def test_core_groups_import_what_they_may():
     graph = _import_graph()
     groups = _subpackages(graph, "core") | {"core.cli"}
-    offenders = set()
+    offenders = []
     for group, forbidden in _CORE_GROUP_RULES.items():
         for name in sorted(n for n in graph if n.startswith(group + ".")):
-            for target in graph[name]:
+            for target in sorted(graph[name]):
                 other = next((g for g in groups if target == g or target.startswith(g + ".")), group)
                 if other != group and (forbidden is None or other in forbidden):
-                    offenders.add(f"{name} imports {target}")
-    assert offenders == _KNOWN_GROUP_BREAKS
+                    offenders.append(f"{name} imports {target}")
+    assert offenders == []

@@ -8,7 +8,7 @@
   after releasing the jobs that wait for it).
 - :func:`engine_params` are the ``model`` / ``device`` parameters of every request.
 
-Nothing here imports torch: the engine is another process (DESIGN.md section 1).
+Nothing here imports torch: the engine is another process (docs/design.md, "One engine process").
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def wheels_site_packages() -> str | None:
 
     Blender extracts the wheels of every extension's manifest into
     ``<user extensions>/.local/lib/pythonX.Y/site-packages`` and puts it on ``sys.path``
-    (addon_utils ``_initialize_extensions_site_packages``; proved in tests/blender_scripts/install_check.py).
+    (addon_utils ``_initialize_extensions_site_packages``; proved in tests/blender/test_install.py).
     """
     tail = os.path.join(".local", "lib", f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
     try:

@@ -57,7 +57,7 @@ def pelvis_keys(target: RigTarget, body_quats: np.ndarray, frames: np.ndarray, f
                 center: np.ndarray, modes: Mapping[str, str] | None = None) -> tuple[str, np.ndarray]:
     """(pelvis bone, its ``rotation_quaternion`` keys (N, 4)) for a take whose SMPL-X body motion is
     ``body_quats`` (N, 21, 4) on scene ``frames`` (N,) at ``fps``, its posture ``center`` (3,)
-    (core/weight_shift.torso_center, stored in the tags): what plays under the take times the weight
+    (core/motion/weight_shift.py torso_center, stored in the tags): what plays under the take times the weight
     shift. The take must be the rig's playing action (the stack under it is read). ``modes``: the
     bones' rotation modes before our takes keyed them (operators/takes/rotation_modes.py): the artist's
     pelvis animation is read in its own mode (an Euler pelvis keeps its Euler keys under the take,

@@ -7,7 +7,7 @@
   An object plays an action through ``animation_data.action`` *and* ``animation_data.action_slot``.
 
 Keys are always written in bulk (``keyframe_points.add`` + ``foreach_set``), never one
-``keyframe_insert`` per frame (that is ~300x slower, see DESIGN.md section 6).
+``keyframe_insert`` per frame (that is ~300x slower, docs/performance.md, "Blender").
 
 Quaternions are (w, x, y, z), the order of ``pose.bones[...].rotation_quaternion``.
 """

@@ -1,6 +1,6 @@
 """Takes: the extension's Actions, their tags, and the 0.2 s token-slot grid they are keyed on.
 
-A take is an Action with the custom property group ``action["speech_gestures"]`` (the contract's
+A take is an Action with the custom property group ``action["speech_gestures"]`` (docs/design.md,
 "Takes in the .blend"): everything a reroll needs (tokens, seed, model id, audio range, words,
 frame mapping) lives there, so it works after save, reload, undo or an engine restart.
 
@@ -35,7 +35,7 @@ _EPS = 1e-6  # frames/slots: absorbs float error at exact slot boundaries
 @dataclass(frozen=True)
 class TakeTags:
     """Everything a take remembers, as stored in ``action["speech_gestures"]`` (one place reads and
-    writes it; the stored layout is the contract's and unchanged since the first version)."""
+    writes it; the stored layout is docs/design.md's and unchanged since the first version)."""
 
     candidate: int               # 1-based number within its generation
     seed: int                    # seed of the request that made (or last rerolled) it
