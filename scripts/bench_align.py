@@ -1,6 +1,6 @@
 """Benchmark: forced alignment of plain text (core/speech/alignment.py) on the real recordings.
 
-For every recording in ../shared/data with word times (the BEAT2 clips, the MFA corpus clip and
+For every recording of the real data folder beside the repository (shared/data) with word times (the BEAT2 clips, the MFA corpus clip and
 mfa_michael), the text is the reference's words (or the .lab beside it), aligned to the audio and
 compared with the forced-aligned TextGrid, next to today's estimate (core/speech/word_timing.py).
 Printed: a markdown table of word-start errors (median / 90th percentile ms, within 50 / 100 ms)

@@ -48,7 +48,7 @@ def _text_files() -> dict[str, str]:
     """{repository-relative posix path: text} of the project's own text files."""
     files = {}
     for folder, dirs, names in os.walk(ROOT):
-        dirs[:] = [d for d in dirs if not d.startswith(".") and d not in SKIP_DIRS]
+        dirs[:] = [d for d in dirs if not d.startswith(".") and d not in SKIP_DIRS and not d.endswith(".egg-info")]
         for name in names:
             path = Path(folder) / name
             if path.suffix in TEXT_SUFFIXES and not path.is_symlink():

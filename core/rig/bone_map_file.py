@@ -15,7 +15,7 @@ scheme's standard names, which a rig may carry behind a prefix all its bones sha
 (``mixamorig1:Hips``, ``Bip001 L Hand``). tests/rig/test_bone_map_file.py checks that each preset is
 exactly what bone-name detection (core/rig/bone_names.py) finds on a rig with those bones.
 
-The operators (operators/rig/bone_map.py) read and write the armature; this module only turns maps into
+The operators (operators/rig/map_storage.py, map_files.py) read and write the armature; this module only turns maps into
 files and back, and matches a map's names against a rig's bone names.
 """
 

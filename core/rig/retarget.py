@@ -3,7 +3,7 @@
 The target does the same gesture as the SMPL-X take: each mapped bone points the same way, in the
 character's own body frame, as its SMPL-X segment, whatever the target's rest pose (T or A), bone
 axes and rolls, object transform, unit scale or facing. Everything here is numpy on rest data the
-Blender adapter reads once (``operators/rig/bone_map.py``); whole takes convert in one call.
+Blender adapter reads once (``operators/rig/target.py``); whole takes convert in one call.
 
 Frames and symbols:
 
