@@ -13,11 +13,12 @@ it is only checked to be a name (or None, the model's first speaker); the model 
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
 from .errors import InputError
-from .limits import check, show_value
+from .limits import check, range_text, show_value
 
 
 @dataclass(frozen=True)
@@ -70,3 +71,51 @@ def check_speaker_name(value: Any) -> str | None:
 
 
 _CHECKS = {"speaker": check_speaker_name}  # the fields that are not numbers of limits.py
+
+
+def add_sampling_arguments(parser: argparse.ArgumentParser, defaults: SamplingSettings | None = SamplingSettings(),
+                           unset: str = "") -> None:
+    """--candidates, --top-k, --temperature, --seed, --guidance, --beat-choices, --speaker: one flag
+    per field, its range in the help (the values are checked where they are used, with the range in
+    the message; a speaker name by the model it is used with).
+
+    ``defaults``: each flag's default; None: every flag defaults to None, which the help calls
+    ``unset`` (Blender's batch command: "the scene's setting").
+    """
+    def default(name: str, fmt: str = "") -> str:
+        return f"default {format(getattr(defaults, name), fmt)}" if defaults else f"default: {unset}"
+
+    def value(name: str) -> Any:
+        return getattr(defaults, name) if defaults else None
+
+    rng = range_text
+    parser.add_argument("--candidates", type=int, default=value("candidates"),
+                        help=f"number of takes ({rng('candidates')}, {default('candidates')})")
+    parser.add_argument("--top-k", type=int, default=value("top_k"),
+                        help=f"top-k sampling, 0 = no filter ({rng('top_k')}, {default('top_k')})")
+    parser.add_argument("--temperature", type=float, default=value("temperature"),
+                        help=f"sampling temperature ({rng('temperature')}, {default('temperature', 'g')})")
+    parser.add_argument("--seed", type=int, default=value("seed"),
+                        help=f"random seed ({rng('seed')}, {default('seed')})")
+    parser.add_argument("--guidance", type=float, default=value("guidance"),
+                        help=f"follow speech: classifier-free guidance strength ({rng('guidance')}; 1 = as "
+                             f"trained; {default('guidance', 'g')}; models trained without condition dropout use 1)")
+    parser.add_argument("--beat-choices", type=int, default=value("beat_choices"),
+                        help=f"beat search: samples drawn of each window per take, the one whose motion beats land "
+                             f"best on the speech's onsets kept ({rng('beat_choices')}; 1 = off; "
+                             f"{default('beat_choices')}; time grows with it)")
+    first = "the model's first" if defaults else unset  # SamplingSettings' speaker None is the model's first
+    parser.add_argument("--speaker", default=value("speaker"),
+                        help=f"speaker (style) of a multi-speaker model, e.g. 2_scott (default: {first}; an unknown "
+                             "name is an error that lists the model's speakers)")
+
+
+def sampling_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The values of :func:`add_sampling_arguments`' flags in parsed ``args``, by field name; a flag
+    left at a None default is left out (not given: the field's default, or the scene's setting)."""
+    return {f.name: getattr(args, f.name) for f in fields(SamplingSettings) if getattr(args, f.name) is not None}
+
+
+def settings_from_arguments(args: argparse.Namespace) -> SamplingSettings:
+    """The SamplingSettings of parsed command line ``args`` (checked: InputError with the range)."""
+    return SamplingSettings(**sampling_arguments(args))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..errors import InputError, SpeechGesturesError
 from ..limits import check, check_config, range_text
-from ..sampling_settings import SamplingSettings
+from ..sampling_settings import SamplingSettings, add_sampling_arguments, settings_from_arguments
 
 log = logging.getLogger("speech_gestures")
 
@@ -60,38 +60,36 @@ def _config(cfg, pairs: list[str]):
 
 
 def cmd_generate(a: argparse.Namespace) -> int:
-    from .speech.audio import SAMPLE_RATE, load_audio
-    from .generation.generator import Generator, check_take_size
-    from .speech.input_checks import check_words
+    from .speech.audio import load_audio
+    from .generation.generator import Generator
+    from .generation.request import read_speech, sample_takes
     from .motion.clip import save_motion
     from .output_files import OutputSet
     from .progress import ProgressBar
-    from .speech.transcript import load_transcript
 
     # Every option and the output folder are checked before any work (a 20-minute clip takes a minute).
-    settings = _settings(a)
+    settings = settings_from_arguments(a)
     fps = check("fps", a.fps, "--fps")
     threads = check("threads", a.threads, "--threads")
     # The run's files are staged and replace the earlier run's as a set (core/output_files.py).
     with OutputSet(a.out, ("candidate_*.npz", "tokens.json"), "tokens.json", "--out") as staging:
         t0 = time.monotonic()
-        wav = load_audio(a.audio)
-        check_take_size(len(wav) / SAMPLE_RATE, settings.candidates, fps, None)
         notes: list[str] = []  # what does not fit the audio or the model: shown, not fatal
-        words = load_transcript(a.transcript, wav=wav, warnings=notes) if a.transcript else []
+        speech = read_speech(load_audio(a.audio), settings, fps, transcript=a.transcript, notes=notes)
         if not a.transcript:
             log.warning("no transcript given: generating from the audio alone")
         t_inputs = time.monotonic()
         gen = Generator(a.model, a.device, threads=threads)
         gen.speaker_name(settings.speaker)  # an unknown --speaker fails now, naming the model's speakers
-        for msg in notes + check_words(words, len(wav) / SAMPLE_RATE, gen.vocab):
+        for msg in notes + speech.warnings(gen):
             log.warning("%s", msg)
         t_load = time.monotonic()
         bar = None if a.quiet else ProgressBar(100, "generating")
-        takes = gen.generate(wav, words, settings, fps=fps, progress=bar and (lambda f, msg: bar.show(f, msg)))
+        takes = sample_takes(gen, speech, settings, fps, all_words=True,
+                             progress=bar and (lambda f, msg: bar.show(f, msg)))
         if bar:
             bar.close()
-        del wav  # not needed any more: the takes' conversion below has the memory
+        del speech  # its audio is not needed any more: the takes' conversion below has the memory
         for k in range(settings.candidates):
             save_motion(staging / f"candidate_{k + 1}.npz", takes.motion(k))
         tokens = {
@@ -163,7 +161,7 @@ def cmd_evaluate_listening(a: argparse.Namespace) -> int:
                          "Give one --transcript per --audio, in the same order, or none (a TextGrid beside each "
                          "audio file is used when there is one).")
     clips = [load_clip(audio, transcripts[i] if transcripts else None) for i, audio in enumerate(a.audio)]
-    settings = _settings(a)
+    settings = settings_from_arguments(a)
     result = evaluate_listening(a.model, clips, a.real, settings)
     print(format_listening(result))
     out = Path(a.json) if a.json else (Path(a.model) if a.model else Path.cwd()) / "listening.json"
@@ -174,7 +172,7 @@ def cmd_evaluate_listening(a: argparse.Namespace) -> int:
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluation.evaluate import evaluate, format_table
-    settings = _settings(a)
+    settings = settings_from_arguments(a)
     result = evaluate(a.model, a.data, settings, fgd_dir=a.fgd,
                       train_fraction=check("train_fraction", a.train_fraction, "--train-fraction"), cache=a.cache)
     print(format_table(result))
@@ -189,38 +187,6 @@ def cmd_engine(a: argparse.Namespace) -> int:
     return serve()
 
 
-def _settings(a: argparse.Namespace) -> SamplingSettings:
-    """The SamplingSettings of the command line."""
-    return SamplingSettings(candidates=a.candidates, top_k=a.top_k, temperature=a.temperature, seed=a.seed,
-                            guidance=a.guidance, beat_choices=a.beat_choices, speaker=a.speaker)
-
-
-def _sampling_arguments(parser: argparse.ArgumentParser, candidates: int | None = None) -> None:
-    """--candidates, --top-k, --temperature, --seed, --guidance, --speaker with the defaults and
-    ranges of SamplingSettings (the values are checked when the settings are built, with the range
-    in the message; a speaker name by the model it is used with)."""
-    d = SamplingSettings()
-
-    rng = range_text
-    parser.add_argument("--candidates", type=int, default=candidates or d.candidates,
-                        help=f"number of takes ({rng('candidates')}, default {candidates or d.candidates})")
-    parser.add_argument("--top-k", type=int, default=d.top_k,
-                        help=f"top-k sampling, 0 = no filter ({rng('top_k')}, default {d.top_k})")
-    parser.add_argument("--temperature", type=float, default=d.temperature,
-                        help=f"sampling temperature ({rng('temperature')}, default {d.temperature:g})")
-    parser.add_argument("--seed", type=int, default=d.seed, help=f"random seed ({rng('seed')}, default {d.seed})")
-    parser.add_argument("--guidance", type=float, default=d.guidance,
-                        help=f"follow speech: classifier-free guidance strength ({rng('guidance')}; 1 = as "
-                             f"trained; default {d.guidance:g}; models trained without condition dropout use 1)")
-    parser.add_argument("--beat-choices", type=int, default=d.beat_choices,
-                        help=f"beat search: samples drawn of each window per take, the one whose motion beats land "
-                             f"best on the speech's onsets kept ({rng('beat_choices')}; 1 = off; default "
-                             f"{d.beat_choices}; time grows with it)")
-    parser.add_argument("--speaker", default=d.speaker,
-                        help="speaker (style) of a multi-speaker model, e.g. 2_scott (default: the model's first; "
-                             "an unknown name is an error that lists the model's speakers)")
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="speech-gestures", description="Speech to co-speech gesture motion (SMPL-X).")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -230,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--audio", required=True, help="speech audio (wav, flac, ogg, mp3)")
     g.add_argument("--transcript", help="TextGrid, SRT, WebVTT, JSON word timestamps or plain text")
     g.add_argument("--model", help="model folder (default: the bundled model)")
-    _sampling_arguments(g)
+    add_sampling_arguments(g)
     g.add_argument("--fps", type=float, default=30.0, help=f"output frame rate ({range_text('fps')}, default 30)")
     g.add_argument("--device", default="cpu", choices=["cpu", "gpu", "auto"], help="where to run the model")
     g.add_argument("--threads", type=int, default=1,
@@ -287,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--model", required=True)
     e.add_argument("--data", required=True)
     e.add_argument("--fgd", help="FGD autoencoder folder (default: <model>/fgd, trained if missing)")
-    _sampling_arguments(e, candidates=5)
+    add_sampling_arguments(e, SamplingSettings(candidates=5))
     e.add_argument("--train-fraction", type=float, default=0.85)
     e.add_argument("--cache", help=CACHE_HELP)
     e.add_argument("--json", help="where to write the JSON (default: <model>/evaluation.json)")
@@ -307,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     li.add_argument("--transcript", action="append",
                     help="transcript of each --audio, in order (default: a TextGrid beside the audio, if any)")
     li.add_argument("--real", required=True, help="a real SMPL-X motion file (BEAT2 .npz) to compare speeds with")
-    _sampling_arguments(li, candidates=3)
+    add_sampling_arguments(li, SamplingSettings(candidates=3))
     li.add_argument("--json", help="where to write the JSON (default: <model>/listening.json)")
     li.set_defaults(func=cmd_evaluate_listening)
 

@@ -26,6 +26,7 @@ from ..core.speech.transcript import TRANSCRIPT_SUFFIXES
 from ..core.motion.body_mask import CUSTOM, MASK_NAMES, mask_joints
 from ..core.motion.skeleton import BODY_JOINT_NAMES
 from ..errors import InputError, SpeechGesturesError
+from ..sampling_settings import add_sampling_arguments, sampling_arguments
 from . import export
 from .rig import armature as rig
 from .takes import store as takes
@@ -72,13 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="armature object to animate: SMPL-X or any humanoid rig, mapped with Map Bones or "
                         "detected now (default: the only SMPL-X or mapped armature; an SMPL-X one is added if none)")
     p.add_argument("--scene", default=None, help="scene to use (default: the file's active scene)")
-    p.add_argument("--candidates", type=int, default=None, help="number of takes (default: the scene's setting)")
-    p.add_argument("--top-k", type=int, default=None, help="top-k sampling filter, 0 = off")
-    p.add_argument("--temperature", type=float, default=None, help="sampling temperature")
-    p.add_argument("--guidance", type=float, default=None, help="follow speech: guidance strength (1 = as trained)")
-    p.add_argument("--beat-choices", type=int, default=None,
-                   help="beat search: samples per window and take, the best on the speech's beats kept (1 = off)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the first take")
+    add_sampling_arguments(p, defaults=None, unset="the scene's setting")
     p.add_argument("--mask", default=None, type=str.upper, choices=MASK_NAMES,
                    help="body mask: the joints the takes key (default: the scene's setting, UPPER in a new scene)")
     p.add_argument("--joints", default=None,
@@ -201,23 +196,24 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
         settings.strip = a.strip
     if a.transcript is not None:
         settings.transcript = _transcript_setting(a.transcript)
-    # Values outside the properties' limits would be clamped silently; refuse them instead.
-    for arg, prop in (("candidates", "candidates"), ("top_k", "top_k"), ("temperature", "temperature"),
-                      ("seed", "seed"), ("guidance", "guidance"), ("beat_choices", "beat_choices"),
-                      ("influence", "influence")):
-        value = getattr(a, arg)
-        if value is None:
-            continue
+    given = sampling_arguments(a)  # the sampling flags given, by property name
+    # The scene's speaker is the Speaker menu's choice, which only a model loaded in this session
+    # shows; --speaker goes to the Generate operator itself (_generate), which sends it as it is.
+    given.pop("speaker", None)
+    if a.influence is not None:
+        given["influence"] = a.influence
+    for prop, value in given.items():
+        # Values outside the properties' limits would be clamped silently; refuse them instead.
         rna = settings.bl_rna.properties[prop]
         if not (rna.hard_min <= value <= rna.hard_max):
-            flag = "--" + arg.replace("_", "-")
+            flag = "--" + prop.replace("_", "-")
             raise InputError(f"{flag} {value} is out of range [{rna.hard_min:g}, {rna.hard_max:g}].",
                              f"Pass a value in range for {flag}.")
         setattr(settings, prop, value)
 
 
-def _generate(context: Any, obj: Any, model: str | None) -> list:
-    """Run the Generate operator on ``obj``; return the takes it made."""
+def _generate(context: Any, obj: Any, model: str | None, speaker: str | None) -> list:
+    """Run the Generate operator on ``obj`` (with ``speaker``, when given); return the takes it made."""
     from .preferences import get_preferences
 
     prefs = get_preferences(context)
@@ -233,7 +229,7 @@ def _generate(context: Any, obj: Any, model: str | None) -> list:
     try:
         # An operator reports its errors and returns CANCELLED; in background mode bpy.ops turns an
         # ERROR report into RuntimeError carrying the message.
-        ret = bpy.ops.speech_gestures.generate()
+        ret = bpy.ops.speech_gestures.generate(**({"speaker": speaker} if speaker else {}))
     except RuntimeError as err:
         raise InputError(f"Generate failed: {str(err).strip().removeprefix('Error: ')}", "") from err
     finally:
@@ -285,7 +281,7 @@ def run_cli(argv: list[str]) -> int:
         owned = tuple(f"{bpy.path.clean_name(obj.name)}_take_*.{ext}" for ext in ("fbx", "bvh", "npz"))
         output = OutputSet(out, owned, what="--out")
         t_gen = time.perf_counter()
-        made = _generate(context, obj, a.model)
+        made = _generate(context, obj, a.model, a.speaker)
         t_gen = time.perf_counter() - t_gen
         with output as staging:
             _export_all(context, obj, made, staging, a.format.upper())

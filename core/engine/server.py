@@ -15,7 +15,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from ...errors import CancelledError, EngineError, InputError, SpeechGesturesError
+from ...errors import CancelledError, EngineError, SpeechGesturesError
 from .request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request, request_id)
 
 log = logging.getLogger(__name__)
@@ -167,14 +167,8 @@ class _Server:
         return hit
 
     def generate(self, req: dict, reroll: bool) -> dict:
-        import numpy as np
-
-        from ..speech.audio import SAMPLE_RATE, slice_audio
-        from ..generation.generator import check_take_size
-        from ..speech.input_checks import check_words
+        from ..generation.request import Reroll, read_speech, sample_takes
         from ..output_files import prepare_folder, write_file_atomic, write_npz
-        from ..speech.transcript import load_transcript, parse_transcript_text
-        from ..speech.words import Word
 
         rid = req.get("id", 0)
         p = parse_take_request(req, reroll)  # every field checked before any work
@@ -189,35 +183,13 @@ class _Server:
         progress(0.0, "loading model")
         g = self.generator(p.model, p.device)
         check_speaker(p.settings.speaker, g)  # one loaded model serves every speaker: no reload
-        wav_full, audio_hash = self.audio(p.audio)
-        start = p.start
-        end = len(wav_full) / SAMPLE_RATE if p.end is None else p.end
-        if not start < end:
-            raise InputError(f"The audio range {start:.2f}-{end:.2f} s is empty.", "Check the strip's trims.")
-        # Sizes are checked against the audio and the memory budget before the slice is made
-        # (end 1e7 would ask numpy for 596 GiB).
-        check_take_size(end - start, p.settings.candidates, p.fps, p.num_frames)
-        # The range may start before the file (a delayed sound: Blender's sound offset) or end after
-        # it (a strip longer than its sound): slice_audio pads those parts with silence.
-        wav = slice_audio(wav_full, start, end)
-        if p.words is not None:
-            words = p.words
-        elif p.transcript:
-            words = load_transcript(p.transcript, wav=wav_full)
-        elif p.transcript_text is not None:
-            words = parse_transcript_text(p.transcript_text, wav=wav_full)
-        else:
-            words = []
-        # Words that do not fit the audio or the model are said, with numbers (before the cut to the
-        # slice, which would silently drop words past its end).
-        shifted = [Word(w.text, w.start - start, w.end - start) for w in words]  # times in the slice
-        warnings = check_words(shifted, end - start, g.vocab)
-        local = [w for w in shifted if w.end > 0 and w.start < end - start]
-        common = dict(fps=p.fps, num_frames=p.num_frames, progress=progress, cancelled=lambda: self.stop_requested(rid))
-        if reroll:
-            takes = g.reroll(wav, local, np.asarray(p.tokens), p.slots, p.settings, frames=p.frames, **common)
-        else:
-            takes = g.generate(wav, local, p.settings, **common)
+        wav, audio_hash = self.audio(p.audio)
+        speech = read_speech(wav, p.settings, p.fps, start=p.start, end=p.end, num_frames=p.num_frames,
+                             words=p.words, transcript=p.transcript, transcript_text=p.transcript_text)
+        warnings = speech.warnings(g)
+        takes = sample_takes(g, speech, p.settings, p.fps, num_frames=p.num_frames,
+                             reroll=Reroll(p.tokens, p.slots, p.frames) if reroll else None,
+                             progress=progress, cancelled=lambda: self.stop_requested(rid))
         arrays = {"quats": takes.quats, "tokens": takes.tokens}
         if takes.hands is not None:
             arrays["hands"] = takes.hands
@@ -230,7 +202,7 @@ class _Server:
                 "frames": takes.num_frames, "seed": takes.seed, "guidance": takes.guidance, "duration": takes.duration,
                 "speaker": takes.speaker, **self.speaker_info(g),
                 "warnings": warnings,
-                "words": [[w.text, w.start + start, w.end + start] for w in local]}
+                "words": [[w.text, w.start + speech.start, w.end + speech.start] for w in takes.words]}
 
 
 def serve() -> int:
