@@ -15,6 +15,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -260,6 +261,71 @@ def _start_epoch(folder: Path, part: str, model: torch.nn.Module, optim, opts: T
     return int(info["epoch"])
 
 
+@dataclass(frozen=True)
+class _Stage:
+    """What one training stage gives the epoch loop both share (:func:`_train_epochs`)."""
+
+    part: str                                    # "rqvae" | "prior": its files and log lines
+    folder: Path                                 # the model folder
+    model: torch.nn.Module
+    cfg: object                                  # the stage's config, saved with its weights
+    loss: Callable                               # (model, *inputs) -> the step's loss(es)
+    inputs: Callable[[np.ndarray], tuple]        # window rows -> the loss's inputs on the device
+    backward: Callable[[torch.Tensor], torch.Tensor]  # the loss's output -> what is backpropagated
+    logged: Callable[[torch.Tensor], object]     # the loss's output -> the numbers averaged per epoch
+    columns: tuple[str, ...]                     # CSV columns of those numbers
+    validate: Callable[[np.ndarray], dict]       # validation rows -> CSV columns
+    summary: Callable[[dict], str]               # an epoch's row -> its log line and progress text
+    meta: dict                                   # saved with every epoch's weights
+    companions: dict                             # companion files saved with them (name -> text)
+    batch_scope: Callable = contextlib.nullcontext  # around each optimizer step's micro-batches
+    clip_norm: float | None = None               # gradient norm clipped to this before each step
+    find_unused: bool = False                    # DDP: parameters a step may leave unused
+
+
+def _train_epochs(stage: _Stage, opts: TrainOptions, world: World, device: torch.device, optim,
+                  first: int, gen: torch.Generator, train: np.ndarray, val: np.ndarray | None) -> dict:
+    """Epochs ``first`` .. ``opts.epochs`` of ``stage`` over the ``train`` window rows: batches in
+    ``gen``'s order, each split over ranks and micro-batches with its gradients accumulated, the
+    learning-rate schedule, and on rank 0 the CSV row, checkpoint and progress of every epoch.
+    Returns the last epoch's row (on the other ranks {})."""
+    main = world.is_main
+    model = stage.model
+    step = wrap(_Objective(model, stage.loss), world, device, find_unused=stage.find_unused)
+    per_epoch = _steps_per_epoch(len(train), opts.batch_size, world.world_size)
+    run = _Run(stage.folder, stage.part, opts, first) if main else None
+    row: dict = run.last_row() if run else {}
+    for epoch in range(first, opts.epochs):
+        t0 = time.monotonic()
+        model.train()
+        sums, seen = np.zeros(len(stage.columns)), 0
+        for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
+            _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
+            optim.zero_grad(set_to_none=True)
+            chunks = rank_chunks(idx, world, opts.micro_batch)
+            with stage.batch_scope():
+                for k, (chunk, weight) in enumerate(chunks):
+                    with no_sync(step, k == len(chunks) - 1):
+                        with _autocast(device, opts):
+                            out = step(*stage.inputs(train[chunk]))
+                        (stage.backward(out) * weight).backward()
+                    sums += stage.logged(out) * len(chunk)
+            if stage.clip_norm is not None:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), stage.clip_norm)
+            optim.step()
+            seen += len(idx)
+        sums = all_reduce_sum(sums, world, device) / seen
+        if main:
+            row = {"epoch": epoch + 1, **{c: float(v) for c, v in zip(stage.columns, sums)}}
+            if val is not None:
+                row.update(stage.validate(val))
+            row["seconds"] = time.monotonic() - t0
+            run.end_epoch(row, model, optim, stage.cfg, stage.meta, stage.companions, stage.summary(row),
+                          world.world_size)
+        barrier(world)
+    return row
+
+
 # ---- stage 1 -------------------------------------------------------------------------------------
 
 def train_vae(data: str | Path, out: str | Path, cfg: RQVAEConfig = RQVAEConfig(),
@@ -303,41 +369,19 @@ def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: Wor
     model = RQVAE(cfg).to(device)  # before the optimizer: its state follows the parameters' device
     optim = _optimizer(model, opts)
     first = _start_epoch(out, "rqvae", model, optim, opts, cfg)
-    step = wrap(_Objective(model, _vae_loss), world, device)
-    per_epoch = _steps_per_epoch(len(train), opts.batch_size, world.world_size)
-    run = _Run(out, "rqvae", opts, first) if main else None
-    row: dict = run.last_row() if run else {}
-    for epoch in range(first, opts.epochs):
-        t0 = time.monotonic()
-        model.train()
-        sums, seen = np.zeros(3), 0
-        for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
-            _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
-            optim.zero_grad(set_to_none=True)
-            chunks = rank_chunks(idx, world, opts.micro_batch)
-            # one codebook update per global batch, however many micro-batches and ranks share it
-            with model.quantizer.accumulate_updates():
-                for k, (chunk, weight) in enumerate(chunks):
-                    x = _to(source.batch(train[chunk])["features"], device)  # (B, F, 126)
-                    with no_sync(step, k == len(chunks) - 1):
-                        with _autocast(device, opts):
-                            losses = step(x)
-                        (losses[0] * weight).backward()
-                    sums += losses.detach().float().cpu().numpy() * len(chunk)
-            optim.step()
-            seen += len(idx)
-        sums = all_reduce_sum(sums, world, device) / seen
-        if main:
-            row = {"epoch": epoch + 1, "train_loss": sums[0], "train_recon_loss": sums[1], "commit": sums[2]}
-            if val is not None:
-                row.update(_vae_validation(model, source, val, device))
-            row["seconds"] = time.monotonic() - t0
-            run.end_epoch(row, model, optim, cfg, {"normalization": "normalization.json", "world_size": world.world_size},
-                          {"normalization.json": norm.to_json()},
-                          f"loss {sums[0]:.4f} val {row.get('val_recon_loss', float('nan')):.4f}",
-                          world.world_size)
-        barrier(world)
-    return row
+    stage = _Stage(
+        "rqvae", out, model, cfg, _vae_loss,
+        inputs=lambda rows: (_to(source.batch(rows)["features"], device),),  # (B, F, 126)
+        backward=lambda losses: losses[0],
+        logged=lambda losses: losses.detach().float().cpu().numpy(),
+        columns=("train_loss", "train_recon_loss", "commit"),
+        validate=lambda rows: _vae_validation(model, source, rows, device),
+        summary=lambda row: f"loss {row['train_loss']:.4f} val {row.get('val_recon_loss', float('nan')):.4f}",
+        meta={"normalization": "normalization.json", "world_size": world.world_size},
+        companions={"normalization.json": norm.to_json()},
+        # one codebook update per global batch, however many micro-batches and ranks share it
+        batch_scope=model.quantizer.accumulate_updates)
+    return _train_epochs(stage, opts, world, device, optim, first, gen, train, val)
 
 
 @torch.no_grad()
@@ -431,38 +475,14 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
     if main:
         log.info("RQ-Transformer: %d training windows, vocabulary %d words, %d speakers, world size %d",
                  len(train), len(vocab), len(cfg.speakers), world.world_size)
-    step = wrap(_Objective(model, _prior_loss), world, device, find_unused=True)
-    per_epoch = _steps_per_epoch(len(train), opts.batch_size, world.world_size)
-    run = _Run(model_dir, "prior", opts, first) if main else None
-    row: dict = run.last_row() if run else {}
-    for epoch in range(first, opts.epochs):
-        t0 = time.monotonic()
-        model.train()
-        total, seen = np.zeros(1), 0
-        for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
-            _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
-            optim.zero_grad(set_to_none=True)
-            chunks = rank_chunks(idx, world, opts.micro_batch)
-            for k, (chunk, weight) in enumerate(chunks):
-                with no_sync(step, k == len(chunks) - 1):
-                    with _autocast(device, opts):
-                        loss = step(*tensors(train[chunk]))
-                    (loss * weight).backward()
-                total += loss.item() * len(chunk)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            optim.step()
-            seen += len(idx)
-        total = all_reduce_sum(total, world, device) / seen
-        if main:
-            row = {"epoch": epoch + 1, "train_loss": float(total[0])}
-            if val is not None:
-                row.update(_prior_validation(model, tensors, val))
-            row["seconds"] = time.monotonic() - t0
-            run.end_epoch(row, model, optim, cfg, {"vae": fingerprint, "world_size": world.world_size},
-                          {"vocab.json": vocab.to_json()},
-                          f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}", world.world_size)
-        barrier(world)
-    return row
+    stage = _Stage(
+        "prior", model_dir, model, cfg, _prior_loss, inputs=tensors, backward=lambda loss: loss,
+        logged=lambda loss: loss.item(), columns=("train_loss",),
+        validate=lambda rows: _prior_validation(model, tensors, rows),
+        summary=lambda row: f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}",
+        meta={"vae": fingerprint, "world_size": world.world_size}, companions={"vocab.json": vocab.to_json()},
+        clip_norm=1.0, find_unused=True)
+    return _train_epochs(stage, opts, world, device, optim, first, gen, train, val)
 
 
 @torch.no_grad()
