@@ -20,7 +20,9 @@ from ..speech.audio import SAMPLE_RATE, slice_audio
 from ..speech.input_checks import check_words
 from ..speech.transcript import load_transcript, parse_transcript_text
 from ..speech.words import Word
-from .generator import Cancelled, GeneratedMotion, Generator, Progress, check_take_size
+from .callbacks import Cancelled, Progress
+from .generator import GeneratedMotion, Generator
+from .take_size import check_take_size
 
 
 @dataclass(frozen=True)
