@@ -128,6 +128,10 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
     # Both takes of the first run survived the save (the unassigned one too), plus the new one.
     takes_in_file = len(ext.takes.list_takes(bpy.data.objects["SMPLX"]))
     assert takes_in_file == 3, takes_in_file
+    # --speaker reaches the engine, which names the model's speakers for an unknown one.
+    rc, stdout, err = run_cli(ext, ["--blend", str(saved), "--out", str(tmp_path / "o_speaker"), "--candidates", "1",
+                                    "--armature", "SMPLX", "--model", model, "--speaker", "nobody"])
+    assert rc == 1 and "names no speaker of this model" in err and "2_scott" in err, f"rc {rc}\n{err}\n{stdout}"
     # A third run into the first run's folder replaces its takes as a set: no stale SMPLX_take_2.
     rc, stdout, err = run_cli(ext, ["--blend", str(saved), "--out", str(out), "--candidates", "1",
                                     "--armature", "SMPLX", "--format", "npz", "--model", model])
