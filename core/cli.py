@@ -62,7 +62,7 @@ def _config(cfg, pairs: list[str]):
 def cmd_generate(a: argparse.Namespace) -> int:
     from .speech.audio import load_audio
     from .generation.generator import Generator
-    from .generation.request import read_speech, sample_takes
+    from .generation.take_request import read_speech, sample_takes
     from .motion.clip import save_motion
     from .output_files import OutputSet
     from .progress import ProgressBar

@@ -167,7 +167,7 @@ class _Server:
         return hit
 
     def generate(self, req: dict, reroll: bool) -> dict:
-        from ..generation.request import Reroll, read_speech, sample_takes
+        from ..generation.take_request import Reroll, read_speech, sample_takes
         from ..output_files import prepare_folder, write_file_atomic, write_npz
 
         rid = req.get("id", 0)

@@ -1,4 +1,4 @@
-"""The request steps the command line and the engine share (core/generation/request.py): a range of
+"""The request steps the command line and the engine share (core/generation/take_request.py): a range of
 the audio and its words, checked before the model is used; the words checked against the model on
 all of them, the generator given those in the range."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.generation.generator import Generator
-from speech_gestures.core.generation.request import Reroll, read_speech, sample_takes
+from speech_gestures.core.generation.take_request import Reroll, read_speech, sample_takes
 from speech_gestures.core.speech.audio import SAMPLE_RATE
 from speech_gestures.core.speech.words import Word
 from speech_gestures.errors import InputError, TranscriptError
