@@ -112,8 +112,10 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, defaults: SamplingSe
 
 def sampling_arguments(args: argparse.Namespace) -> dict[str, Any]:
     """The values of :func:`add_sampling_arguments`' flags in parsed ``args``, by field name; a flag
-    left at a None default is left out (not given: the field's default, or the scene's setting)."""
-    return {f.name: getattr(args, f.name) for f in fields(SamplingSettings) if getattr(args, f.name) is not None}
+    left at a None default is left out (not given: the field's default, or the scene's setting), and
+    so is a field that has no flag (speech_gain: its default)."""
+    values = {f.name: getattr(args, f.name, None) for f in fields(SamplingSettings)}
+    return {name: value for name, value in values.items() if value is not None}
 
 
 def settings_from_arguments(args: argparse.Namespace) -> SamplingSettings:

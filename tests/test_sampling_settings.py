@@ -23,7 +23,7 @@ def _parser(*args, **kwargs) -> argparse.ArgumentParser:
     return p
 
 
-def test_every_field_has_a_flag_and_the_settings_come_from_them():
+def test_each_flag_sets_its_field_and_the_settings_come_from_them():
     assert settings_from_arguments(_parser().parse_args(ARGV)) == SamplingSettings(**GIVEN)
     assert settings_from_arguments(_parser().parse_args([])) == SamplingSettings()
     assert settings_from_arguments(_parser(SamplingSettings(candidates=5)).parse_args([])).candidates == 5
