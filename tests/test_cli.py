@@ -34,10 +34,14 @@ def listing(folder: Path) -> list[str]:
 def test_a_second_run_replaces_the_first_runs_files_and_nothing_else(generate_args, tmp_path):
     out = tmp_path / "takes"
     assert main(generate_args(out, candidates=5)) == 0
-    (out / "notes.txt").write_text("mine")  # the user's own file: never touched
+    (out / "notes.txt").write_text("mine")  # the user's own files: never touched, even named like ours
+    (out / "candidate_best.npz").write_bytes((out / "candidate_4.npz").read_bytes())
+    os.rename(out / "candidate_5.npz", out / "candidate_3_keep.npz")
     assert main(generate_args(out, candidates=2)) == 0
-    # No candidates 3-5 of the first run beside a tokens.json that lists 2; no staging folder left.
-    assert listing(out) == ["candidate_1.npz", "candidate_2.npz", "notes.txt", "tokens.json"]
+    # No candidates 3-4 of the first run beside a tokens.json that lists 2; no staging folder left;
+    # the record of what runs of ours wrote (core/output_files.py) is the one file we add.
+    assert listing(out) == [".speech_gestures-files.json", "candidate_1.npz", "candidate_2.npz",
+                            "candidate_3_keep.npz", "candidate_best.npz", "notes.txt", "tokens.json"]
     import json
     assert sorted(json.loads((out / "tokens.json").read_text())["tokens"]) == ["candidate_1", "candidate_2"]
 

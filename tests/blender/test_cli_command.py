@@ -97,7 +97,7 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
     assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
     summary = json.loads(next(ln for ln in stdout.splitlines() if ln.startswith("SPEECH_GESTURES_CLI "))
                          .split(" ", 1)[1])
-    files = sorted(p.name for p in out.iterdir())
+    files = sorted(p.name for p in out.iterdir() if p.name != ".speech_gestures-files.json")  # our record
     assert files == ["SMPLX_take_1.npz", "SMPLX_take_2.npz"], files
     assert summary["scene"] == scene_name == bpy.context.scene.name, (summary["scene"], scene_name)
     sounds = [st for st in strip_collection(bpy.context.scene) if st.type == "SOUND"]
@@ -121,7 +121,7 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
                                     "--armature", "SMPLX", "--format", "bvh", "--model", model])
     record_property("second_run_s", round(time.perf_counter() - t, 2))
     assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
-    files2 = sorted(p.name for p in out2.iterdir())
+    files2 = sorted(p.name for p in out2.iterdir() if p.name != ".speech_gestures-files.json")
     assert len(files2) == 1 and files2[0].endswith(".bvh"), files2
     new = ext.takes.generation_takes(bpy.data.objects["SMPLX"])
     assert len(new) == 1 and files2[0] == bpy.path.clean_name(new[0].name) + ".bvh", (files2, new)
@@ -132,5 +132,5 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
     rc, stdout, err = run_cli(ext, ["--blend", str(saved), "--out", str(out), "--candidates", "1",
                                     "--armature", "SMPLX", "--format", "npz", "--model", model])
     assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
-    files3 = sorted(p.name for p in out.iterdir())
+    files3 = sorted(p.name for p in out.iterdir() if p.name != ".speech_gestures-files.json")
     assert len(files3) == 1 and files3[0].endswith(".npz") and files3[0] not in files, (files, files3)
