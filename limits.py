@@ -45,9 +45,12 @@ LIMITS: dict[str, tuple[float, float]] = {
     "batch_size": (1, 4096),
     "lr": (1e-7, 1.0),
     "train_fraction": (0.1, 1.0),
+    # The finger model (train-hands): principal finger poses of 30 joints x 3 values, ridge penalty.
+    "components": (1, 90),
+    "ridge": (0.0, 1e6),
 }
 
-WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size"}  # the rest are real numbers
+WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size", "components"}  # the rest are real numbers
 
 HINTS: dict[str, str] = {
     "candidates": "Ask for fewer takes per request, or run several requests with other seeds.",
@@ -62,6 +65,8 @@ HINTS: dict[str, str] = {
     "batch_size": "32 suits the bundled data; lower it if training runs out of memory.",
     "lr": "The paper's learning rate is 5e-4.",
     "train_fraction": "The first part of each take trains and the rest validates; 0.85 is the default.",
+    "components": "8 (the default) captures most finger motion; at most 90 (30 joints x 3).",
+    "ridge": "1 is the default; 0 fits without penalty, larger values give calmer fingers.",
 }
 
 # Ranges of the model config fields a command line may change with ``--set FIELD=VALUE``

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import BinaryIO, Callable
 
 from ..errors import InputError
+from ..file_modes import give_default_mode
 
 try:  # POSIX; Windows has no flock, and there a staging entry is stale by age alone
     import fcntl
@@ -86,6 +87,7 @@ def write_file_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        give_default_mode(tmp)  # mkstemp's 0600 would hide the file from the user's group
         os.replace(tmp, path)
     except OSError as e:
         _unlink(Path(tmp))

@@ -29,9 +29,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from ..errors import ModelError
+from ..errors import InputError, ModelError
+from ..file_modes import give_default_mode
+from ..limits import check_config
 from .config import CONFIG_TYPES, config_from_dict, config_to_dict
 
 # The config class each part's JSON must declare (its "__type__").
@@ -95,6 +98,7 @@ def save_stage(folder: str | Path, part: str, module: torch.nn.Module, config, e
             _tmp(path).write_bytes(data)
         else:
             _tensor_bytes(data, _tmp(path))
+        give_default_mode(_tmp(path))  # weights as readable as the JSON beside them, whatever the writer did
         return file_sha256(_tmp(path))
 
     try:
@@ -204,7 +208,15 @@ def check_files(folder: str | Path, part: str, meta: dict) -> None:
     before the hashes were recorded have none to check)."""
     folder = Path(folder)
     for name, digest in meta.get("files", {}).items():
-        path = folder / name
+        path = folder / name if isinstance(name, str) else folder
+        # Only files of the folder itself: a listed "../../x" or "/etc/x", or a link leading out,
+        # would make loading read (and hash) any file the user can read.
+        if not isinstance(name, str) or not name or name != Path(name).name or name in (".", "..") \
+                or "\\" in name or path.resolve().parent != folder.resolve():
+            raise ModelError(f"{folder / (part + '.json')} is damaged: its 'files' lists {str(name)[:80]!r}, "
+                             "which is not a file of the model folder itself.", REINSTALL)
+        if not isinstance(digest, str):
+            raise ModelError(f"{folder / (part + '.json')} is damaged: the hash of {name} is not text.", REINSTALL)
         if not path.is_file():
             raise ModelError(f"Model folder {folder} has no {name} (listed in {part}.json).", REINSTALL)
         if file_sha256(path) != digest:
@@ -221,6 +233,7 @@ def load_module(folder: str | Path, part: str, build: Callable) -> tuple[torch.n
     its files belong together."""
     meta = load_part_meta(folder, part)
     check_files(folder, part, meta)
+    check_weights_fit(folder, part, meta["config"], build)  # before anything is allocated
     state = load_state(folder, part)
     try:
         module = build(meta["config"])
@@ -233,6 +246,49 @@ def load_module(folder: str | Path, part: str, build: Callable) -> tuple[torch.n
         raise ModelError(f"{part} weights in {folder} do not match its config: {e}",
                          "The folder may be from another version; retrain or re-download it.") from e
     return module, meta
+
+
+def weight_shapes(path: str | Path, hint: str = REINSTALL) -> dict[str, tuple[int, ...]]:
+    """Tensor name -> shape from a safetensors file's header alone (no tensor is read)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"Model folder {path.parent} has no {path.name}.",
+                         "Train that part first, or point to a complete model folder.")
+    try:
+        with safe_open(str(path), "pt") as f:
+            return {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except Exception as e:  # SafetensorError (truncated header, random bytes), OSError
+        raise ModelError(f"{path} is damaged: it cannot be read as safetensors "
+                         f"({type(e).__name__}: {str(e)[:120]}).", hint) from None
+
+
+def check_weights_fit(folder: str | Path, part: str, cfg, build: Callable) -> None:
+    """Refuse a config outside limits.CONFIG_LIMITS, or one whose network's parameter shapes are not
+    the weights file's, before building the real network: a hand-edited ``width`` 16384 or
+    ``temporal_layers`` 100000 would allocate gigabytes first and then fail (or be killed).
+
+    The network is built on torch's meta device (shapes only, no memory) once the config is within
+    the limits, so that build is small too; what the real build then allocates is what the
+    weights file holds."""
+    folder = Path(folder)
+    path = folder / f"{part}.json"
+    try:
+        check_config(cfg)
+    except InputError as e:
+        raise ModelError(f"{path} describes a model outside the supported sizes: {e.message}", REINSTALL) from None
+    stored = weight_shapes(folder / f"{part}.safetensors")
+    try:
+        with torch.device("meta"):
+            wanted = {k: tuple(v.shape) for k, v in build(cfg).state_dict().items()}
+    except Exception as e:  # a config the module cannot be built from
+        raise ModelError(f"{path} describes a model that cannot be built ({type(e).__name__}: {e}).",
+                         REINSTALL) from None
+    wrong = [f"{k}: weights {stored.get(k)}, config {wanted.get(k)}" for k in sorted(set(stored) | set(wanted))
+             if stored.get(k) != wanted.get(k)]
+    if wrong:
+        more = f" (and {len(wrong) - 3:,} more)" if len(wrong) > 3 else ""
+        raise ModelError(f"{part} weights in {folder} do not match {path.name}'s config: {'; '.join(wrong[:3])}{more}.",
+                         "The folder may be from another version, or its JSON was edited; retrain or re-download it.")
 
 
 # ---- resumable training state -------------------------------------------------------------------

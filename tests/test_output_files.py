@@ -130,3 +130,14 @@ def test_a_live_runs_staging_entries_are_left_alone(tmp_path):
         write_file_atomic(out / "take.npz", lambda f: f.write(b"z"))
         assert staging.is_dir() and (staging / "candidate_1.npz").read_text() == "live"
     assert (out / "candidate_1.npz").read_text() == "live" and (out / "take.npz").read_bytes() == b"z"
+
+
+def test_written_files_get_the_umasks_mode_not_mkstemps_0600(tmp_path):
+    old_mask = os.umask(0o027)
+    try:
+        path = write_file_atomic(tmp_path / "take.npz", lambda f: f.write(b"npz"))
+        run_set(tmp_path / "takes", 1)
+    finally:
+        os.umask(old_mask)
+    assert path.stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "takes" / ".speech_gestures-files.json").stat().st_mode & 0o777 == 0o640

@@ -24,6 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from ...errors import ModelError, MotionError
+from ...limits import check
 from ..motion.clip import load_motion, resample_motion
 from ..motion.rotations import aa_to_6d, quat_to_matrix, matrix_to_6d
 
@@ -32,6 +33,12 @@ HANDS_FILE = "hands.json"
 # Body joints (SMPL-X index) whose motion drives the fingers: collars, shoulders, elbows, wrists.
 ARM_INPUTS = (13, 14, 16, 17, 18, 19, 20, 21)
 CONTEXT = 2  # frames on each side whose change is an input
+NUM_INPUTS = 5 * 6 * len(ARM_INPUTS) + 1  # F_in of _inputs: rotations, 4 changes, the bias
+# Largest magnitude a stored value may have: fitted values are below 100; far larger finite ones
+# (1e308) overflow to infinite fingers at prediction.
+MAX_VALUE = 1e6
+MAX_SCALE = 10.0  # fit clips the gain to [1, 3]
+RETRAIN = "Retrain it with 'speech-gestures train-hands', or delete it for relaxed hands."
 
 
 def _inputs(arm6d: np.ndarray) -> np.ndarray:
@@ -52,8 +59,12 @@ class HandModel:
     def predict(self, body_quats: np.ndarray) -> np.ndarray:
         """(N, 21, 4) body rotations (joints 1-21, wxyz) at 20 fps -> (N, 30, 3) finger offsets."""
         arm = matrix_to_6d(quat_to_matrix(np.asarray(body_quats, np.float64)[:, [j - 1 for j in ARM_INPUTS]]))
-        coef = _inputs(arm.reshape(len(arm), -1)) @ self.weights  # (N, P)
-        return (self.mean + self.scale * coef @ self.basis).reshape(-1, 30, 3)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below, as an error
+            coef = _inputs(arm.reshape(len(arm), -1)) @ self.weights  # (N, P)
+            hands = (self.mean + self.scale * coef @ self.basis).reshape(-1, 30, 3)
+        if not np.isfinite(hands).all():  # as the body's: a take is never written with non-finite fingers
+            raise ModelError("The finger model gave non-finite finger rotations for this take.", RETRAIN)
+        return hands
 
     def to_json(self) -> dict:
         return {"__type__": "HandModel", "arm_inputs": list(ARM_INPUTS), "context": CONTEXT,
@@ -63,16 +74,26 @@ class HandModel:
     @classmethod
     def from_json(cls, d: dict, name: str = HANDS_FILE) -> "HandModel":
         try:
+            if not isinstance(d, dict):
+                raise ValueError(f"it holds {type(d).__name__}, not an object")
             if d.get("__type__") != "HandModel" or tuple(d["arm_inputs"]) != ARM_INPUTS or d["context"] != CONTEXT:
                 raise ValueError("another layout")
+            scale = d["scale"]
+            if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+                raise ValueError(f"scale is {str(scale)[:40]!r}, not a number")
             m = cls(np.asarray(d["mean"], np.float64), np.asarray(d["basis"], np.float64),
-                    np.asarray(d["weights"], np.float64), float(d["scale"]))
-            if m.mean.shape != (90,) or m.basis.shape[1] != 90 or m.weights.shape[1] != m.basis.shape[0] \
-                    or not all(np.isfinite(a).all() for a in (m.mean, m.basis, m.weights)):
-                raise ValueError("inconsistent shapes or non-finite values")
-        except (KeyError, TypeError, ValueError) as err:
-            raise ModelError(f"The finger model {name} is damaged or of another version ({err}).",
-                             "Retrain it with 'speech-gestures train-hands', or delete it for relaxed hands.") from err
+                    np.asarray(d["weights"], np.float64), float(scale))
+            p = m.basis.shape[0] if m.basis.ndim == 2 else 0
+            if m.mean.shape != (90,) or m.basis.shape != (p, 90) or not 1 <= p <= 90 \
+                    or m.weights.shape != (NUM_INPUTS, p):
+                raise ValueError(f"shapes mean {m.mean.shape}, basis {m.basis.shape}, weights {m.weights.shape}; "
+                                 f"expected (90,), (P, 90), ({NUM_INPUTS}, P) with P from 1 to 90")
+            if not all(np.isfinite(a).all() and np.abs(a).max() <= MAX_VALUE for a in (m.mean, m.basis, m.weights)):
+                raise ValueError(f"values that are not finite or beyond {MAX_VALUE:g}")
+            if not (np.isfinite(m.scale) and 0.0 <= m.scale <= MAX_SCALE):
+                raise ValueError(f"scale {m.scale!r}, expected from 0 to {MAX_SCALE:g}")
+        except (KeyError, TypeError, ValueError, OverflowError) as err:
+            raise ModelError(f"The finger model {name} is damaged or of another version ({err}).", RETRAIN) from None
         return m
 
 
@@ -81,7 +102,11 @@ def fit(motion_files: Sequence[str | Path], components: int = 8, ridge: float = 
 
     The held-out last 15 % of each file measures the fit (R^2 of the finger poses). Ridge shrinks
     the predicted motion, so ``scale`` restores the training data's finger speed on average.
+    Options out of range are refused first, before any file is read (and so before hands.json is
+    replaced): ``ridge`` NaN fits NaN fingers, ``components`` 0 a model that cannot predict.
     """
+    components = int(check("components", components, "--components"))
+    ridge = float(check("ridge", ridge, "--ridge"))
     xs, ys = [], []
     for path in motion_files:
         m = resample_motion(load_motion(path), MODEL_FPS)
@@ -133,7 +158,6 @@ def load(folder: str | Path) -> HandModel | None:
         return None
     try:
         d = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise ModelError(f"The finger model {path} cannot be read ({err}).",
-                         "Retrain it with 'speech-gestures train-hands', or delete it for relaxed hands.") from err
+    except (OSError, ValueError, RecursionError) as err:
+        raise ModelError(f"The finger model {path} cannot be read ({err}).", RETRAIN) from None
     return HandModel.from_json(d, str(path))

@@ -66,3 +66,56 @@ def test_cli_train_hands_writes_the_model(tiny_model, shared_data, tmp_path, cap
     shutil.copytree(tiny_model, folder)
     assert main(["train-hands", "--model", str(folder), "--motion", str(shared_data / "beat2" / "2_scott_0_1_1.npz")]) == 0
     assert "validation_r2" in capsys.readouterr().out and hand_model.load(folder) is not None
+
+
+# ---- issue 19: hands.json has the integrity checks of the other model files ----------------------
+
+def _bundled_hands() -> dict:
+    return json.loads((DEFAULT_MODEL / "hands.json").read_text())
+
+
+@pytest.mark.parametrize("edit,why", [
+    (lambda d: [d], "list"), (lambda d: None, "NoneType"), (lambda d: {**d, "scale": float("nan")}, "scale"),
+    (lambda d: {**d, "scale": 1e308}, "scale"), (lambda d: {**d, "scale": None}, "scale"),
+    (lambda d: {**d, "scale": True}, "scale"), (lambda d: {**d, "scale": [1.0]}, "scale"),
+    (lambda d: {**d, "weights": [[1e308] * len(d["weights"][0])] * len(d["weights"])}, "beyond"),
+    (lambda d: {**d, "basis": [], "weights": [[] for _ in d["weights"]]}, "shapes"),
+    (lambda d: {**d, "weights": d["weights"][:-1]}, "shapes"),
+    (lambda d: {**d, "mean": "x"}, "could not convert"),
+])
+def test_a_damaged_hands_file_is_a_model_error_naming_it(tmp_path, edit, why):
+    (tmp_path / "hands.json").write_text(json.dumps(edit(_bundled_hands())))
+    with pytest.raises(ModelError, match="hands.json") as info:
+        hand_model.load(tmp_path)
+    assert why in info.value.message and "train-hands" in info.value.hint, info.value.message
+
+
+def test_a_generator_refuses_a_folder_with_non_finite_hands(tmp_path):
+    folder = tmp_path / "m"
+    shutil.copytree(DEFAULT_MODEL, folder)
+    (folder / "hands.json").write_text(json.dumps({**_bundled_hands(), "scale": float("nan")}))
+    with pytest.raises(ModelError, match="hands.json"):
+        Generator(folder)
+
+
+def test_predicted_fingers_are_checked_finite():
+    d = _bundled_hands()
+    m = hand_model.HandModel(np.asarray(d["mean"]), np.asarray(d["basis"]),
+                             np.full_like(np.asarray(d["weights"]), np.inf), 1.0)
+    with pytest.raises(ModelError, match="non-finite finger"):
+        m.predict(np.tile([1.0, 0.0, 0.0, 0.0], (4, 21, 1)))
+
+
+@pytest.mark.parametrize("option,value", [("--ridge", "nan"), ("--ridge", "-1"), ("--ridge", "inf"),
+                                          ("--components", "0"), ("--components", "91")])
+def test_train_hands_refuses_bad_options_before_replacing_hands_json(tiny_model, shared_data, tmp_path, capsys,
+                                                                    option, value):
+    folder = tmp_path / "m"
+    shutil.copytree(tiny_model, folder)
+    shutil.copy(DEFAULT_MODEL / "hands.json", folder / "hands.json")
+    before = (folder / "hands.json").read_bytes()
+    assert main(["train-hands", "--model", str(folder), "--motion", str(shared_data / "beat2" / "2_scott_0_1_1.npz"),
+                 option, value]) == 2
+    err = capsys.readouterr().err
+    assert option in err and "Traceback" not in err, err
+    assert (folder / "hands.json").read_bytes() == before

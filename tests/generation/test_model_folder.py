@@ -286,3 +286,70 @@ def test_the_engine_answers_a_damaged_model_with_a_model_error(model, shared_dat
         assert client.request("ping", timeout=60)["pid"]  # and keeps serving
     finally:
         client.stop()
+
+
+# ---- issue 19: nothing read outside the folder, nothing allocated before the sizes are checked ---
+
+@pytest.mark.parametrize("entry", ["../outside.bin", "../../outside.bin", "/OUTSIDE", "sub/../../outside.bin",
+                                   "..", "", "link.bin"])
+def test_a_files_entry_naming_a_path_outside_the_folder_is_refused(model, tmp_path, entry):
+    outside = tmp_path / "outside.bin"
+    outside.write_bytes(b"the user's private file")
+    (model / "link.bin").symlink_to(outside)  # a link inside the folder that leads out of it
+    entry = str(outside) if entry == "/OUTSIDE" else entry
+    _edit_json(model / "prior.json", lambda d: d.update(files={entry: "0" * 64}))
+    err = _refused(model, "prior.json")
+    assert "not a file of the model folder" in err.message, err.message
+
+
+@pytest.mark.parametrize("part,field,value", [
+    ("prior", "width", 16384), ("prior", "temporal_layers", 100000), ("rqvae", "hidden", [8192] * 3),
+    ("rqvae", "latent_dim", 1000000), ("prior", "width", 4096), ("prior", "depth_layers", 3),
+    ("rqvae", "codebook_size", 512),
+])
+def test_a_config_that_does_not_fit_the_weights_is_refused_before_building(model, part, field, value):
+    """Inside or outside limits.CONFIG_LIMITS: refused from the safetensors header, never built."""
+    _edit_json(model / f"{part}.json", lambda d: d["config"].update({field: value}))
+    err = _refused(model, f"{part}.json")
+    assert field in err.message or "do not match" in err.message, err.message
+
+
+def test_a_huge_config_is_refused_without_allocating(model):
+    """A real process: a 4096-wide prior (within the limits, against 192-wide weights) would take
+    gigabytes; refused from the header, the process stays at what torch and the small VAE need."""
+    import subprocess
+    import sys
+
+    _edit_json(model / "prior.json", lambda d: d["config"].update(width=4096, temporal_layers=64, depth_layers=64))
+    code = ("import resource, sys\n"
+            "from speech_gestures.core.generation.generator import Generator\n"
+            "from speech_gestures.errors import ModelError\n"
+            f"try:\n    Generator({str(model)!r})\nexcept ModelError as e:\n    print('refused:', e.message)\n"
+            "print('maxrss_mb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "refused:" in proc.stdout and "do not match" in proc.stdout, proc.stdout
+    assert int(proc.stdout.split("maxrss_mb")[1]) < 1500, proc.stdout  # the built prior: ~13 GB
+
+
+def test_weights_are_written_with_the_mode_of_the_json_beside_them(tmp_path):
+    """The umask decides, as for any file the user makes (not 0600: shared folders must load)."""
+    import os
+
+    from speech_gestures.models.checkpoint import save_stage
+
+    module = torch.nn.Linear(3, 2)
+    optimizer = torch.optim.Adam(module.parameters())
+    module(torch.ones(1, 3)).sum().backward()
+    optimizer.step()
+    for mask, mode in ((0o022, 0o644), (0o027, 0o640), (0o002, 0o664)):
+        old = os.umask(mask)
+        try:
+            save_stage(tmp_path / oct(mask), "rqvae", module, TINY_VAE, companions={"normalization.json": {"a": 1}},
+                       optimizer=optimizer, train_info={"epoch": 1})
+        finally:
+            os.umask(old)
+        modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / oct(mask)).iterdir()}
+        assert set(modes) == {"rqvae.safetensors", "rqvae.json", "rqvae.train.safetensors", "rqvae.train.json",
+                              "normalization.json"}
+        assert set(modes.values()) == {mode}, modes
