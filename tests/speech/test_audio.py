@@ -110,3 +110,92 @@ def test_a_clip_that_resamples_to_nothing_is_an_audio_error(tmp_path: Path) -> N
     sf.write(tiny, np.full((1,), 0.5, np.float32), 44100)
     with pytest.raises(AudioError, match="too short"):
         load_audio(tiny)
+
+
+# ---- issue 19: length refused from the header, memory of the output only, unusable samples -------
+
+def _sparse_wav(path: Path, seconds: float, rate: int, channels: int) -> Path:
+    """A real PCM16 wav of ``seconds`` of silence, made sparse (no disk, no time): header + holes."""
+    frames = int(round(seconds * rate))
+    with sf.SoundFile(path, "w", rate, channels, subtype="PCM_16", format="WAV") as f:
+        f.write(np.zeros((1, channels), np.int16))
+    data = path.read_bytes()
+    size = 44 + frames * channels * 2
+    header = bytearray(data[:44])
+    header[4:8] = (size - 8).to_bytes(4, "little")
+    header[40:44] = (frames * channels * 2).to_bytes(4, "little")
+    with open(path, "wb") as f:
+        f.write(header)
+        f.truncate(size)
+    assert sf.info(path).frames == frames
+    return path
+
+
+def _peak_mb(code: str) -> tuple[str, int]:
+    """Run ``code`` in a fresh interpreter: its output and its peak resident memory in MB (VmHWM:
+    ru_maxrss would carry over the forking pytest process's peak across exec)."""
+    peak = "[int(ln.split()[1]) // 1024 for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]"
+    proc = subprocess.run([sys.executable, "-c", code + f"\nprint('peak', {peak})"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    out, peak = proc.stdout.rsplit("peak", 1)
+    return out, int(peak)
+
+
+def test_a_tiny_file_at_1_hz_holding_27_hours_is_refused_from_its_header(tmp_path: Path) -> None:
+    path = tmp_path / "one_hz.wav"
+    sf.write(path, np.zeros(100_000, np.int16), 1, subtype="PCM_16")  # 200 kB: 27.8 h at 1 Hz
+    assert path.stat().st_size < 250_000
+    with pytest.raises(AudioError, match="27:46:40 long") as info:
+        load_audio(path)
+    assert "3:00:00" in info.value.message and "parts" in info.value.hint
+
+
+def test_a_3_hour_and_1_second_stereo_file_is_refused_before_decoding(tmp_path: Path) -> None:
+    path = _sparse_wav(tmp_path / "long.wav", 3 * 3600 + 1, 44100, 2)  # 1.9 GB
+    out, peak = _peak_mb(f"from speech_gestures.core.speech.audio import load_audio\n"
+                         f"from speech_gestures.errors import AudioError\n"
+                         f"try:\n    load_audio({str(path)!r})\nexcept AudioError as e:\n    print(e.message)")
+    assert "3:00:01 long" in out and "at most 3:00:00" in out and peak < 100, (out, peak)
+
+
+def test_a_long_stereo_file_is_decoded_in_blocks(tmp_path: Path) -> None:
+    """20 min at 44.1 kHz stereo: 423 MB as float32, 77 MB as the 16 kHz mono output."""
+    path = _sparse_wav(tmp_path / "talk.wav", 20 * 60, 44100, 2)
+    out, peak = _peak_mb(f"from speech_gestures.core.speech.audio import load_audio\n"
+                         f"w = load_audio({str(path)!r})\nprint(len(w), float(abs(w).max()))")
+    n, amp = out.split()
+    assert int(n) == 20 * 60 * 16000 and float(amp) == 0.0
+    assert peak < 250, peak  # whole-file decoding peaks above 700 MB
+
+
+def test_blockwise_resampling_gives_the_one_shot_samples(tmp_path: Path, shared_data: Path) -> None:
+    import soxr
+
+    from speech_gestures.core.speech import audio
+
+    data, rate = sf.read(shared_data / "speech" / "mfa_michael.flac", dtype="float32", always_2d=True)
+    hi = soxr.resample(data[:, 0], rate, 44100, quality="HQ")
+    path = tmp_path / "hi.wav"
+    sf.write(path, np.stack([hi, -0.5 * hi], axis=1), 44100, subtype="FLOAT")
+    mixed = sf.read(path, dtype="float32", always_2d=True)[0].mean(axis=1)
+    expected = soxr.resample(mixed, 44100, SAMPLE_RATE, quality="HQ")
+    old = audio._BLOCK_FRAMES
+    audio._BLOCK_FRAMES = 10_000  # many blocks, each boundary inside speech
+    try:
+        np.testing.assert_array_equal(load_audio(path), expected)
+    finally:
+        audio._BLOCK_FRAMES = old
+
+
+@pytest.mark.parametrize("value,shown", [(1e30, "1e+30"), (float("nan"), "nan"), (float("inf"), "inf"),
+                                         (-float("inf"), "-inf")])
+def test_unusable_float_samples_are_an_audio_error_saying_where(tmp_path: Path, value: float, shown: str) -> None:
+    x = np.zeros(3 * SAMPLE_RATE, np.float32)
+    x[int(1.5 * SAMPLE_RATE)] = value
+    path = tmp_path / "bad.wav"
+    sf.write(path, x, SAMPLE_RATE, subtype="FLOAT")
+    with pytest.raises(AudioError, match="unusable samples") as info:
+        load_audio(path)
+    assert shown in info.value.message and "1.50 s" in info.value.message, info.value.message
+    assert "export" in info.value.hint.lower()
