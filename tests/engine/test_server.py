@@ -115,3 +115,22 @@ def test_a_range_starting_before_the_file_is_padded_with_silence(client, request
     r = client.request("generate", timeout=300, **dict(request_args, start=-1.0, end=4.0, num_frames=125))
     assert r["num_frames"] == 125 and r["num_slots"] == 25
     assert all(w[1] >= 0.0 for w in r["words"])
+
+
+def test_audio_too_long_or_unusable_is_refused_and_the_engine_keeps_serving(client, request_args, tmp_path):
+    """Issue 19: the 200 kB wav at 1 Hz (27.8 h) took the engine down while it was decoded."""
+    import soundfile as sf
+
+    long = tmp_path / "one_hz.wav"
+    sf.write(long, np.zeros(100_000, np.int16), 1, subtype="PCM_16")
+    t = time.monotonic()
+    with pytest.raises(AudioError, match="27:46:40 long"):
+        client.request("generate", timeout=120, **dict(request_args, audio=str(long)))
+    assert time.monotonic() - t < 30
+    loud = tmp_path / "loud.wav"
+    x = np.zeros(32000, np.float32)
+    x[100] = 1e30
+    sf.write(loud, x, 16000, subtype="FLOAT")
+    with pytest.raises(AudioError, match="unusable samples"):
+        client.request("generate", timeout=120, **dict(request_args, audio=str(loud), transcript=None))
+    assert client.request("ping", timeout=60)["pid"]
