@@ -18,7 +18,8 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable
 
-from ...errors import EngineError, error_from_dict
+from ...errors import EngineError, InputError, error_from_dict
+from .request import MAX_LINE_BYTES
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,6 +48,7 @@ class EngineClient:
         self._proc: subprocess.Popen | None = None
         self._events: "queue.Queue[dict]" = queue.Queue()
         self._pending: dict[int, list[dict]] = {}
+        self._done: set[int] = set()  # ids whose result or error came: a cancel for them is not sent
         self._stderr: deque[str] = deque(maxlen=200)
         self._ids = itertools.count(1)
         self.restarts = 0
@@ -118,17 +120,32 @@ class EngineClient:
     # -- requests -------------------------------------------------------------------------------
     def submit(self, cmd: str, **params: Any) -> int:
         """Send a request without waiting; returns its id. (Re)starts the engine if needed."""
-        self.start()
         rid = next(self._ids)
+        line = json.dumps({"id": rid, "cmd": cmd, **params}) + "\n"
+        size = len(line.encode("utf-8", "surrogatepass"))
+        if size > MAX_LINE_BYTES:
+            # The engine would answer it with id 0 (it cannot read the id of a line it skips), and
+            # the caller would wait for an answer to its own id forever.
+            big = max(params, key=lambda k: len(json.dumps(params[k])), default="?")
+            raise InputError(f"The '{cmd}' request is {size / 2**20:.0f} MB of JSON (mostly '{big}'); "
+                             f"the engine reads at most {MAX_LINE_BYTES >> 20} MB per request.",
+                             "Send a long transcript as a file ('transcript'), or the words of the audio "
+                             "range only.")
+        self.start()
         self._pending[rid] = []
         try:
-            self._proc.stdin.write(json.dumps({"id": rid, "cmd": cmd, **params}) + "\n")
+            self._proc.stdin.write(line)
             self._proc.stdin.flush()
         except (OSError, ValueError) as e:
             raise EngineError(f"The engine stopped before it took the request: {e}.", self._crash_hint()) from e
         return rid
 
     def cancel(self, rid: int) -> None:
+        """Ask the engine to stop request ``rid``; nothing is sent once it has ended (a late cancel
+        would stay pending in the engine and could hit a later request of the same id)."""
+        self._drain(block=False)
+        if rid in self._done or any(ev.get("event") in ("result", "error") for ev in self._pending.get(rid, [])):
+            return
         if self.alive:
             self._proc.stdin.write(json.dumps({"id": 0, "cmd": "cancel", "target": rid}) + "\n")
             self._proc.stdin.flush()
@@ -158,6 +175,8 @@ class EngineClient:
                     events.append(dict(crash))
                 continue
             self._pending.setdefault(ev.get("id", 0), []).append(ev)
+            if ev.get("event") in ("result", "error"):
+                self._done.add(ev.get("id", 0))
 
     def _crash_hint(self) -> str:
         tail = self.stderr_tail()

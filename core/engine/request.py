@@ -19,6 +19,7 @@ from typing import Any
 from ...errors import EngineError, InputError
 from ...limits import check
 from ...sampling_settings import SamplingSettings
+from ..speech.input_checks import MAX_WORD_CHARS, max_words
 from ..speech.words import Word
 
 COMMANDS = ("ping", "load", "generate", "reroll", "cancel", "shutdown")
@@ -242,11 +243,17 @@ def _frames(value: Any) -> tuple[int, int] | None:
 def _words(value: Any) -> list[Word]:
     if not isinstance(value, list):
         raise _bad("words", "a list of [text, start, end]", value)
+    if len(value) > max_words(None):  # checked before any per-word work (1.5 million words took 132 s)
+        raise InputError(f"Request field 'words' holds {len(value):,} words; the longest recording a request "
+                         f"may cover holds at most about {max_words(None):,}.",
+                         "Send the words of the audio range of the request only.")
     out = []
     for i, w in enumerate(value):
-        ok = isinstance(w, list) and len(w) == 3 and isinstance(w[0], str) and _finite(w[1]) and _finite(w[2])
+        ok = isinstance(w, list) and len(w) == 3 and isinstance(w[0], str) and len(w[0]) <= MAX_WORD_CHARS \
+            and _finite(w[1]) and _finite(w[2])
         if not ok or w[2] < w[1]:
-            raise _bad(f"words[{i}]", "[text, start, end] with finite times in seconds, end >= start", w,
+            raise _bad(f"words[{i}]", f"[text, start, end] with finite times in seconds, end >= start and "
+                       f"a text of at most {MAX_WORD_CHARS} characters", w,
                        "Send each word as [text, start_seconds, end_seconds].")
         out.append(Word(w[0], float(w[1]), float(w[2])))
     return out

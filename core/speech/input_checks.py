@@ -19,6 +19,16 @@ from .words import Word, normalize_word, valid_time
 # Above this many words per second of audio, the transcript cannot be this recording's: fast speech
 # is 4-5 words/s (auctioneers reach about 7).
 MAX_WORDS_PER_SECOND = 8.0
+# Beyond this many words per second (plus a slack for very short clips) a transcript is refused
+# before any per-word work: 4 times the warning level, so no real transcript comes near it, while
+# a million-word file for a minute of audio is not parsed, timed and looked up word by word.
+REFUSE_WORDS_PER_SECOND = 4 * MAX_WORDS_PER_SECOND
+REFUSE_WORDS_SLACK = 1000
+# Characters a transcript may have per word it may hold (a TextGrid interval is ~100 characters).
+REFUSE_CHARS_PER_WORD = 256
+# A token longer than this is no word (the longest in dictionaries have 45 letters; a run of an
+# unspaced script is warned about below): dropped, so per-word work is bounded.
+MAX_WORD_CHARS = 200
 # Audio and motion of one take may differ by a fraction of a second (the recorders stop at
 # slightly different times: 0.57 s on the BEAT2 clip); more than this, or this fraction of the
 # longer one, is another file.
@@ -51,6 +61,16 @@ def _unspaced_script(text: str) -> bool:
     return False
 
 
+def max_words(duration: float | None) -> int:
+    """Most words a transcript of ``duration`` seconds of audio may have before it is refused
+    (None: the audio is not known; the longest recording a request may cover is assumed)."""
+    if duration is None or not math.isfinite(duration):
+        from ...limits import LIMITS
+
+        duration = LIMITS["seconds"][1]
+    return int(REFUSE_WORDS_SLACK + REFUSE_WORDS_PER_SECOND * max(duration, 0.0))
+
+
 def check_words(words: Iterable[Word], duration: float, vocab: _Vocab | None = None) -> list[str]:
     """Warnings about ``words`` used with ``duration`` seconds of audio (and a model's ``vocab``).
 
@@ -76,7 +96,8 @@ def check_words(words: Iterable[Word], duration: float, vocab: _Vocab | None = N
         out.append(f"{len(after)} of {len(timed)} words start after the audio ends ({_s(duration)}; the last "
                    f"ends at {_s(max(w.end for w in timed))}): they are ignored. Is the transcript for a "
                    "longer recording?")
-    before = [w for w in timed if w.end <= 0]
+    # A word placed at [0, 0] (no time of its own, nothing before it) is no negative time.
+    before = [w for w in timed if w.end < 0 or (w.end == 0 and w.start < 0)]
     if before:
         out.append(f"{len(before)} of {len(timed)} words end before the audio starts (negative times): "
                    "they are ignored.")

@@ -21,6 +21,7 @@ from typing import Iterable
 import numpy as np
 
 from ...errors import TranscriptError
+from .input_checks import MAX_WORD_CHARS, REFUSE_CHARS_PER_WORD, max_words
 from .word_timing import estimate_word_times
 from .words import Word, normalize_word, split_words, spread_words, valid_time
 
@@ -94,19 +95,30 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
 
     Returns:
         Words sorted by start time (never empty), each with finite times and ``end >= start``.
+
+    A transcript far larger than the audio can hold (:func:`~.input_checks.max_words`: by its
+    characters, then its words) is refused before the per-word work, and tokens longer than any
+    word are dropped with a warning.
     """
     text = text.lstrip("\ufeff")
+    duration = None if wav is None else len(wav) / sr
+    limit = max_words(duration)
+    if len(text) > REFUSE_CHARS_PER_WORD * limit:
+        _too_big(f"{len(text):,} characters", REFUSE_CHARS_PER_WORD * limit, "characters", duration)
     if kind is None:
         kind = guess_kind(text)
     kind = kind.lower()
     if kind == "txt":
         kind = "text"
-    parsers = {"textgrid": parse_textgrid, "srt": parse_srt, "vtt": parse_vtt, "json": parse_json}
+    parsers = {"textgrid": parse_textgrid, "srt": parse_srt, "vtt": parse_vtt,
+               "json": lambda t: parse_json(t, warnings, limit)}
     if kind == "text":
-        tokens = split_words(text)
+        tokens = _drop_long(split_words(text), warnings, lambda t: t)
         if not tokens:
             raise TranscriptError("The transcript has no words.",
                                   "Type or load the words that are spoken in the audio.")
+        if len(tokens) > limit:
+            _too_big(f"{len(tokens):,} words", limit, "words", duration)
         if wav is None:
             raise TranscriptError(
                 "A plain text transcript has no word timings, and no audio was given to estimate them.",
@@ -114,7 +126,10 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
         return estimate_word_times(tokens, wav, sr)
     if kind not in parsers:
         raise TranscriptError(f"Unknown transcript format '{kind}'.", _FORMAT_HINT)
-    words = [w for w in parsers[kind](text) if normalize_word(w.text)]
+    parsed = parsers[kind](text)
+    if len(parsed) > limit:
+        _too_big(f"{len(parsed):,} words", limit, "words", duration)
+    words = [w for w in _drop_long(parsed, warnings, lambda w: w.text) if normalize_word(w.text)]
     if not words:
         raise TranscriptError(f"No words found in the {kind} transcript.",
                               "Check that the file has non-empty word labels and is the right file.")
@@ -131,6 +146,26 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
                         f"times (e.g. '{bad.text}' at {bad.start}-{bad.end}: not a number, or ending before it "
                         "starts) and are ignored.")
     return sorted(timed, key=lambda w: (w.start, w.end))
+
+
+def _too_big(size: str, limit: int, unit: str, duration: float | None) -> None:
+    """Refuse a transcript far beyond what the audio (or the longest request) can hold."""
+    audio = f"{duration:.1f} s of audio" if duration is not None else "the longest recording a request may cover"
+    raise TranscriptError(f"The transcript has {size}, but {audio} can hold at most about {limit:,} {unit} "
+                          "(speech rarely passes 5 words per second): it is not this recording's transcript.",
+                          "Check that the transcript belongs to this audio; for a long recording, cut both "
+                          "into parts.")
+
+
+def _drop_long(items: list, warnings: list[str] | None, text_of) -> list:
+    """``items`` without those whose text is longer than any word (MAX_WORD_CHARS), with a warning."""
+    long = [x for x in items if len(text_of(x)) > MAX_WORD_CHARS]
+    if not long:
+        return items
+    example = text_of(long[0])
+    _warn(warnings, f"{len(long):,} 'words' of the transcript are longer than {MAX_WORD_CHARS} characters "
+                    f"(e.g. '{example[:20]}...', {len(example):,} characters): no word is, so they are ignored.")
+    return [x for x in items if len(text_of(x)) <= MAX_WORD_CHARS]
 
 
 def _warn(warnings: list[str] | None, message: str) -> None:
@@ -420,14 +455,17 @@ def parse_vtt(text: str) -> list[Word]:
 # JSON word timestamps (Whisper, WhisperX, faster-whisper dumps, or a bare list)
 
 
-def parse_json(text: str) -> list[Word]:
+def parse_json(text: str, warnings: list[str] | None = None, max_entries: int | None = None) -> list[Word]:
     """Words from JSON timestamps.
 
     Accepted: ``{"segments": [{"words": [{"word", "start", "end"}, ...]}, ...]}`` (Whisper
     ``word_timestamps=True``), top-level ``{"words": [...]}`` / ``{"word_segments": [...]}``, or a
     top-level list of ``{"word" | "text", "start", "end"}``. Segments without word entries have
     their text spread over the segment. Words missing a time (WhisperX leaves numbers untimed) are
-    placed between their timed neighbours.
+    placed between their timed neighbours, and so are words whose time is there but not a finite
+    number (NaN, Infinity, "abc"), with a warning that says so. A word that is not text (``123``,
+    ``null``, ``["x"]``, ``true``) is skipped with a warning, and more than ``max_entries`` entries
+    are refused before any is read.
     """
     try:
         data = json.loads(text)
@@ -455,20 +493,43 @@ def parse_json(text: str) -> list[Word]:
     else:
         raise TranscriptError("The JSON transcript is neither an object nor a list.", _FORMAT_HINT)
 
+    if max_entries is not None and len(entries) > max_entries:
+        _too_big(f"{len(entries):,} entries", max_entries, "words", None)
+
     rows: list[tuple[list[str], float | None, float | None]] = []
+    not_text: list[object] = []
+    bad_time: list[str] = []
     for e in entries:
         if not isinstance(e, dict):
             continue
-        raw = e.get("word", e.get("text", ""))
-        tokens = split_words(str(raw))
+        raw = e["word"] if "word" in e else e.get("text", "")
+        if not isinstance(raw, str):
+            not_text.append(raw)
+            continue
+        tokens = split_words(raw)
         if tokens:
-            rows.append((tokens, _num(e.get("start")), _num(e.get("end"))))
+            a, b = _num(e.get("start")), _num(e.get("end"))
+            if (a is None and e.get("start") is not None) or (b is None and e.get("end") is not None):
+                bad_time.append(raw)
+            rows.append((tokens, a, b))
+    if bad_time:
+        _warn(warnings, f"{len(bad_time):,} words of the JSON transcript have a time that is not a finite number "
+                        f"(e.g. '{bad_time[0][:40]}'; NaN, Infinity or text): each is placed between its timed "
+                        "neighbours.")
+    if not_text:
+        _warn(warnings, f"{len(not_text):,} entries of the JSON transcript have a word that is not text "
+                        f"(e.g. {json.dumps(not_text[0])[:40]}): they are ignored.")
+    # The next row's known start, for each row: one backward pass (a search per row is quadratic).
+    next_start: list[float | None] = [None] * len(rows)
+    for i in range(len(rows) - 2, -1, -1):
+        t = rows[i + 1][1]
+        next_start[i] = t if t is not None else next_start[i + 1]
     words: list[Word] = []
     for i, (tokens, a, b) in enumerate(rows):
         if a is None:
-            a = words[-1].end if words else next((r[1] for r in rows[i + 1:] if r[1] is not None), 0.0)
+            a = words[-1].end if words else (next_start[i] if next_start[i] is not None else 0.0)
         if b is None:
-            b = next((r[1] for r in rows[i + 1:] if r[1] is not None), a)
+            b = next_start[i] if next_start[i] is not None else a
             b = max(b, a)
         words.extend(spread_words(tokens, a, b))
     return words

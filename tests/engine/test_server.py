@@ -134,3 +134,24 @@ def test_audio_too_long_or_unusable_is_refused_and_the_engine_keeps_serving(clie
     with pytest.raises(AudioError, match="unusable samples"):
         client.request("generate", timeout=120, **dict(request_args, audio=str(loud), transcript=None))
     assert client.request("ping", timeout=60)["pid"]
+
+
+def test_a_request_longer_than_the_engine_reads_is_refused_by_the_client_at_once(client, request_args):
+    """Issue 19: a 72 MB transcript_text blocked forever (the engine answers such a line with id 0)."""
+    t = time.monotonic()
+    with pytest.raises(InputError, match="transcript_text") as info:
+        client.request("generate", timeout=120, **dict(request_args, transcript_text="word " * 15_000_000))
+    assert time.monotonic() - t < 20 and "64 MB" in info.value.message and "file" in info.value.hint
+    assert client.request("ping", timeout=60)["pid"]
+
+
+def test_far_too_many_words_are_refused_before_the_work(client, request_args):
+    """1.5 million words in a request took 132 s; refused when the request is read."""
+    t = time.monotonic()
+    with pytest.raises(InputError, match="1,500,000 words"):
+        client.request("generate", timeout=120, **dict(request_args, words=[["w", 1.0, 1.1]] * 1_500_000))
+    with pytest.raises(Exception, match="not this recording's transcript"):
+        client.request("generate", timeout=120, **dict(request_args, transcript=None,
+                                                       transcript_text="hello " * 400_000))
+    assert time.monotonic() - t < 60
+    assert client.request("ping", timeout=60)["pid"]

@@ -268,3 +268,66 @@ def test_word_times_from_audio_are_analysed_in_blocks_exactly_as_in_one_pass(sha
     whole = estimate_word_times(words, wav, 16000)
     monkeypatch.setattr(word_timing, "_BLOCK_ROWS", 100)  # 27 s: hundreds of blocks of frames
     assert [(w.start, w.end) for w in estimate_word_times(words, wav, 16000)] == [(w.start, w.end) for w in whole]
+
+
+# ---- issue 19: words that are not text, non-finite times blamed right, transcripts far too big ----
+
+def test_json_words_that_are_not_text_are_skipped_with_a_warning():
+    text = json.dumps([{"word": "hello", "start": 0.0, "end": 0.4}, {"word": 123, "start": 0.5, "end": 0.7},
+                       {"word": None, "start": 0.8, "end": 0.9}, {"word": ["x"], "start": 1.0, "end": 1.1},
+                       {"word": True, "start": 1.2, "end": 1.3}, {"word": "world", "start": 1.4, "end": 1.8}])
+    notes: list[str] = []
+    words = parse_transcript_text(text, kind="json", warnings=notes)
+    assert [w.text for w in words] == ["hello", "world"]
+    assert len(notes) == 1 and "4 entries" in notes[0] and "not text" in notes[0] and "123" in notes[0], notes
+
+
+@pytest.mark.parametrize("bad", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_json_times_are_blamed_as_such_not_as_negative(bad):
+    from speech_gestures.core.speech.input_checks import check_words
+
+    text = f'[{{"word": "alone", "start": {bad}, "end": {bad}}}]'
+    notes: list[str] = []
+    words = parse_transcript_text(text, kind="json", warnings=notes)
+    assert [w.text for w in words] == ["alone"]
+    assert len(notes) == 1 and "not a finite number" in notes[0], notes
+    assert not any("negative" in m for m in check_words(words, 5.0)), check_words(words, 5.0)
+    # A word that really ends before the audio starts is still reported as such.
+    assert any("negative" in m for m in check_words([Word("early", -2.0, -1.0)], 5.0))
+
+
+def test_a_million_timed_words_for_a_minute_of_audio_is_refused_at_once():
+    import time
+
+    text = json.dumps([{"word": "hello", "start": i * 0.1, "end": i * 0.1 + 0.05} for i in range(1_000_000)])
+    t = time.monotonic()
+    with pytest.raises(TranscriptError, match="not this recording's transcript") as info:
+        parse_transcript_text(text, kind="json", wav=np.zeros(60 * 16000, np.float32))
+    assert time.monotonic() - t < 1.0 and "60.0 s of audio" in info.value.message
+    # Without audio (a Blender text block parsed alone) the longest request's bound still holds:
+    # the entries are counted before any of them is turned into a word.
+    short = json.dumps([{"word": "a", "start": 1, "end": 2}] * 1_000_000)
+    with pytest.raises(TranscriptError, match="1,000,000 entries"):
+        parse_transcript_text(short, kind="json")
+
+
+def test_plain_text_far_beyond_the_audio_is_refused_before_timing_it():
+    import time
+
+    wav = np.zeros(10 * 16000, np.float32)
+    t = time.monotonic()
+    with pytest.raises(TranscriptError, match="characters"):
+        parse_transcript_text("hello " * 5_000_000, kind="text", wav=wav)  # 30 MB
+    with pytest.raises(TranscriptError, match="5,000 words"):
+        parse_transcript_text("hi " * 5000, kind="text", wav=wav)  # small enough to split, not to time
+    assert time.monotonic() - t < 5.0
+
+
+def test_a_token_longer_than_any_word_is_dropped_with_a_warning():
+    notes: list[str] = []
+    words = parse_transcript_text("hello " + "a" * 50_000 + " world", kind="text",
+                                  wav=np.ones(60 * 16000, np.float32) * 0.1, warnings=notes)
+    assert [w.text for w in words] == ["hello", "world"]
+    assert any("50,000 characters" in n for n in notes), notes
+    with pytest.raises(TranscriptError, match="characters"):  # one 10 MB "word" for a minute of audio
+        parse_transcript_text("a" * 10_000_000, kind="text", wav=np.zeros(60 * 16000, np.float32))
