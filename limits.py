@@ -23,6 +23,57 @@ def _cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def memory_bytes(cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+                 proc_cgroup: str | os.PathLike = "/proc/self/cgroup") -> int:
+    """Memory this process may use: the machine's RAM, or less where its cgroup (a container,
+    a systemd slice) limits it, v2 ``memory.max`` or v1 ``memory.limit_in_bytes``, the lowest of
+    its cgroup and their parents. Half of the host's 64 GB inside a 0.7 GB container is a budget
+    the kernel answers with the OOM killer."""
+    try:
+        host = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        host = 8 << 30
+    limit = cgroup_memory_limit(cgroup_root, proc_cgroup)
+    return min(host, limit) if limit else host
+
+
+def cgroup_memory_limit(cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+                        proc_cgroup: str | os.PathLike = "/proc/self/cgroup") -> int | None:
+    """The lowest memory limit of this process's cgroups in bytes, None where there is none (or
+    no cgroup filesystem: macOS, Windows)."""
+    from pathlib import Path
+
+    root = Path(cgroup_root)
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        lines = []
+    files: list[Path] = []
+    for line in lines:
+        parts = line.split(":", 2)  # "hierarchy-id:controllers:path"
+        if len(parts) != 3:
+            continue
+        hid, controllers, path = parts
+        if hid == "0" and controllers == "":  # v2 (unified), mounted at the root or, hybrid, at unified/
+            bases, name = (root, root / "unified"), "memory.max"
+        elif "memory" in controllers.split(","):
+            bases, name = (root / "memory",), "memory.limit_in_bytes"
+        else:
+            continue
+        rel = Path(path.lstrip("/"))
+        chain = [rel, *rel.parents] if str(rel) not in ("", ".") else [Path()]
+        files += [base / d / name for base in bases for d in chain]
+    found = []
+    for f in dict.fromkeys(files):  # the cgroup and each parent: the lowest limit applies
+        try:
+            text = f.read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit() and 0 < int(text) < 1 << 60:  # "max" (v2) or ~2**63 (v1): no limit
+            found.append(int(text))
+    return min(found) if found else None
+
+
 # (lowest, highest) allowed value of each option, both inclusive.
 LIMITS: dict[str, tuple[float, float]] = {
     # Sampling (SamplingSettings). Seeds stop at 2**31 - 1 because Blender's IntProperty is 32-bit;
