@@ -82,7 +82,11 @@ def write_file_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]
     place: a reader sees the old file or the whole new one, never a part."""
     path = Path(path)
     remove_stale_partials(path.parent)  # a killed writer's file (e.g. a 64 MB part of an npz) goes now
-    fd, tmp = tempfile.mkstemp(prefix=_STAGING_PREFIX, suffix=path.suffix, dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=_STAGING_PREFIX, suffix=path.suffix, dir=path.parent)
+    except OSError as e:  # a read-only or missing folder: the user's to fix, no traceback
+        raise InputError(f"Could not write {what} {path}: {e.strerror or e}.",
+                         "Choose a folder you can write to.") from None
     _try_lock(fd)  # held until the file is closed: a later run sees it is being written
     try:
         with os.fdopen(fd, "wb") as f:

@@ -17,12 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import EngineError, InputError
-from ...limits import check
+from ...limits import CONFIG_LIMITS, check
 from ...sampling_settings import SamplingSettings
 from ..speech.input_checks import MAX_WORD_CHARS, max_words
 from ..speech.words import Word
 
 COMMANDS = ("ping", "load", "generate", "reroll", "cancel", "shutdown")
+MAX_TOKEN = int(CONFIG_LIMITS["codebook_size"][1])  # tokens are codes: 0 <= token < codebook size
 MAX_LINE_BYTES = 64 << 20  # a 3 h clip's tokens and words are a few MB of JSON; more is no request
 _DEVICES = ("cpu", "gpu", "cuda", "auto")
 _VERSION_HINT = "The client and the engine may be different versions; see core/engine/protocol.py."
@@ -163,6 +164,9 @@ def _out_path(req: dict) -> str | None:
     value = _text(req, "out", default=None) or None
     if value is not None and not Path(value).is_absolute():
         raise _bad("out", "an absolute path", value, "Send the full path of the .npz the engine should write.")
+    if value is not None and Path(value).is_dir():  # found now, not after the work
+        raise _bad("out", "the path of a file to write (this is a folder)", value,
+                   "Send the full path of the .npz the engine should write, inside that folder.")
     return value
 
 
@@ -224,9 +228,12 @@ def _int_grid(req: dict, name: str) -> list[list[int]]:
     value = req.get(name)
     rows = value if isinstance(value, list) and value else None
     grid = [[_as_int(v) for v in row] if isinstance(row, list) else None for row in rows or []]
-    if not grid or any(r is None or len(r) != len(grid[0]) or not r or any(v is None or v < 0 for v in r)
-                       for r in grid):
-        raise _bad(name, "the take's tokens: a non-empty list of equal-length lists of whole numbers >= 0",
+    # Codes are below the codebook size (at most CONFIG_LIMITS' 65536, checked against the model
+    # later); 2**70 would reach torch as an OverflowError.
+    if not grid or any(r is None or len(r) != len(grid[0]) or not r
+                       or any(v is None or not 0 <= v < MAX_TOKEN for v in r) for r in grid):
+        raise _bad(name, f"the take's tokens: a non-empty list of equal-length lists of whole numbers from 0 "
+                         f"to {MAX_TOKEN - 1}",
                    value, "Send the tokens the take was generated with (num_slots x depth).")
     return grid
 

@@ -35,6 +35,8 @@ FORMAT = "speech_gestures.bone_map"
 VERSION = 1  # the newest format this module reads and the one it writes
 PRESETS_DIR = Path(__file__).with_name("bone_map_presets")
 _PICK = "Pick a bone map saved with Save Bone Map (a .json file)."
+MAX_BYTES = 1 << 20  # a map of every joint is ~3 kB: far larger files are not bone maps
+_LISTED = 10  # names an error message lists before "... and N more"
 
 
 @dataclass(frozen=True)
@@ -77,8 +79,14 @@ def read_bone_map_file(path: str | os.PathLike) -> BoneMapFile:
     path = Path(path).expanduser()
     if path.is_dir():
         raise InputError(f"{path} is a folder, not a bone map file.", _PICK)
+    if path.exists() and not path.is_file():  # a FIFO or a device would block Blender on the read
+        raise InputError(f"{path} is not a regular file (a pipe or a device), not a bone map file.", _PICK)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)
+        if len(data) > MAX_BYTES:
+            raise InputError(f"{path.name} is larger than {MAX_BYTES >> 20} MB: not a bone map file.", _PICK)
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"The bone map file {path} does not exist.", _PICK) from None
     except (OSError, UnicodeDecodeError) as err:
@@ -86,9 +94,16 @@ def read_bone_map_file(path: str | os.PathLike) -> BoneMapFile:
                          _PICK) from None
     try:
         doc = json.loads(text)
-    except ValueError as err:
-        raise InputError(f"{path.name} is damaged: not valid JSON ({err}).", _PICK) from None
+    except (ValueError, RecursionError) as err:  # RecursionError: JSON nested 100,000 deep
+        raise InputError(f"{path.name} is damaged: not valid JSON ({str(err)[:120] or 'nested too deeply'}).",
+                         _PICK) from None
     return parse_bone_map(doc, path.name)
+
+
+def _names(names: list[str]) -> str:
+    """Up to _LISTED names (each cut to 40 characters), then how many more: a message of bounded size."""
+    shown = ", ".join(n if len(n) <= 40 else n[:37] + "..." for n in names[:_LISTED])
+    return shown + (f" ... and {len(names) - _LISTED:,} more" if len(names) > _LISTED else "")
 
 
 def parse_bone_map(doc: object, where: str) -> BoneMapFile:
@@ -106,12 +121,23 @@ def parse_bone_map(doc: object, where: str) -> BoneMapFile:
         raise InputError(f"{where} maps no joint (\"joints\" must be an object of SMPL-X joint: bone name).", _PICK)
     unknown = sorted(str(j) for j in joints if j not in MAP_JOINTS)
     if unknown:
-        raise InputError(f"{where} names joints SMPL-X does not have: {', '.join(unknown)}.",
+        raise InputError(f"{where} names joints SMPL-X does not have: {_names(unknown)}.",
                          f"Use joint names such as {', '.join(MAP_JOINTS[:3])} (the pelvis, body and finger joints).")
     bad = sorted(j for j, b in joints.items() if not isinstance(b, str) or not b.strip())
     if bad:
-        raise InputError(f"{where} gives no bone name for {', '.join(bad)}.",
+        raise InputError(f"{where} gives no bone name for {_names(bad)}.",
                          "Give each joint a bone name, or leave the joint out.")
+    by_bone: dict[str, list[str]] = {}
+    for j in MAP_JOINTS:
+        if j in joints:
+            by_bone.setdefault(joints[j], []).append(j)
+    shared = [(b, js) for b, js in by_bone.items() if len(js) > 1]
+    if shared:
+        bone, js = shared[0]
+        raise InputError(f"{where} gives {len(js)} joints the same bone {bone[:40]!r} ({_names(js)})"
+                         + (f", and {len(shared) - 1:,} other bone(s) as well" if len(shared) > 1 else "") + ".",
+                         "Map each joint to a bone of its own; leave out a joint the rig has no bone for "
+                         "(it is folded into its neighbours).")
     strings = {k: doc.get(k, "") for k in ("scheme", "armature", "name", "description")}
     if not all(isinstance(v, str) for v in strings.values()):
         raise InputError(f"{where}: scheme, armature, name and description must be text.", _PICK)

@@ -155,3 +155,20 @@ def test_far_too_many_words_are_refused_before_the_work(client, request_args):
                                                        transcript_text="hello " * 400_000))
     assert time.monotonic() - t < 60
     assert client.request("ping", timeout=60)["pid"]
+
+
+def test_a_huge_token_and_an_out_folder_are_input_errors_before_the_work(client, request_args, tmp_path):
+    """Issue 19: a token of 2**70 was 'Internal engine error: OverflowError'; an existing folder as
+    'out' was found after 7.6 s of work."""
+    client.request("ping", timeout=120)  # started: what is timed below is the request alone
+    t = time.monotonic()
+    with pytest.raises(InputError, match="out"):
+        client.request("generate", timeout=120, **dict(request_args, out=str(tmp_path)))
+    assert time.monotonic() - t < 5
+    first = client.request("generate", timeout=300, **dict(request_args, candidates=1))
+    tokens = np.load(first["npz"])["tokens"][0].tolist()
+    tokens[3][0] = 2**70
+    with pytest.raises(InputError, match="tokens") as info:
+        client.request("reroll", timeout=120, **dict(request_args, tokens=tokens, slots=[1]))
+    assert "Internal" not in str(info.value)
+    assert client.request("ping", timeout=60)["pid"]

@@ -122,3 +122,53 @@ def test_presets_are_what_detection_finds():
         assert match_bones(p, names) == (d.bones, []), pid
     with pytest.raises(InputError, match="no bone map preset 'nope'"):
         preset("nope")
+
+
+# ---- issue 19: nothing blocks, nothing recurses, messages stay short, one bone per joint ----------
+
+def test_a_fifo_is_refused_without_reading_it(tmp_path):
+    fifo = tmp_path / "map.json"
+    os.mkfifo(fifo)  # reading it would block until someone writes to it
+    with pytest.raises(InputError, match="not a regular file"):
+        read_bone_map_file(fifo)
+
+
+def test_json_nested_100000_deep_is_a_damaged_file_not_a_recursion_error(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InputError, match="damaged: not valid JSON"):
+        read_bone_map_file(path)
+
+
+def test_a_million_unknown_joints_give_a_short_message(tmp_path):
+    path = tmp_path / "many.json"
+    joints = {f"joint_{i}": "Bone" for i in range(1_000_000)}
+    path.write_text(json.dumps({"format": FORMAT, "version": 1, "joints": joints}))
+    with pytest.raises(InputError, match="larger than 1 MB"):
+        read_bone_map_file(path)
+    from speech_gestures.core.rig.bone_map_file import parse_bone_map
+
+    with pytest.raises(InputError, match=r"\.\.\. and 999,990 more") as err:
+        parse_bone_map({"format": FORMAT, "version": 1, "joints": joints}, "many.json")
+    assert len(err.value.message) < 1000
+
+
+def test_two_joints_may_not_share_a_bone(tmp_path):
+    path = tmp_path / "one_bone.json"
+    path.write_text(json.dumps({"format": FORMAT, "version": 1,
+                                "joints": {"pelvis": "Hips", "head": "Hips", "left_elbow": "Hips"}}))
+    with pytest.raises(InputError, match="3 joints the same bone 'Hips' \\(pelvis, head, left_elbow\\)") as err:
+        read_bone_map_file(path)
+    assert "folded" in err.value.hint
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="no read-only /sys/kernel here")
+def test_saving_into_a_read_only_place_is_an_input_error():
+    """/sys is read-only even for root (the test machine runs as root, so chmod proves nothing)."""
+    try:
+        open("/sys/kernel/sg_probe.json", "wb").close()
+        pytest.skip("/sys/kernel is writable here")
+    except OSError:
+        pass
+    with pytest.raises(InputError, match="Could not write the bone map"):
+        save_bone_map_file("/sys/kernel/map.json", HERO)
