@@ -190,7 +190,7 @@ def load_part_meta(folder: str | Path, part: str) -> dict:
         raise ModelError(f"{path} is damaged: it has no 'config' object.", REINSTALL)
     want = PART_CONFIG.get(part)
     kind = cfg.get("__type__")
-    if kind not in CONFIG_TYPES or (want and kind != want):
+    if not isinstance(kind, str) or kind not in CONFIG_TYPES or (want and kind != want):
         raise ModelError(f"{path} is damaged: its config has __type__ {kind!r}, expected {want or 'a config type'!r}.",
                          REINSTALL)
     try:
