@@ -96,12 +96,15 @@ LIMITS: dict[str, tuple[float, float]] = {
     "batch_size": (1, 4096),
     "lr": (1e-7, 1.0),
     "train_fraction": (0.1, 1.0),
+    "micro_batch": (0, 4096),        # 0 = the whole batch per forward
+    "warmup_steps": (0, 10_000_000),  # 0 = no warm-up
     # The finger model (train-hands): principal finger poses of 30 joints x 3 values, ridge penalty.
     "components": (1, 90),
     "ridge": (0.0, 1e6),
 }
 
-WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size", "components"}  # the rest are real numbers
+WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size", "components", "micro_batch",
+         "warmup_steps"}  # the rest are real numbers
 
 HINTS: dict[str, str] = {
     "candidates": "Ask for fewer takes per request, or run several requests with other seeds.",
@@ -116,6 +119,8 @@ HINTS: dict[str, str] = {
     "batch_size": "32 suits the bundled data; lower it if training runs out of memory.",
     "lr": "The paper's learning rate is 5e-4.",
     "train_fraction": "The first part of each take trains and the rest validates; 0.85 is the default.",
+    "micro_batch": "0 runs the whole batch at once; a smaller number (e.g. 8) saves memory, same result.",
+    "warmup_steps": "0 is off; a few hundred steps steady the start of training.",
     "components": "8 (the default) captures most finger motion; at most 90 (30 joints x 3).",
     "ridge": "1 is the default; 0 fits without penalty, larger values give calmer fingers.",
 }

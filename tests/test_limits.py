@@ -53,3 +53,17 @@ def test_this_machine(tmp_path):
     its own cgroup's limit where one is set."""
     limit = cgroup_memory_limit()
     assert memory_bytes() == (min(HOST, limit) if limit else HOST) > 0
+
+
+def test_training_step_options_have_ranges():
+    """train-vae --micro-batch -1 and --warmup-steps -5 were accepted (the check is cli.py's call)."""
+    import pytest
+
+    from speech_gestures.errors import InputError
+    from speech_gestures.limits import check
+
+    for name, label, bad in (("micro_batch", "--micro-batch", -1), ("warmup_steps", "--warmup-steps", -5),
+                             ("micro_batch", "--micro-batch", 2.5)):
+        with pytest.raises(InputError, match=f"{label} must be a whole number from 0"):
+            check(name, bad, label)
+    assert check("micro_batch", 0, "--micro-batch") == 0 and check("warmup_steps", 500, "--warmup-steps") == 500
