@@ -106,8 +106,9 @@ def write_file_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]
 class OutputSet:
     """Stage a run's files and move them into ``folder`` as a set (module docstring).
 
-    ``owned``: glob patterns of the files a run of this kind writes (an earlier run's matching
-    files are removed when this one succeeds); ``manifest``: the file moved in last.
+    ``owned``: glob patterns of the files a run of this kind writes (of an earlier run's files, those
+    matching and recorded as ours are removed when this one succeeds); ``manifest``: the file moved
+    in last. The folder is locked from here to the commit or discard.
 
         with OutputSet(out, ("candidate_*.npz", "tokens.json"), "tokens.json", "--out") as staging:
             ... write into staging ...
@@ -127,8 +128,9 @@ class OutputSet:
         try:
             remove_stale_partials(self.folder)
             self.staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=self.folder))
-            self._staging_fd = os.open(self.staging, os.O_RDONLY)
-            _try_lock(self._staging_fd)
+            if fcntl is not None:  # Windows cannot open a folder as a file (nor flock it)
+                self._staging_fd = os.open(self.staging, os.O_RDONLY)
+                _try_lock(self._staging_fd)
         except BaseException:
             self._release()
             raise
