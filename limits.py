@@ -23,6 +23,57 @@ def _cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def memory_bytes(cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+                 proc_cgroup: str | os.PathLike = "/proc/self/cgroup") -> int:
+    """Memory this process may use: the machine's RAM, or less where its cgroup (a container,
+    a systemd slice) limits it, v2 ``memory.max`` or v1 ``memory.limit_in_bytes``, the lowest of
+    its cgroup and their parents. Half of the host's 64 GB inside a 0.7 GB container is a budget
+    the kernel answers with the OOM killer."""
+    try:
+        host = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        host = 8 << 30
+    limit = cgroup_memory_limit(cgroup_root, proc_cgroup)
+    return min(host, limit) if limit else host
+
+
+def cgroup_memory_limit(cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+                        proc_cgroup: str | os.PathLike = "/proc/self/cgroup") -> int | None:
+    """The lowest memory limit of this process's cgroups in bytes, None where there is none (or
+    no cgroup filesystem: macOS, Windows)."""
+    from pathlib import Path
+
+    root = Path(cgroup_root)
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        lines = []
+    files: list[Path] = []
+    for line in lines:
+        parts = line.split(":", 2)  # "hierarchy-id:controllers:path"
+        if len(parts) != 3:
+            continue
+        hid, controllers, path = parts
+        if hid == "0" and controllers == "":  # v2 (unified), mounted at the root or, hybrid, at unified/
+            bases, name = (root, root / "unified"), "memory.max"
+        elif "memory" in controllers.split(","):
+            bases, name = (root / "memory",), "memory.limit_in_bytes"
+        else:
+            continue
+        rel = Path(path.lstrip("/"))
+        chain = [rel, *rel.parents] if str(rel) not in ("", ".") else [Path()]
+        files += [base / d / name for base in bases for d in chain]
+    found = []
+    for f in dict.fromkeys(files):  # the cgroup and each parent: the lowest limit applies
+        try:
+            text = f.read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit() and 0 < int(text) < 1 << 60:  # "max" (v2) or ~2**63 (v1): no limit
+            found.append(int(text))
+    return min(found) if found else None
+
+
 # (lowest, highest) allowed value of each option, both inclusive.
 LIMITS: dict[str, tuple[float, float]] = {
     # Sampling (SamplingSettings). Seeds stop at 2**31 - 1 because Blender's IntProperty is 32-bit;
@@ -46,9 +97,15 @@ LIMITS: dict[str, tuple[float, float]] = {
     "batch_size": (1, 4096),
     "lr": (1e-7, 1.0),
     "train_fraction": (0.1, 1.0),
+    "micro_batch": (0, 4096),        # 0 = the whole batch per forward
+    "warmup_steps": (0, 10_000_000),  # 0 = no warm-up
+    # The finger model (train-hands): principal finger poses of 30 joints x 3 values, ridge penalty.
+    "components": (1, 90),
+    "ridge": (0.0, 1e6),
 }
 
-WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size"}  # the rest are real numbers
+WHOLE = {"candidates", "top_k", "seed", "beat_choices", "threads", "batch_size", "components", "micro_batch",
+         "warmup_steps"}  # the rest are real numbers
 
 HINTS: dict[str, str] = {
     "candidates": "Ask for fewer takes per request, or run several requests with other seeds.",
@@ -64,6 +121,10 @@ HINTS: dict[str, str] = {
     "batch_size": "32 suits the bundled data; lower it if training runs out of memory.",
     "lr": "The paper's learning rate is 5e-4.",
     "train_fraction": "The first part of each take trains and the rest validates; 0.85 is the default.",
+    "micro_batch": "0 runs the whole batch at once; a smaller number (e.g. 8) saves memory, same result.",
+    "warmup_steps": "0 is off; a few hundred steps steady the start of training.",
+    "components": "8 (the default) captures most finger motion; at most 90 (30 joints x 3).",
+    "ridge": "1 is the default; 0 fits without penalty, larger values give calmer fingers.",
 }
 
 # Ranges of the model config fields a command line may change with ``--set FIELD=VALUE``

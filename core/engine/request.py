@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import EngineError, InputError
-from ...limits import check
+from ...limits import CONFIG_LIMITS, check
 from ...sampling_settings import SamplingSettings
+from ..speech.input_checks import MAX_WORD_CHARS, max_words
 from ..speech.words import Word
 
 COMMANDS = ("ping", "load", "generate", "reroll", "cancel", "shutdown")
+MAX_TOKEN = int(CONFIG_LIMITS["codebook_size"][1])  # tokens are codes: 0 <= token < codebook size
 MAX_LINE_BYTES = 64 << 20  # a 3 h clip's tokens and words are a few MB of JSON; more is no request
 _DEVICES = ("cpu", "gpu", "cuda", "auto")
 _VERSION_HINT = "The client and the engine may be different versions; see core/engine/protocol.py."
@@ -162,6 +164,9 @@ def _out_path(req: dict) -> str | None:
     value = _text(req, "out", default=None) or None
     if value is not None and not Path(value).is_absolute():
         raise _bad("out", "an absolute path", value, "Send the full path of the .npz the engine should write.")
+    if value is not None and Path(value).is_dir():  # found now, not after the work
+        raise _bad("out", "the path of a file to write (this is a folder)", value,
+                   "Send the full path of the .npz the engine should write, inside that folder.")
     return value
 
 
@@ -223,9 +228,12 @@ def _int_grid(req: dict, name: str) -> list[list[int]]:
     value = req.get(name)
     rows = value if isinstance(value, list) and value else None
     grid = [[_as_int(v) for v in row] if isinstance(row, list) else None for row in rows or []]
-    if not grid or any(r is None or len(r) != len(grid[0]) or not r or any(v is None or v < 0 for v in r)
-                       for r in grid):
-        raise _bad(name, "the take's tokens: a non-empty list of equal-length lists of whole numbers >= 0",
+    # Codes are below the codebook size (at most CONFIG_LIMITS' 65536, checked against the model
+    # later); 2**70 would reach torch as an OverflowError.
+    if not grid or any(r is None or len(r) != len(grid[0]) or not r
+                       or any(v is None or not 0 <= v < MAX_TOKEN for v in r) for r in grid):
+        raise _bad(name, f"the take's tokens: a non-empty list of equal-length lists of whole numbers from 0 "
+                         f"to {MAX_TOKEN - 1}",
                    value, "Send the tokens the take was generated with (num_slots x depth).")
     return grid
 
@@ -242,11 +250,17 @@ def _frames(value: Any) -> tuple[int, int] | None:
 def _words(value: Any) -> list[Word]:
     if not isinstance(value, list):
         raise _bad("words", "a list of [text, start, end]", value)
+    if len(value) > max_words(None):  # checked before any per-word work (1.5 million words took 132 s)
+        raise InputError(f"Request field 'words' holds {len(value):,} words; the longest recording a request "
+                         f"may cover holds at most about {max_words(None):,}.",
+                         "Send the words of the audio range of the request only.")
     out = []
     for i, w in enumerate(value):
-        ok = isinstance(w, list) and len(w) == 3 and isinstance(w[0], str) and _finite(w[1]) and _finite(w[2])
+        ok = isinstance(w, list) and len(w) == 3 and isinstance(w[0], str) and len(w[0]) <= MAX_WORD_CHARS \
+            and _finite(w[1]) and _finite(w[2])
         if not ok or w[2] < w[1]:
-            raise _bad(f"words[{i}]", "[text, start, end] with finite times in seconds, end >= start", w,
+            raise _bad(f"words[{i}]", f"[text, start, end] with finite times in seconds, end >= start and "
+                       f"a text of at most {MAX_WORD_CHARS} characters", w,
                        "Send each word as [text, start_seconds, end_seconds].")
         out.append(Word(w[0], float(w[1]), float(w[2])))
     return out

@@ -115,3 +115,60 @@ def test_a_range_starting_before_the_file_is_padded_with_silence(client, request
     r = client.request("generate", timeout=300, **dict(request_args, start=-1.0, end=4.0, num_frames=125))
     assert r["num_frames"] == 125 and r["num_slots"] == 25
     assert all(w[1] >= 0.0 for w in r["words"])
+
+
+def test_audio_too_long_or_unusable_is_refused_and_the_engine_keeps_serving(client, request_args, tmp_path):
+    """Issue 19: the 200 kB wav at 1 Hz (27.8 h) took the engine down while it was decoded."""
+    import soundfile as sf
+
+    long = tmp_path / "one_hz.wav"
+    sf.write(long, np.zeros(100_000, np.int16), 1, subtype="PCM_16")
+    t = time.monotonic()
+    with pytest.raises(AudioError, match="27:46:40 long"):
+        client.request("generate", timeout=120, **dict(request_args, audio=str(long)))
+    assert time.monotonic() - t < 30
+    loud = tmp_path / "loud.wav"
+    x = np.zeros(32000, np.float32)
+    x[100] = 1e30
+    sf.write(loud, x, 16000, subtype="FLOAT")
+    with pytest.raises(AudioError, match="unusable samples"):
+        client.request("generate", timeout=120, **dict(request_args, audio=str(loud), transcript=None))
+    assert client.request("ping", timeout=60)["pid"]
+
+
+def test_a_request_longer_than_the_engine_reads_is_refused_by_the_client_at_once(client, request_args):
+    """Issue 19: a 72 MB transcript_text blocked forever (the engine answers such a line with id 0)."""
+    t = time.monotonic()
+    with pytest.raises(InputError, match="transcript_text") as info:
+        client.request("generate", timeout=120, **dict(request_args, transcript_text="word " * 15_000_000))
+    assert time.monotonic() - t < 20 and "64 MB" in info.value.message and "file" in info.value.hint
+    assert client.request("ping", timeout=60)["pid"]
+
+
+def test_far_too_many_words_are_refused_before_the_work(client, request_args):
+    """1.5 million words in a request took 132 s; refused when the request is read."""
+    t = time.monotonic()
+    with pytest.raises(InputError, match="1,500,000 words"):
+        client.request("generate", timeout=120, **dict(request_args, words=[["w", 1.0, 1.1]] * 1_500_000))
+    with pytest.raises(Exception, match="not this recording's transcript"):
+        client.request("generate", timeout=120, **dict(request_args, transcript=None,
+                                                       transcript_text="hello " * 400_000))
+    assert time.monotonic() - t < 60
+    assert client.request("ping", timeout=60)["pid"]
+
+
+def test_a_huge_token_and_an_out_folder_are_input_errors_before_the_work(client, request_args, tmp_path):
+    """Issue 19: a token of 2**70 was 'Internal engine error: OverflowError'; an existing folder as
+    'out' was found after 7.6 s of work."""
+    client.request("ping", timeout=120)  # started: what is timed below is the request alone
+    t = time.monotonic()
+    with pytest.raises(InputError, match="out"):
+        client.request("generate", timeout=120, **dict(request_args, out=str(tmp_path)))
+    assert time.monotonic() - t < 5
+    first = client.request("generate", timeout=300, **dict(request_args, candidates=1))
+    tokens = np.load(first["npz"])["tokens"][0].tolist()
+    tokens[3][0] = 2**70
+    with pytest.raises(InputError, match="tokens") as info:
+        client.request("reroll", timeout=120, **dict(request_args, tokens=tokens, slots=[1]))
+    assert "Internal" not in str(info.value)
+    assert client.request("ping", timeout=60)["pid"]
