@@ -113,7 +113,7 @@ HINTS: dict[str, str] = {
     "temperature": "1.0 samples as trained; lower is calmer, higher livelier.",
     "seed": "Use any whole number in the range; the same seed gives the same takes.",
     "guidance": "1 samples as trained, higher follows the speech more closely, 0 ignores it.",
-    "beat_choices": "1 samples each window once (fastest); 8 is the default; fewer is faster and lands fewer beats on the speech.",
+    "beat_choices": "1 samples each window once (the default, fastest); more draws that many samples of each window and keeps the one whose beats land best on the speech, at that many times the sampling work.",
     "speech_gain": "0 keeps the model's motion through pauses, 1 calms it fully where no one speaks.",
     "fps": "Use the scene's frame rate, e.g. 24 or 30.",
     "seconds": "Generate a long recording in parts (e.g. one request per chapter).",

@@ -30,7 +30,7 @@ class SamplingSettings:
     temperature: float = 1.0    # logits are divided by this before top-k and softmax
     seed: int = 0               # seeds one torch.Generator for the whole request
     guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
-    beat_choices: int = 8       # "Beat search": samples per window and take, the best on the speech's beats kept
+    beat_choices: int = 1       # "Beat search": samples per window and take, the best on the speech's beats kept
     speech_gain: float = 1.0    # "Calm in pauses": 0 = the model's motion alone, 1 = full calming where no one speaks
     speaker: str | None = None  # speaker (style) name of a multi-speaker model; None = the model's first
 
@@ -75,7 +75,7 @@ _CHECKS = {"speaker": check_speaker_name}  # the fields that are not numbers of 
 
 def add_sampling_arguments(parser: argparse.ArgumentParser, defaults: SamplingSettings | None = SamplingSettings(),
                            unset: str = "") -> None:
-    """--candidates, --top-k, --temperature, --seed, --guidance, --beat-choices, --speaker: one flag
+    """--candidates, --top-k, --temperature, --seed, --guidance, --beat-choices, --speech-gain, --speaker: one flag
     per field, its range in the help (the values are checked where they are used, with the range in
     the message; a speaker name by the model it is used with).
 
@@ -104,6 +104,9 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, defaults: SamplingSe
                         help=f"beat search: samples drawn of each window per take, the one whose motion beats land "
                              f"best on the speech's onsets kept ({rng('beat_choices')}; 1 = off; "
                              f"{default('beat_choices')}; time grows with it)")
+    parser.add_argument("--speech-gain", type=float, default=value("speech_gain"),
+                        help=f"calm in pauses: how much the motion calms where no one speaks ({rng('speech_gain')}; "
+                             f"0 = the model's motion through pauses, 1 = full calming; {default('speech_gain', 'g')})")
     first = "the model's first" if defaults else unset  # SamplingSettings' speaker None is the model's first
     parser.add_argument("--speaker", default=value("speaker"),
                         help=f"speaker (style) of a multi-speaker model, e.g. 2_scott (default: {first}; an unknown "
@@ -112,8 +115,7 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, defaults: SamplingSe
 
 def sampling_arguments(args: argparse.Namespace) -> dict[str, Any]:
     """The values of :func:`add_sampling_arguments`' flags in parsed ``args``, by field name; a flag
-    left at a None default is left out (not given: the field's default, or the scene's setting), and
-    so is a field that has no flag (speech_gain: its default)."""
+    left at a None default is left out (not given: the field's default, or the scene's setting)."""
     values = {f.name: getattr(args, f.name, None) for f in fields(SamplingSettings)}
     return {name: value for name, value in values.items() if value is not None}
 

@@ -94,7 +94,8 @@ def cmd_generate(a: argparse.Namespace) -> int:
             save_motion(staging / f"candidate_{k + 1}.npz", takes.motion(k))
         tokens = {
             "model": takes.model_id, "seed": takes.seed, "candidates": settings.candidates, "top_k": settings.top_k,
-            "temperature": settings.temperature, "guidance": takes.guidance, "fps": takes.fps,
+            "temperature": settings.temperature, "guidance": takes.guidance, "beat_choices": settings.beat_choices,
+            "speech_gain": settings.speech_gain, "fps": takes.fps,
             "num_frames": takes.num_frames, "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]),
             "depth": int(takes.tokens.shape[2]), "audio": str(Path(a.audio).resolve()),
             "speaker": takes.speaker,

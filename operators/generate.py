@@ -74,7 +74,7 @@ class GenerateState:
 def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript: str = "", candidates: int = 4,
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
                      guidance: float = SamplingSettings.guidance, beat_choices: int = SamplingSettings.beat_choices,
-                     speaker: str | None = None,
+                     speech_gain: float = SamplingSettings.speech_gain, speaker: str | None = None,
                      mask: str = DEFAULT_MASK, mask_joints: str = "", influence: float = 1.0,
                      layer: bool = True, weight_shift: bool = False) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene.
@@ -87,7 +87,8 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     its speakers)."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
-                                guidance=guidance, beat_choices=beat_choices, speaker=speaker)
+                                guidance=guidance, beat_choices=beat_choices, speech_gain=speech_gain,
+                                speaker=speaker)
     arm = active_armature_or_error(context)
     joints = resolve_mask(mask, [j.strip() for j in mask_joints.split(",") if j.strip()])
     if layer:
@@ -181,7 +182,7 @@ def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
                 sound_end=strip_span.sound_end, frame_start=strip_span.frame_start, fps=strip_span.fps, num_frames=n,
                 top_k=params["top_k"], temperature=params["temperature"],
                 guidance=float(result.get("guidance", 1.0)), beat_choices=params["beat_choices"],
-                speaker=str(result.get("speaker") or ""),
+                speech_gain=params["speech_gain"], speaker=str(result.get("speaker") or ""),
                 words=result.get("words", []), mask=state.mask,
                 mask_joints=tuple(state.joints), weight_shift=state.weight_shift,
                 weight_shift_center=tuple(centers[c]) if state.weight_shift else ()).write(act)
@@ -243,6 +244,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
     beat_choices: sampling_property("beat_choices")
+    speech_gain: sampling_property("speech_gain", subtype="FACTOR")
     speaker: StringProperty(name="Speaker",
                             description="Speaker (style) of a multi-speaker model (unset: the Sampling panel's "
                                         "Speaker menu; empty: the model's first)",
@@ -266,8 +268,8 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
         values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
-                                                          "seed", "guidance", "beat_choices", "mask", "influence",
-                                                          "weight_shift")}
+                                                          "seed", "guidance", "beat_choices", "speech_gain", "mask",
+                                                          "influence", "weight_shift")}
         settings = getattr(context.scene, "speech_gestures", None)
         if self.properties.is_property_set("speaker") or settings is None:
             values["speaker"] = self.speaker or None

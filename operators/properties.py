@@ -30,6 +30,8 @@ _SAMPLING_UI = {  # name, description: the UI text of each SamplingSettings fiel
                                   "1 = as trained, higher follows pauses and beats more, 0 ignores the speech"),
     "beat_choices": ("Beat Search", "Samples drawn of each window per take; the one whose beats land best on the "
                                     "speech's syllable onsets is kept. 1 = off (fastest); time grows with it"),
+    "speech_gain": ("Calm in Pauses", "How much the motion calms where no one speaks: 0 keeps the model's gestures "
+                                      "through pauses, 1 calms them fully"),
 }
 
 
@@ -39,7 +41,7 @@ def sampling_property(field: str, **overrides) -> Any:
     name, description = _SAMPLING_UI[field]
     lo, hi = LIMITS[field]
     kw = dict(name=name, description=description, default=getattr(_DEFAULTS, field), min=lo, max=hi, options=set())
-    if field in ("temperature", "guidance"):
+    if field in ("temperature", "guidance", "speech_gain"):
         kw.update(soft_max=min(hi, 3.0), step=5, precision=2)
         return FloatProperty(**{**kw, **overrides})
     return IntProperty(**{**kw, **overrides})
@@ -101,6 +103,7 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
     seed: sampling_property("seed")
     guidance: sampling_property("guidance")
     beat_choices: sampling_property("beat_choices")
+    speech_gain: sampling_property("speech_gain", subtype="FACTOR")
     # The speaker (style) is a name, saved as it is: the menu over it is rebuilt from the model the
     # engine reports (operators/engine/model_info.py), so a file keeps its choice across models and sessions.
     speaker: StringProperty(

@@ -121,7 +121,8 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     span = splice_span(tags, int(slot), fade)
     # The take's own speaker, whatever the Speaker menu shows now: a reroll continues the take.
     settings = SamplingSettings(candidates=1, top_k=tags.top_k, temperature=tags.temperature, seed=seed,
-                                guidance=tags.guidance, beat_choices=tags.beat_choices, speaker=tags.speaker or None)
+                                guidance=tags.guidance, beat_choices=tags.beat_choices,
+                                speech_gain=tags.speech_gain, speaker=tags.speaker or None)
     params = request_params(context, audio=audio, start=tags.sound_start, end=tags.sound_end,
                             words={"words": tags.word_list()}, settings=settings, fps=tags.fps,
                             num_frames=tags.num_frames, tokens=tags.token_array().tolist(), slots=[int(slot)],

@@ -363,6 +363,7 @@ class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):
         col.prop(settings, "seed")
         layout.prop(settings, "guidance", slider=True)
         layout.prop(settings, "beat_choices")
+        layout.prop(settings, "speech_gain")
         # Speaker (style): a menu only for a model with several; while the engine has not said
         # which speakers the model has, a button asks it (draw code never calls the engine).
         speakers = model_info.known_speakers(context)

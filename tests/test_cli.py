@@ -46,6 +46,21 @@ def test_a_second_run_replaces_the_first_runs_files_and_nothing_else(generate_ar
     assert sorted(json.loads((out / "tokens.json").read_text())["tokens"]) == ["candidate_1", "candidate_2"]
 
 
+def test_tokens_json_records_the_sampling_settings_and_speech_gain_shapes_only_the_motion(generate_args, tmp_path):
+    import json
+
+    import numpy as np
+
+    runs = {}
+    for gain in ("0", "1"):
+        out = tmp_path / f"gain{gain}"
+        assert main(generate_args(out, candidates=1) + ["--seed", "4", "--speech-gain", gain]) == 0
+        runs[gain] = (json.loads((out / "tokens.json").read_text()), np.load(out / "candidate_1.npz")["poses"])
+    (calm, calm_poses), (free, free_poses) = runs["1"], runs["0"]
+    assert (free["speech_gain"], calm["speech_gain"], calm["beat_choices"]) == (0.0, 1.0, 1)
+    assert free["tokens"] == calm["tokens"] and np.abs(free_poses - calm_poses).max() > 1e-3
+
+
 @pytest.mark.slow
 def test_a_failed_write_leaves_the_earlier_run_as_it_was(generate_args, tmp_path):
     out = tmp_path / "takes"

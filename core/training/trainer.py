@@ -270,7 +270,8 @@ class _Stage:
     model: torch.nn.Module
     cfg: object                                  # the stage's config, saved with its weights
     loss: Callable                               # (model, *inputs) -> the step's loss(es)
-    inputs: Callable[[np.ndarray], tuple]        # window rows -> the loss's inputs on the device
+    inputs: Callable[[np.ndarray, np.random.Generator | None], tuple]  # window rows, augmentation rng (None:
+                                                 # validation, as recorded) -> the loss's inputs on the device
     backward: Callable[[torch.Tensor], torch.Tensor]  # the loss's output -> what is backpropagated
     logged: Callable[[torch.Tensor], object]     # the loss's output -> the numbers averaged per epoch
     columns: tuple[str, ...]                     # CSV columns of those numbers
@@ -299,6 +300,9 @@ def _train_epochs(stage: _Stage, opts: TrainOptions, world: World, device: torch
         t0 = time.monotonic()
         model.train()
         sums, seen = np.zeros(len(stage.columns)), 0
+        # Augmentation draws from (seed, epoch, rank): a resumed epoch sees the windows a run straight
+        # through would have seen, and ranks draw different tempos for their different windows.
+        augment = np.random.default_rng([opts.seed, epoch, world.rank])
         for i, idx in enumerate(global_batches(len(train), opts.batch_size, gen, world.world_size)):
             _set_lr(optim, opts, epoch * per_epoch + i, opts.epochs * per_epoch)
             optim.zero_grad(set_to_none=True)
@@ -307,7 +311,7 @@ def _train_epochs(stage: _Stage, opts: TrainOptions, world: World, device: torch
                 for k, (chunk, weight) in enumerate(chunks):
                     with no_sync(step, k == len(chunks) - 1):
                         with _autocast(device, opts):
-                            out = step(*stage.inputs(train[chunk]))
+                            out = step(*stage.inputs(train[chunk], augment))
                         (stage.backward(out) * weight).backward()
                     sums += stage.logged(out) * len(chunk)
             if stage.clip_norm is not None:
@@ -371,7 +375,7 @@ def _train_vae(data, out: Path, cfg: RQVAEConfig, opts: TrainOptions, world: Wor
     first = _start_epoch(out, "rqvae", model, optim, opts, cfg)
     stage = _Stage(
         "rqvae", out, model, cfg, _vae_loss,
-        inputs=lambda rows: (_to(source.batch(rows)["features"], device),),  # (B, F, 126)
+        inputs=lambda rows, _augment: (_to(source.batch(rows)["features"], device),),  # (B, F, 126)
         backward=lambda losses: losses[0],
         logged=lambda losses: losses.detach().float().cpu().numpy(),
         columns=("train_loss", "train_recon_loss", "commit"),
@@ -464,9 +468,11 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
     first = _start_epoch(model_dir, "prior", model, optim, opts, cfg)
     source = WindowSource(corpus, norm, vcfg.window_frames, audio=True, vocab=vocab, speakers=cfg.speakers)
 
-    def tensors(rows: np.ndarray):
-        """(wav, word ids, codes, speaker) of windows; tokens from the frozen VAE, one batch at a time."""
-        b = source.batch(rows)
+    def tensors(rows: np.ndarray, augment: np.random.Generator | None = None):
+        """(wav, word ids, codes, speaker) of windows; tokens from the frozen VAE, one batch at a time.
+        With ``augment`` each window is read at a random tempo (cfg.tempo_augment; audio, words and
+        motion stretched together), so the prior sees more tempos of the same speech-motion timing."""
+        b = source.batch(rows, _tempos(cfg, len(rows), augment) if augment is not None else None)
         with torch.no_grad():
             codes = vae.encode(_to(b["features"], device))                      # (B, T, D)
         # (B, S), (B, F), (B, T, D), (B,)
@@ -483,6 +489,14 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
         meta={"vae": fingerprint, "world_size": world.world_size}, companions={"vocab.json": vocab.to_json()},
         clip_norm=1.0, find_unused=True)
     return _train_epochs(stage, opts, world, device, optim, first, gen, train, val)
+
+
+def _tempos(cfg: PriorConfig, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """(n,) log-uniform tempos in [1 / cfg.tempo_augment, cfg.tempo_augment]; None when it is off
+    (no draw, so a model trained without it keeps its batches to the bit)."""
+    if cfg.tempo_augment <= 1.0:
+        return None
+    return np.exp(rng.uniform(-np.log(cfg.tempo_augment), np.log(cfg.tempo_augment), n))
 
 
 @torch.no_grad()

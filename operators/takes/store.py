@@ -60,6 +60,8 @@ class TakeTags:
     created: float = 0.0         # seconds since the epoch: orders generations
     guidance: float = 1.0        # "Follow speech" the take was sampled with (takes made before it existed: 1)
     beat_choices: int = 1        # "Beat search" it was sampled with; its rerolls use it (takes made before it existed: 1)
+    speech_gain: float = 1.0     # "Calm in pauses" it was decoded with; its rerolls use it (takes made before it
+                                 # existed had the full calming: 1)
     speaker: str = ""            # speaker (style) it was sampled as; "" = the model's first (and takes made before
                                  # speakers existed, or by a model without them); its rerolls use it again
     # Body mask (core/motion/body_mask.py): the joints the take keys. Takes made before masks keyed every joint: FULL.

@@ -142,6 +142,7 @@ def test_panel_draw(ext) -> None:
     arm = bpy.context.active_object
     drawn = _draw_all(panels)
     assert ("operator", "speech_gestures.add_armature") not in drawn
+    assert {("prop", "beat_choices"), ("prop", "speech_gain")} <= set(drawn), drawn  # the Sampling panel's controls
     assert any(kind == "operator" and "Generate" in str(text) for kind, text in drawn) or \
         ("operator", "speech_gestures.generate") in drawn, drawn
     act, _q = synthetic_take(ext, arm, 1, 30)

@@ -101,7 +101,8 @@ def test_bad_parameter_types_are_input_errors_naming_the_field(client, tiny_mode
                           (dict(fps=None), "fps"), (dict(start="later"), "start"), (dict(num_frames=-2), "num_frames"),
                           (dict(words=[["a", float("nan"), 1.0]]), "words"), (dict(device=7), "device"),
                           (dict(audio=["a.wav"]), "audio"), (dict(out=3), "out"),
-                          (dict(out="relative.npz"), "out")):
+                          (dict(out="relative.npz"), "out"), (dict(speech_gain=1.5), "speech_gain"),
+                          (dict(speech_gain="calm"), "speech_gain"), (dict(beat_choices=0), "beat_choices")):
         with pytest.raises(InputError, match=field):
             client.request("generate", timeout=120, **{**base, **params})
     first = client.request("generate", timeout=120, **base, candidates=1)

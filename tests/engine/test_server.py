@@ -62,6 +62,18 @@ def test_generate_slice_and_reroll(client, request_args):
     assert np.abs(np.sum(q_local[0] * q_full[0, 50:80], axis=-1)).min() > 1 - 1e-5
 
 
+def test_speech_gain_shapes_the_motion_not_the_tokens(client, request_args):
+    """'speech_gain' in a request: 0 decodes the model's motion through pauses, 1 calms it; one seed
+    samples the same tokens either way (the gain acts after sampling, beat search being off)."""
+    got = {}
+    for gain in (0.0, 1.0):
+        r = client.request("generate", timeout=300, **dict(request_args, start=2.0, end=12.0, candidates=1,
+                                                           seed=3, speech_gain=gain))
+        got[gain] = dict(np.load(r["npz"]))
+    np.testing.assert_array_equal(got[0.0]["tokens"], got[1.0]["tokens"])
+    assert np.abs(got[0.0]["quats"] - got[1.0]["quats"]).max() > 1e-3
+
+
 def test_user_errors_come_back_typed(client, request_args, tmp_path):
     with pytest.raises(AudioError, match="missing.wav"):
         client.request("generate", timeout=120, **dict(request_args, audio=str(tmp_path / "missing.wav")))

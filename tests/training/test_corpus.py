@@ -134,3 +134,34 @@ def test_each_window_carries_its_takes_speaker(beat2_corpus, tmp_path):
     got = WindowSource(c, c.normalizer(0.85, True), 64, speakers=speakers).batch(rows)["speaker"]
     want = [speakers.index(c.takes[i].speaker) for i in rows[:, 0]]
     assert got.tolist() == want and set(want) == {0, 1, 2}
+
+
+def test_a_window_read_at_a_tempo_stretches_motion_audio_and_words_together(shared_data, tmp_path):
+    """Tempo augmentation (PriorConfig.tempo_augment): at tempo 1 the window is the recorded one; at
+    1.25 its 64 frames are 80 recorded frames ending where the recorded window ends, the audio is
+    those 80 frames' samples squeezed into 64 frames' length, and each frame keeps its word."""
+    c = open_corpus(shared_data / "beat2", tmp_path / "cache", progress=False)
+    vocab = build_vocabulary(c.sentences(0.85, mirror=False))
+    norm = c.normalizer(0.85, mirror=False)
+    src = WindowSource(c, norm, 64, audio=True, vocab=vocab)
+    rows = c.windows("train", 64, 10, 0.85, mirror=False)[20:23]
+    plain = src.batch(rows)
+    same = src.batch(rows, np.ones(len(rows)))
+    for key in ("features", "wav", "ids"):
+        np.testing.assert_array_equal(same[key], plain[key])
+
+    fast = src.batch(rows, np.full(len(rows), 1.25))
+    i, a, _ = rows[0].tolist()
+    earlier = src.batch(np.array([[i, a - 16, 0]]))    # recorded frames a - 16 .. a + 47
+    assert fast["features"].shape == plain["features"].shape and fast["wav"].shape == plain["wav"].shape
+    # Fast frame f is recorded frame a - 16 + 1.25 f: every fourth lands on a whole frame.
+    np.testing.assert_allclose(fast["features"][0, 0:49:4], earlier["features"][0, 0:61:5], atol=1e-5)
+    np.testing.assert_allclose(fast["features"][0, 63], plain["features"][0, 63], atol=0.5)  # ends near its end
+    assert not np.allclose(fast["features"], plain["features"])
+    np.testing.assert_array_equal(fast["ids"][0, 0:49:4], earlier["ids"][0, 0:61:5])
+    # Audio: the 80 recorded frames' loudness, in the same order, squeezed into 64 frames.
+    per = plain["wav"].shape[1] // 64
+    recorded = np.concatenate([earlier["wav"][0], plain["wav"][0][-16 * per:]])
+    env_rec = np.interp(np.arange(64) * 1.25, np.arange(80), np.abs(recorded).reshape(80, per).mean(1))
+    env_fast = np.abs(fast["wav"][0]).reshape(64, per).mean(1)
+    assert np.corrcoef(env_fast, env_rec)[0, 1] > 0.8
