@@ -63,6 +63,8 @@ class PriorConfig:
                                   # the prior learns to time motion from the audio, not only from words
     tempo_augment: float = 1.0    # training: each window is read at a random tempo in [1/x, x] (log-uniform),
                                   # audio, words and motion stretched together; 1 = off
+    aligned_condition: bool = False  # add to each slot's temporal input the condition of its own frames: a direct
+                                  # "speech here -> motion here" path beside the prefix; False = the paper
     speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition
                                   # (set from the corpus at training); () = none (models before speakers)
 

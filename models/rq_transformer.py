@@ -5,6 +5,9 @@ Two levels, as kakaobrain's RQ-Transformer (Lee et al. 2022) and the paper's Met
 * temporal (spatial) transformer, causal over [cond_1 .. cond_F, u_1 .. u_T]. The speech condition
   is a prefix, so every slot sees the whole window's speech (a gesture may anticipate a word).
   u_1 = start + PE_T(1); u_t = PE_T(t) + sum_d e(S_{t-1,d}). h_t = output at u_t's position.
+  With ``aligned_condition`` u_t also gets A(mean of the prefix over slot t's s frames): the speech
+  of the slot being predicted reaches it directly, not only through attention over the prefix
+  (one minute of data does not teach attention where in the window "now" is).
 * depth transformer, causal over the D codes of one slot:
   v_{t,1} = PE_D(1) + h_t; v_{t,d} = PE_D(d) + sum_{d'<d} e_D(S_{t,d'}); logits from a classifier.
 
@@ -66,6 +69,12 @@ class RQTransformer(nn.Module):
         self.speaker_emb = nn.Embedding(len(cfg.speakers), cfg.condition_features) if cfg.speakers else None
         if self.speaker_emb is not None:
             nn.init.zeros_(self.speaker_emb.weight)
+        # Aligned condition A (W -> W), registered after everything a model without it has, for the
+        # same reason; zero at the start, so training begins from the paper's model and grows the path.
+        self.aligned_proj = nn.Linear(w, w) if cfg.aligned_condition else None
+        if self.aligned_proj is not None:
+            nn.init.zeros_(self.aligned_proj.weight)
+            nn.init.zeros_(self.aligned_proj.bias)
 
     def _init_transformer(self) -> None:
         # GPT-2 init for the transformer parts; the encoders keep PyTorch's conv defaults.
@@ -143,16 +152,30 @@ class RQTransformer(nn.Module):
                 "build it with RQTransformer.condition on windows of cfg.frames frames")
         return self.cond_proj(cond) + self.cond_pos  # (B, F, W)
 
-    def temporal_inputs(self, codes: Tensor, start: int, stop: int) -> Tensor:
+    def aligned_inputs(self, prefix: Tensor) -> Tensor | None:
+        """prefix (B, F, W) -> each slot's own-frames term of u, (B, T, W); None without
+        ``aligned_condition``. Computed once per window, passed to :meth:`temporal_inputs`."""
+        if self.aligned_proj is None:
+            return None
+        b, f, w = prefix.shape
+        slots = self.cfg.slots
+        return self.aligned_proj(prefix.reshape(b, slots, f // slots, w).mean(dim=2))  # (B, T, W)
+
+    def temporal_inputs(self, codes: Tensor, start: int, stop: int, aligned: Tensor | None = None) -> Tensor:
         """u for slots start..stop-1 (0-based) from the codes of slots start-1..stop-2.
 
         codes (B, >= stop - 1, D) long -> (B, stop - start, W). Slot 0 takes the start embedding.
+        ``aligned`` (B, T, W): :meth:`aligned_inputs` of the rows' prefixes (required with
+        ``aligned_condition``, else None).
         """
         b = codes.shape[0]
         emb = self.temporal_tok(codes[:, max(start - 1, 0): stop - 1]).sum(dim=2)  # (B, L', W)
         if start == 0:
             emb = torch.cat((self.start.expand(b, -1, -1), emb), dim=1)  # (B, L, W)
-        return emb + self.temporal_pos[:, start:stop]
+        u = emb + self.temporal_pos[:, start:stop]
+        if (aligned is None) != (self.aligned_proj is None):
+            raise ValueError("temporal_inputs needs aligned_inputs(prefix) exactly when cfg.aligned_condition is set")
+        return u if aligned is None else u + aligned[:, start:stop]
 
     def temporal(self, x: Tensor, past: list[KVCache] | None = None) -> tuple[Tensor, list[KVCache]]:
         """Temporal transformer on new positions x (B, L, W) after ``past`` -> (B, L, W), present."""
@@ -189,7 +212,7 @@ class RQTransformer(nn.Module):
             raise InputError(f"codes must be (B, <= {self.cfg.slots}, {self.cfg.depth}), "
                              f"got {tuple(codes.shape)}", "encode windows with the matching RQ-VAE")
         prefix = self.prefix_embeddings(self.drop_condition(cond))  # (B, F, W)
-        u = self.temporal_inputs(codes, 0, t)  # (B, T, W)
+        u = self.temporal_inputs(codes, 0, t, self.aligned_inputs(prefix))  # (B, T, W)
         x, _ = self.temporal(torch.cat((prefix, u), dim=1))  # (B, F + T, W)
         h = x[:, prefix.shape[1]:].reshape(b * t, -1)  # (B * T, W)
         v = self.depth_inputs(h, codes.reshape(b * t, d), 0, d)  # (B * T, D, W)

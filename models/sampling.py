@@ -143,6 +143,9 @@ def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | Non
     #    for the T slots. Without, expand the prefix itself (the reference recomputes it at
     #    every step).
     prefix = model.prefix_embeddings(cond)  # (Wp, F, W)
+    aligned = model.aligned_inputs(prefix)  # (Wp, T, W) or None
+    if aligned is not None:
+        aligned = _repeat(aligned, candidates)  # (B, T, W): the rows of the K candidates
     temporal_past: list[KVCache] | None = None
     depth_caches: list[KVCache] = []
     if use_cache:
@@ -157,10 +160,10 @@ def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | Non
             raise CancelledError("Cancelled.", "")
         # 2. Temporal step -> context h_t of slot t (u_t = start or the summed codes of t - 1).
         if use_cache:
-            u = model.temporal_inputs(codes, t, t + 1)  # (B, 1, W) only the new position
+            u = model.temporal_inputs(codes, t, t + 1, aligned)  # (B, 1, W) only the new position
             out, temporal_past = model.temporal(u, temporal_past)
         else:
-            u = model.temporal_inputs(codes, 0, t + 1)  # (B, t + 1, W) all slots so far
+            u = model.temporal_inputs(codes, 0, t + 1, aligned)  # (B, t + 1, W) all slots so far
             out, _ = model.temporal(torch.cat((prefix, u), dim=1))  # (B, F + t + 1, W)
         h = out[:, -1]  # (B, W)
         if not sampled[t]:

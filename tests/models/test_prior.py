@@ -415,3 +415,73 @@ def test_speaker_embedding_starts_at_zero_and_leaves_older_models_as_they_were()
     with pytest.raises(InputError, match="Known speakers: 2_scott, 4_lawrence"):
         styled.speaker_index("9_nobody")
     assert plain.speaker_index(None) == 0
+
+
+@pytest.fixture(scope="module")
+def aligned_model_cond():
+    """The tiny prior with the aligned condition path, all weights random (the path non-zero)."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = RQTransformer(dataclasses.replace(TINY, aligned_condition=True)).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.dim() >= 2:
+                p.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(p.numel()))
+    wav, ids, _ = tiny_batch()
+    with torch.no_grad():
+        return model, model.condition(wav, ids)
+
+
+def test_aligned_condition_starts_as_the_paper_model_and_reaches_its_own_slot(aligned_model_cond):
+    """At initialisation the aligned path is zero (the paper's model, same parameters); trained
+    (random here), slot t's input carries the mean prefix over its own frames 4t..4t+3 (s = F / T)."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    plain = RQTransformer(TINY).eval()
+    torch.manual_seed(0)
+    fresh = RQTransformer(dataclasses.replace(TINY, aligned_condition=True)).eval()
+    assert set(fresh.state_dict()) - set(plain.state_dict()) == {"aligned_proj.weight", "aligned_proj.bias"}
+    wav, ids, codes = tiny_batch()
+    with torch.no_grad():
+        assert torch.equal(plain(plain.condition(wav, ids), codes), fresh(fresh.condition(wav, ids), codes))
+    model, cond = aligned_model_cond
+    with torch.no_grad():
+        prefix = model.prefix_embeddings(cond)
+        got = model.aligned_inputs(prefix)
+        s = TINY.frames // TINY.slots
+        want = model.aligned_proj(prefix[:, s:2 * s].mean(1))
+    assert got.shape == (cond.shape[0], TINY.slots, TINY.width)
+    torch.testing.assert_close(got[:, 1], want)
+    with pytest.raises(ValueError, match="aligned"):
+        model.temporal_inputs(codes, 0, 2)  # the path cannot be forgotten silently
+
+
+@pytest.mark.parametrize("seed,with_locked,candidates,guidance", [(0, False, 1, 1.0), (1, True, 2, 1.0),
+                                                                 (2, False, 2, 1.5)])
+def test_aligned_condition_cached_sampling_equals_uncached(aligned_model_cond, seed, with_locked, candidates,
+                                                           guidance):
+    import dataclasses
+
+    model, cond = aligned_model_cond
+    if guidance != 1.0:  # guidance needs the learned "no speech" condition
+        torch.manual_seed(0)
+        model = RQTransformer(dataclasses.replace(TINY, aligned_condition=True, cond_dropout=0.1)).eval()
+        with torch.no_grad():
+            for p in model.parameters():
+                if p.dim() >= 2:
+                    p.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(p.numel()))
+    locked = random_locked(candidates * cond.shape[0], seed) if with_locked else None
+    out = [sample_codes(model, cond, locked, 5, 1.0, torch.Generator().manual_seed(seed), use_cache=c,
+                        candidates=candidates, guidance=guidance) for c in (True, False)]
+    assert torch.equal(out[0], out[1])
+    # The path matters: the same draws without it give other tokens.
+    saved = model.aligned_proj
+    with torch.no_grad():
+        w = saved.weight.clone()
+        saved.weight.zero_()
+        without = sample_codes(model, cond, locked, 5, 1.0, torch.Generator().manual_seed(seed), candidates=candidates,
+                               guidance=guidance)
+        saved.weight.copy_(w)
+    assert not torch.equal(out[0], without)
