@@ -142,12 +142,12 @@ def cmd_train_fgd(a: argparse.Namespace) -> int:
 
 
 def cmd_train_hands(a: argparse.Namespace) -> int:
-    from .generation import finger_model as hand_model
+    from .generation import finger_model
 
     if not (Path(a.model) / "prior.json").is_file() and not (Path(a.model) / "rqvae.json").is_file():
         raise InputError(f"{a.model} is not a model folder.", "Give --model the folder train-vae wrote.")
-    model, stats = hand_model.fit(a.motion, components=a.components, ridge=a.ridge)
-    path = hand_model.save(a.model, model)
+    model, stats = finger_model.fit(a.motion, components=a.components, ridge=a.ridge)
+    path = finger_model.save(a.model, model)
     print(f"finger model: {json.dumps(stats)} -> {path}")
     return 0
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import bpy
 
 from .rig import map_operators, map_storage
-from . import batch_command as cli_command
-from .engine import jobs as engine_jobs
+from . import batch_command
+from .engine import jobs
 from .takes.bake import SPEECH_GESTURES_OT_bake_to_action
 from .rig.add_armature import SPEECH_GESTURES_OT_add_armature
 from .export import SPEECH_GESTURES_OT_export
@@ -51,13 +51,13 @@ def register() -> None:
         description="Speech Gestures settings of this scene",
     )
     map_storage.register_properties()
-    engine_jobs.register()
-    cli_command.register()
+    jobs.register()
+    batch_command.register()
 
 
 def unregister() -> None:
-    cli_command.unregister()
-    engine_jobs.unregister()
+    batch_command.unregister()
+    jobs.unregister()
     map_storage.unregister_properties()
     del bpy.types.Scene.speech_gestures
     _unregister_classes()

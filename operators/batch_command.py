@@ -29,9 +29,9 @@ from ..errors import InputError, SpeechGesturesError
 from ..sampling_settings import add_sampling_arguments, sampling_arguments
 from . import export
 from .preferences import get_preferences
-from .rig import armature as rig
+from .rig import armature
 from .rig.map_storage import stored_map
-from .takes import store as takes
+from .takes import store
 from .takes.actions import assign_action
 from .rig.linked import named_object, overridden
 
@@ -125,7 +125,7 @@ def _is_smplx(obj: Any) -> bool:
     if stored_map(obj):
         return True
     try:
-        rig.find_smplx_bones(obj)
+        armature.find_smplx_bones(obj)
     except SpeechGesturesError:
         return False
     return True
@@ -236,10 +236,10 @@ def _generate(context: Any, obj: Any, model: str | None, speaker: str | None) ->
             prefs.model_dir = old_model  # a batch run must not change the user's preferences
     if "FINISHED" not in ret:
         raise InputError(f"Generate did not finish ({', '.join(ret)}).", "See the messages above.")
-    made = [a for a in bpy.data.actions if a not in before and takes.is_take(a)]
+    made = [a for a in bpy.data.actions if a not in before and store.is_take(a)]
     if not made:
         raise InputError("Generate made no takes.", "See the messages above.")
-    return takes.generation_takes(obj, takes.take_info(made[0])["generation"])
+    return store.generation_takes(obj, store.take_info(made[0])["generation"])
 
 
 def _export_all(context: Any, obj: Any, actions: list, out: Path, fmt: str) -> list[Path]:

@@ -36,7 +36,7 @@ from ..core.motion.rotations import quat_normalize
 from . import sequencer
 from .reporting import ReportingOperator
 from .rig.target import rig_target
-from .takes import store as takes
+from .takes import store
 from .takes.bake import stack_bone_quats
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def resolve_armature(obj: Any) -> Any | None:
 
 def take_frame_range(action: Any) -> tuple[int, int]:
     """(first, last) scene frame keyed by a take, both inclusive (``frame_start + num_frames - 1``)."""
-    tags = takes.TakeTags.read(action)  # MotionError naming the action when it is no (complete) take
+    tags = store.TakeTags.read(action)  # MotionError naming the action when it is no (complete) take
     return tags.frame_start, tags.last_frame
 
 
@@ -75,7 +75,7 @@ def _require_take(obj: Any) -> tuple[Any, Any]:
     if arm is None:
         raise InputError(f"{getattr(obj, 'name', None)!r} is not an armature.",
                          "Select the SMPL-X armature whose take you want to export.")
-    action = takes.active_take(arm)
+    action = store.active_take(arm)
     if action is None:
         raise InputError(f"Armature {arm.name!r} has no generated take assigned.",
                          "Generate takes first (Gestures tab > Generate), or pick one in the Takes list.")
@@ -187,7 +187,7 @@ def take_motion(context: Any, arm: Any, action: Any) -> Motion:
     eyes, hands) and the translation are zero, as the model generates none of them.
     """
     target = rig_target(arm, detect_missing=False)
-    if takes.active_take(arm) != action:
+    if store.active_take(arm) != action:
         raise InputError(f"{action.name!r} is not the take {arm.name!r} plays.", "Pick it in the Takes list first.")
     first, last = take_frame_range(action)
     grid = np.arange(first, last + 1, dtype=np.float64)  # (N,)
@@ -258,7 +258,7 @@ class SPEECH_GESTURES_OT_export(ReportingOperator, bpy.types.Operator):
         if arm is None:
             cls.poll_message_set("Select an armature (or its mannequin) first")
             return False
-        if takes.active_take(arm) is None:
+        if store.active_take(arm) is None:
             cls.poll_message_set("The active armature has no generated take assigned")
             return False
         if context.mode not in {"OBJECT", "POSE"}:
@@ -280,7 +280,7 @@ class SPEECH_GESTURES_OT_export(ReportingOperator, bpy.types.Operator):
         if not self.filepath:
             arm = resolve_armature(context.active_object)
             folder = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else ""
-            name = bpy.path.clean_name(takes.active_take(arm).name) + FORMATS[self.format][0]
+            name = bpy.path.clean_name(store.active_take(arm).name) + FORMATS[self.format][0]
             self.filepath = os.path.join(folder, name) if folder else name
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}

@@ -26,7 +26,7 @@ from ..core.motion.body_mask import DEFAULT_MASK, mask_joints as resolve_mask
 from ..core.motion.weight_shift import torso_center
 from ..errors import EngineError, InputError
 from ..sampling_settings import SamplingSettings
-from .takes import store as tk
+from .takes import store
 from .takes.actions import assign_action, new_action, write_bone_quaternions
 from .engine.jobs import EngineJob
 from .engine.result import load_result_npz, result_bone_quats, result_finger_offsets
@@ -174,7 +174,7 @@ def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
                 ends = frames[[0, -1]] if n > 1 else frames[:1]
                 write_bone_quaternions(act, arm, finger_names, ends,
                                        np.broadcast_to(finger_q[0, 0], (len(ends), *finger_q.shape[2:])), original)
-            tk.TakeTags.build(
+            store.TakeTags.build(
                 candidate=c + 1, seed=int(result.get("seed", params["seed"])), model=str(result.get("model_id", "")),
                 tokens=tokens[c], generation=state.generation, armature=arm.name, strip=strip_span.name,
                 audio=strip_span.filepath, audio_hash=audio_hash, sound_start=strip_span.sound_start,
@@ -185,7 +185,7 @@ def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
                 words=result.get("words", []), mask=state.mask,
                 mask_joints=tuple(state.joints), weight_shift=state.weight_shift,
                 weight_shift_center=tuple(centers[c]) if state.weight_shift else ()).write(act)
-        protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
+        protect = (previous is not None and not store.is_take(previous) and previous.users <= 1
                    and not previous.use_fake_user and previous.library is None)  # never write linked data
         if protect:
             # The artist's action would lose its only user and vanish on save: keep it.

@@ -27,7 +27,7 @@ from ..core.motion.rotations import quat_normalize, quat_slerp
 from ..limits import LIMITS
 from ..sampling_settings import SamplingSettings
 from .engine import model_info
-from .takes import rotation_modes, store as tk
+from .takes import rotation_modes, store
 from .takes.actions import read_bone_quaternions, splice_bone_quaternions
 from .engine.jobs import EngineJob
 from .engine.result import load_result_npz, result_bone_quats, result_finger_offsets
@@ -47,14 +47,14 @@ MAX_FADE_S = 0.5
 _SEED_MOD = 2**31 - 1
 
 
-def reroll_seed(tags: tk.TakeTags) -> int:
+def reroll_seed(tags: store.TakeTags) -> int:
     """A new seed for the next reroll of a take: from its seed, candidate and reroll count, so
     rerolls are reproducible and differ between takes and between successive rerolls."""
     seed, candidate, rerolls = tags.seed, tags.candidate, tags.rerolls
     return (seed * 1_000_003 + candidate * 7_919 + rerolls + 1) % _SEED_MOD
 
 
-def strip_drift(scene: Any, tags: tk.TakeTags) -> str:
+def strip_drift(scene: Any, tags: store.TakeTags) -> str:
     """Why the take no longer lines up with its sound strip ('' when it still does).
 
     A reroll always follows the take (its tags), never the strip: the strip may have been moved,
@@ -84,7 +84,7 @@ class RerollState:
     armature: str             # the armature object's name (looked up again: it may be gone by then)
     action: str               # the take's Action name
     bones: list[str]          # the keyed body bones when the request was made (rig_target(arm).bones)
-    tags: tk.TakeTags         # the take's tags as the request read them (a changed take is refused)
+    tags: store.TakeTags      # the take's tags as the request read them (a changed take is refused)
     slot: int                 # the slot resampled
     seed: int                 # the reroll's seed, for the report
     fade: float               # cross-fade seconds on each side of the slot
@@ -97,19 +97,19 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     """Validate and build the reroll job for the active armature's playing take; changes nothing."""
     arm = active_armature_or_error(context)
     bones = rig_target(arm).bones  # the bones a take keys: SMPL-X body joints, else the (detected) map
-    action = tk.active_take(arm)
+    action = store.active_take(arm)
     if action is None:
         raise InputError(f"{arm.name!r} plays no Speech Gestures take.",
                          "Generate takes, or pick one with 'Use Take', before rerolling a slot.")
-    tags = tk.TakeTags.read(action)
+    tags = store.TakeTags.read(action)
     if slot < 0:
         frame = context.scene.frame_current
-        slot = tk.slot_at_frame(tags, frame)
+        slot = store.slot_at_frame(tags, frame)
         if slot is None:
             raise InputError(f"The playhead (frame {frame}) is outside the take (frames {tags.frame_start}-"
                              f"{tags.last_frame}).",
                              "Move the playhead onto the slot to reroll, or pick it in the slot list.")
-    tk.slot_frame_range(tags, slot)  # InputError when out of range
+    store.slot_frame_range(tags, slot)  # InputError when out of range
     audio = tags.audio
     if not os.path.isfile(audio):
         raise AudioError(f"The take's audio file is missing: {audio}.",
@@ -133,16 +133,16 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
     return job
 
 
-def splice_span(tags: tk.TakeTags, slot: int, fade: float) -> tuple[int, int]:
+def splice_span(tags: store.TakeTags, slot: int, fade: float) -> tuple[int, int]:
     """Take frames ``[first, end)`` (0-based from the take's first key) that a reroll of ``slot``
     rewrites: the slot and ``fade`` seconds on each side (the keys with a cross-fade weight > 0)."""
-    idx = np.flatnonzero(tk.crossfade_weights(tags, slot, fade) > 0)
+    idx = np.flatnonzero(store.crossfade_weights(tags, slot, fade) > 0)
     if not len(idx):
         raise InputError(f"Slot {slot} holds no frame at {tags.fps:g} fps.", "Pick a neighbouring slot.")
     return int(idx[0]), int(idx[-1]) + 1
 
 
-def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, slot: int, new_bone_quats: np.ndarray,
+def splice_reroll(action: Any, arm: Any, bones: list[str], tags: store.TakeTags, slot: int, new_bone_quats: np.ndarray,
                   fade: float, original: dict | None = None) -> tuple[int, int]:
     """Write ``new_bone_quats`` (M, B, 4), the motion over :func:`splice_span`, over ``slot`` with a
     ``fade``-second cross-fade each side; ``original`` records how the bones were before a take
@@ -151,7 +151,7 @@ def splice_reroll(action: Any, arm: Any, bones: list[str], tags: tk.TakeTags, sl
     Returns the spliced scene frames ``(first, last)`` (inclusive).
     """
     first, end = splice_span(tags, slot, fade)
-    w = tk.crossfade_weights(tags, slot, fade)[first:end]  # (M,) > 0
+    w = store.crossfade_weights(tags, slot, fade)[first:end]  # (M,) > 0
     new = np.asarray(new_bone_quats, dtype=np.float64)
     if new.shape[0] != end - first:
         raise MotionError(f"The rerolled motion has {new.shape[0]} frames, the splice needs {end - first}.",
@@ -174,7 +174,7 @@ def apply_reroll(state: RerollState, result: dict) -> str:
         raise InputError("The armature or take of this reroll is gone.", "Reroll again.")
     model_info.remember(state.model, result)
     try:
-        tags = tk.TakeTags.read(action)
+        tags = store.TakeTags.read(action)
     except MotionError:
         tags = None
     if tags is None or tags.tokens != state.tags.tokens:
@@ -245,7 +245,7 @@ class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, ArmatureOperator, bpy.ty
     def poll(cls, context: bpy.types.Context) -> bool:
         if not cls.armature_poll(context):
             return False
-        if tk.active_take(context.active_object) is None:
+        if store.active_take(context.active_object) is None:
             cls.poll_message_set(cls.no_armature)
             return False
         return cls.engine_poll(context)

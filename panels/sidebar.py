@@ -1,7 +1,7 @@
 """The "Gestures" tab of the 3D Viewport sidebar: source, sampling, Generate, takes, token slots.
 
 Draw code only reads: the scene settings, the active armature's take tags and the running engine
-job's progress (``engine_jobs.current_job()``, a snapshot; the modal operator tags the sidebar
+job's progress (``jobs.current_job()``, a snapshot; the modal operator tags the sidebar
 for redraw on each timer tick so the bar moves). It never calls the engine, never writes ID data (Blender forbids it in draw) and
 keeps per-redraw work to a few look-ups (the take list reads each Action's tags once).
 
@@ -29,9 +29,9 @@ from ..operators.takes import actions, layers
 from ..operators.rig import linked
 from ..operators.rig.map_storage import stored_map
 from ..operators.reporting import active_armature
-from ..operators.engine import jobs as engine_jobs, model_info
+from ..operators.engine import jobs, model_info
 from ..operators import sequencer
-from ..operators.takes import store as tk
+from ..operators.takes import store
 from ..errors import SpeechGesturesError
 from ..core.motion.skeleton import BODY_JOINT_NAMES
 
@@ -65,11 +65,11 @@ def _key_curve(action: Any, obj: Any) -> Any | None:
 def playing_take(obj: Any | None) -> tuple[Any | None, dict | None]:
     """(the take ``obj`` plays, its tags) ; tags None when they lack keys (damaged or another
     version's take: drawing must not raise), take None when nothing of ours plays."""
-    take = tk.active_take(obj) if obj is not None else None
+    take = store.active_take(obj) if obj is not None else None
     if take is None:
         return None, None
     try:
-        return take, tk.TakeTags.read(take)
+        return take, store.TakeTags.read(take)
     except SpeechGesturesError:
         return take, None
 
@@ -83,7 +83,7 @@ def _sound_strip_collection(scene: Any) -> tuple[Any, str] | None:
 
 def _get_take_index(self: Any) -> int:
     obj = active_armature(bpy.context)
-    take = tk.active_take(obj) if obj is not None else None
+    take = store.active_take(obj) if obj is not None else None
     return bpy.data.actions.find(take.name) if take is not None else -1
 
 
@@ -94,10 +94,10 @@ def _get_slot_index(self: Any) -> int:
     take, tags = playing_take(obj)
     if tags is None:
         return -1
-    slot = tk.slot_at_frame(tags, ctx.scene.frame_current)
+    slot = store.slot_at_frame(tags, ctx.scene.frame_current)
     if slot is None:
         return -1
-    first, end = tk.slot_frame_range(tags, slot)
+    first, end = store.slot_frame_range(tags, slot)
     fc = _key_curve(take, obj)
     if fc is None or first == end:
         return -1
@@ -140,7 +140,7 @@ class SPEECH_GESTURES_UL_takes(bpy.types.UIList):
     def filter_items(self, context: bpy.types.Context, data: Any, propname: str) -> tuple[list[int], list[int]]:
         items = getattr(data, propname)
         obj = active_armature(context)
-        ordered = tk.list_takes(obj, items) if obj is not None else []
+        ordered = store.list_takes(obj, items) if obj is not None else []
         rank = {a.name: i for i, a in enumerate(ordered)}
         flags = [self.bitflag_filter_item if a.name in rank else 0 for a in items]
         if self.filter_name:
@@ -155,9 +155,9 @@ class SPEECH_GESTURES_UL_takes(bpy.types.UIList):
 
     def draw_item(self, context: bpy.types.Context, layout: bpy.types.UILayout, data: Any, item: Any,
                   icon: int, active_data: Any, active_propname: str, index: int = 0) -> None:
-        tags = tk.take_info(item)
+        tags = store.take_info(item)
         obj = active_armature(context)
-        playing = obj is not None and tk.active_take(obj) == item
+        playing = obj is not None and store.active_take(obj) == item
         row = layout.row(align=True)
         row.label(text=item.name, icon="PLAY" if playing else "ACTION")
         sub = row.row(align=True)
@@ -186,7 +186,7 @@ class SPEECH_GESTURES_UL_slots(bpy.types.UIList):
             points.foreach_get("co", co)
             frames = co[0::2]
             # A key is a row when it sits on its slot's first frame (slot_frame_range's first).
-            firsts = np.array([tk.slot_frame_range(tags, s)[0] for s in range(tk.slot_count(tags))], np.float64)
+            firsts = np.array([store.slot_frame_range(tags, s)[0] for s in range(store.slot_count(tags))], np.float64)
             idx = np.searchsorted(frames, firsts - 1e-3)
             ok = idx < len(frames)
             ok[ok] &= np.abs(frames[idx[ok]] - firsts[ok]) < 1e-3
@@ -198,11 +198,11 @@ class SPEECH_GESTURES_UL_slots(bpy.types.UIList):
         _take, tags = playing_take(active_armature(context))
         if tags is None:
             return
-        slot = tk.slot_at_frame(tags, item.co[0])
+        slot = store.slot_at_frame(tags, item.co[0])
         if slot is None:
             return
-        t0, t1 = tk.slot_time_range(tags, slot)
-        words = " ".join(tk.words_in_slot(tags, slot))
+        t0, t1 = store.slot_time_range(tags, slot)
+        words = " ".join(store.words_in_slot(tags, slot))
         op = layout.operator("speech_gestures.jump_to_slot", text=f"{slot:3d}  {t0:6.1f}-{t1:.1f} s  {words}",
                              emboss=False, icon="NONE")
         op.slot = slot
@@ -398,7 +398,7 @@ class VIEW3D_PT_speech_gestures_generate(_GesturesPanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        job = engine_jobs.current_job()
+        job = jobs.current_job()
         if job is not None:
             layout.progress(factor=job.fraction, type="BAR", text=f"{job.title}: {job.message} ({job.fraction:.0%})")
             layout.label(text="Esc cancels", icon="CANCEL")
@@ -423,8 +423,8 @@ class VIEW3D_PT_speech_gestures_takes(_GesturesPanel, bpy.types.Panel):
         ui = context.window_manager.speech_gestures_ui
         layout.template_list("SPEECH_GESTURES_UL_takes", "", bpy.data, "actions", ui, "take_index", rows=3)
         obj = active_armature(context)
-        if tk.active_take(obj) is None:
-            layout.label(text="No take playing" if tk.list_takes(obj) else "No takes yet: Generate", icon="INFO")
+        if store.active_take(obj) is None:
+            layout.label(text="No take playing" if store.list_takes(obj) else "No takes yet: Generate", icon="INFO")
             return
         under = layers.base_action(obj)
         if under is not None:
@@ -443,7 +443,7 @@ class VIEW3D_PT_speech_gestures_slots(_GesturesPanel, bpy.types.Panel):
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         obj = active_armature(context)
-        return obj is not None and tk.active_take(obj) is not None
+        return obj is not None and store.active_take(obj) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -453,16 +453,16 @@ class VIEW3D_PT_speech_gestures_slots(_GesturesPanel, bpy.types.Panel):
             layout.label(text=f"{take.name!r} lacks Speech Gestures tags", icon="ERROR")
             layout.label(text="Generate new takes to reroll its slots", icon="BLANK1")
             return
-        slot = tk.slot_at_frame(tags, context.scene.frame_current)
+        slot = store.slot_at_frame(tags, context.scene.frame_current)
         box = layout.box()
         if slot is None:
             box.label(text="The playhead is outside the take", icon="INFO")
         else:
-            t0, t1 = tk.slot_time_range(tags, slot)
-            first, end = tk.slot_frame_range(tags, slot)
-            box.label(text=f"Slot {slot} of {tk.slot_count(tags)}", icon="KEYFRAME_HLT")
+            t0, t1 = store.slot_time_range(tags, slot)
+            first, end = store.slot_frame_range(tags, slot)
+            box.label(text=f"Slot {slot} of {store.slot_count(tags)}", icon="KEYFRAME_HLT")
             box.label(text=f"{t0:.2f}-{t1:.2f} s, frames {first}-{max(first, end - 1)}")
-            words = " ".join(tk.words_in_slot(tags, slot))
+            words = " ".join(store.words_in_slot(tags, slot))
             box.label(text=words or "(no words)", icon="TEXT" if words else "BLANK1")
         row = layout.row()
         row.scale_y = 1.2

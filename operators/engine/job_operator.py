@@ -11,8 +11,8 @@ from typing import Any
 import bpy
 
 from ...errors import CancelledError
-from . import session as engine_session
-from . import jobs as engine_jobs
+from . import session
+from . import jobs
 from .jobs import EngineJob, JobRunner, busy, release_ui
 from ..reporting import ReportingOperator
 
@@ -48,7 +48,7 @@ class EngineJobOperator(ReportingOperator):
 
     def run(self, context: bpy.types.Context) -> set[str]:
         job = self.prepare(context)
-        message = JobRunner(job, engine_session.client(context)).run_blocking()
+        message = JobRunner(job, session.client(context)).run_blocking()
         self.report(job.report_level(), job.report_text(message))
         return {"FINISHED"}
 
@@ -57,7 +57,7 @@ class EngineJobOperator(ReportingOperator):
             return self.execute(context)  # timers never fire in background mode
         try:
             job = self.prepare(context)
-            runner = JobRunner(job, engine_session.client(context))
+            runner = JobRunner(job, session.client(context))
             runner.start()
         except Exception as err:  # noqa: BLE001
             return self.cancel_with(err)
@@ -65,7 +65,7 @@ class EngineJobOperator(ReportingOperator):
         wm = context.window_manager
         self._timer = wm.event_timer_add(TIMER_INTERVAL_S, window=context.window)
         wm.progress_begin(0, 100)
-        runner.ui = (wm, self._timer, context.workspace)  # engine_jobs.stop_all() undoes it if Blender drops us
+        runner.ui = (wm, self._timer, context.workspace)  # jobs.stop_all() undoes it if Blender drops us
         wm.modal_handler_add(self)
         self._show_status(context)
         return {"RUNNING_MODAL"}
@@ -107,7 +107,7 @@ class EngineJobOperator(ReportingOperator):
         context.window_manager.progress_update(pct)
         if context.workspace is not None:
             context.workspace.status_text_set(f"{r.job.title}: {r.message} ({pct}%)   Esc: cancel")
-        engine_jobs.tag_sidebar_redraw(context.window_manager)
+        jobs.tag_sidebar_redraw(context.window_manager)
 
     def _end(self, context: bpy.types.Context) -> None:
         runner = self._runner

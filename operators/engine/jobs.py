@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from ...core.engine.client import EngineClient
 from ...errors import EngineError, error_from_dict
-from . import session as engine_session
+from . import session
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def stop_all() -> None:
         except Exception:  # noqa: BLE001 - at exit the window manager may already be gone
             log.exception("releasing a running job failed")
     _running.clear()
-    engine_session.stop()
+    session.stop()
 
 
 def busy() -> bool:

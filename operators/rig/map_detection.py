@@ -14,7 +14,7 @@ from typing import Any
 from ...core.rig.bone_names import MAP_JOINTS, detect_bone_map
 from ...core.rig.retarget import REQUIRED_JOINTS
 from ...errors import InputError, SpeechGesturesError
-from . import linked, armature as rig
+from . import armature, linked
 from .map_storage import MANUAL_SCHEME, SMPLX_SCHEME, store_map
 
 log = logging.getLogger(__name__)
@@ -28,9 +28,9 @@ _RIGIFY_TORSO_PROPS = {"neck_follow": 1.0, "head_follow": 1.0}  # neck and head 
 
 def detect(obj: Any) -> tuple[dict[str, str], str]:
     """(joint -> bone, scheme) detected from the armature's bone names and tree."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     try:
-        found = rig.find_smplx_bones(obj)
+        found = armature.find_smplx_bones(obj)
     except SpeechGesturesError:
         found = None
     if found is not None:
@@ -55,7 +55,7 @@ def map_bones(obj: Any) -> tuple[dict[str, str], str]:
     """Detect and store the armature's map (replacing any); switch a Rigify rig to FK. Raises
     InputError naming the missing arm joints when the names are not recognised, and when the
     armature data is linked (nothing is stored then)."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     linked.check_map_editable(obj)
     bones, scheme = detect(obj)
     err = missing_arms(obj, bones, "Pick the bones in the Gestures panel's Bone Map (Rig), one per joint.")

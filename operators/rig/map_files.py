@@ -13,7 +13,7 @@ import bpy
 from ...core.rig.bone_map_file import BoneMapFile, match_bones, read_bone_map_file, save_bone_map_file
 from ...core.rig.retarget import REQUIRED_JOINTS
 from ...errors import InputError
-from . import linked, armature as rig
+from . import armature, linked
 from .map_detection import detect, use_rigify_fk
 from .map_storage import MANUAL_SCHEME, map_settings, store_map, stored_map
 
@@ -21,7 +21,7 @@ from .map_storage import MANUAL_SCHEME, map_settings, store_map, stored_map
 def map_to_save(obj: Any) -> BoneMapFile:
     """The armature's map as a file holds it: the stored map, else the one detection finds (not
     stored: saving changes nothing in the scene). InputError when there is none."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     bones = stored_map(obj)
     if bones is not None:
         scheme = map_settings(obj).scheme or MANUAL_SCHEME
@@ -43,7 +43,7 @@ def apply_map(obj: Any, bone_map: BoneMapFile) -> tuple[dict[str, str], list[str
 
     Returns (joint -> bone stored, the map's bone names ``obj`` lacks). Nothing changes when the
     armature data is linked or none of the map's bones is there (InputError)."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     linked.check_map_editable(obj)
     found, missing = match_bones(bone_map, list(obj.data.bones.keys()))
     if not found:
@@ -59,7 +59,7 @@ def apply_map(obj: Any, bone_map: BoneMapFile) -> tuple[dict[str, str], list[str
 def load_bone_map(obj: Any, filepath: str) -> tuple[dict[str, str], list[str]]:
     """Apply the bone map file ``filepath`` to ``obj`` (:func:`apply_map`); a missing, damaged or
     foreign file raises InputError before anything changes."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     return apply_map(obj, read_bone_map_file(bpy.path.abspath(filepath)))
 
 

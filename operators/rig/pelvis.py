@@ -20,7 +20,7 @@ from ...core.motion.clip import continuous_quats
 from ...core.motion.rotations import matrix_to_quat, quat_conjugate, quat_mul, quat_normalize
 from ...core.motion.weight_shift import pelvis_weight_shift
 from ...errors import InputError
-from . import armature as rig
+from . import armature
 from ..takes.bake import stack_bone_quats
 from .target import RigTarget
 
@@ -29,7 +29,7 @@ def pelvis_bone(target: RigTarget) -> str:
     """The rig's bone that plays the SMPL-X pelvis; InputError when it has none."""
     obj = target.obj
     if target.plan is None:
-        bone = rig.find_smplx_bones(obj, required=()).get("pelvis")
+        bone = armature.find_smplx_bones(obj, required=()).get("pelvis")
         name = bone.name if bone is not None else None
     else:  # the map the plan was built from (a linked rig's is detected each time, not stored)
         name = target.joint_bones.get("pelvis")
@@ -46,7 +46,7 @@ def _to_bone(target: RigTarget, bone: str, shift: np.ndarray) -> np.ndarray:
     armature its rest correction (operators/rig/armature.py); on a retargeted rig ``B^T R`` with B the plan's
     SMPL -> world body frame and R the bone's world rest orientation (its parents at rest)."""
     if target.plan is None:
-        return rig.smplx_to_bone_quats(target.obj, [bone], shift[:, None])[:, 0]
+        return armature.smplx_to_bone_quats(target.obj, [bone], shift[:, None])[:, 0]
     plan = target.plan  # its rest orientations are the rig's (plan built from target_skeleton)
     c = matrix_to_quat(plan.frame.T @ plan.rest_rot[plan.bones.index(bone)])  # (4,)
     c = np.broadcast_to(c, shift.shape)

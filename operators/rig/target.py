@@ -21,7 +21,7 @@ from ...core.motion.hand_pose import FINGER_JOINT_NAMES
 from ...core.motion.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from ...core.rig.retarget import RetargetPlan, TargetSkeleton
 from ...errors import InputError, SpeechGesturesError
-from . import linked, armature as rig
+from . import armature, linked
 from .map_detection import detect, map_bones, missing_arms, use_rigify_fk
 from .map_storage import MANUAL_SCHEME, SMPLX_SCHEME, map_settings, stored_map
 
@@ -64,13 +64,13 @@ class RigTarget:
     def to_bones(self, quats: np.ndarray) -> np.ndarray:
         """SMPL-X body rotations (N, 21, 4) -> ``rotation_quaternion`` of :attr:`bones` (N, B, 4)."""
         if self.plan is None:
-            return rig.smplx_to_bone_quats(self.obj, self.bones, quats)
+            return armature.smplx_to_bone_quats(self.obj, self.bones, quats)
         return self.plan.to_bones(quats)[:, ~np.array(self.plan.hand)]
 
     def to_smplx(self, bone_quats: np.ndarray) -> np.ndarray:
         """Keys of :attr:`bones` (N, B, 4) -> SMPL-X body rotations (N, 21, 4)."""
         if self.plan is None:
-            return rig.bone_to_smplx_quats(self.obj, self.bones, bone_quats)
+            return armature.bone_to_smplx_quats(self.obj, self.bones, bone_quats)
         _hand_names, hand_q = self.finger_keys()
         hand_q = hand_q[0, 0]  # (F, 4)
         n = bone_quats.shape[0]
@@ -87,7 +87,7 @@ class RigTarget:
         relaxed hand (None: the relaxed hand, (1, 1, F, 4)). On a retargeted rig: its relaxed hand,
         constant (1, 1, F, 4) (finger motion is not retargeted yet)."""
         if self.plan is None:
-            return rig.finger_bone_quats(self.obj, offsets_aa)
+            return armature.finger_bone_quats(self.obj, offsets_aa)
         hand = np.array(self.plan.hand)
         if not hand.any():
             return [], np.zeros((1, 1, 0, 4))
@@ -102,7 +102,7 @@ class RigTarget:
         of the mapped bone it follows, else of its nearest keyed ancestor ('' when neither)."""
         if self.plan is None:
             out = dict(zip(self.bones, BODY_JOINT_NAMES))
-            out.update({name: FINGER_JOINT_NAMES[i] for i, name in rig.finger_bones(self.obj)})
+            out.update({name: FINGER_JOINT_NAMES[i] for i, name in armature.finger_bones(self.obj)})
             return out
         plan = self.plan
         names = [SMPLX_JOINT_NAMES[j] if j >= 0 else "" for j in plan.joint_of]
@@ -134,12 +134,12 @@ class RigTarget:
 def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
     """The converter for ``obj``: its stored map, else an SMPL-X armature as it is, else a map
     detected now and stored (so Generate needs no manual step). InputError when nothing fits."""
-    rig.check_armature(obj)
+    armature.check_armature(obj)
     bones = stored_map(obj)
     scheme = map_settings(obj).scheme if bones is not None else ""
     if bones is None:
         try:
-            found = rig.find_smplx_bones(obj)
+            found = armature.find_smplx_bones(obj)
         except SpeechGesturesError:
             found = None
         if found is not None:
@@ -167,7 +167,7 @@ def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
 
 def _smplx_names(obj: Any) -> dict[str, str]:
     try:
-        found = rig.find_smplx_bones(obj)
+        found = armature.find_smplx_bones(obj)
     except SpeechGesturesError:
         return {"pelvis": "\0"}  # never equal: not an SMPL-X armature
     return {j: found[j].name for j in BODY_JOINT_NAMES}

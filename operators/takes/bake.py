@@ -32,7 +32,7 @@ import numpy as np
 
 from ...errors import InputError
 from . import layers
-from . import store as tk
+from . import store
 from .actions import (SLOTTED, assign_action, bone_data_path, copy_channel, copyable, fcurve_channels, fcurve_values, new_action, write_channel)
 from .take_operators import TakeOperator
 
@@ -71,7 +71,7 @@ class _Layer:
 def _stack(obj: Any) -> tuple[_Layer | None, _Layer]:
     """(base, take) of the rig's stack; base None when nothing plays under the take. InputError when
     no take plays or the stack is not one the merge reproduces."""
-    take = tk.active_take(obj)
+    take = store.active_take(obj)
     if take is None:
         raise InputError(f"{obj.name!r} plays no Speech Gestures take.",
                          "Generate takes, or pick one in the Takes list, then bake.")
@@ -202,7 +202,7 @@ def bake_stack(obj: Any) -> Any:
     the take and the artist's action are not changed. On any error nothing in the scene changes."""
     base, top = _stack(obj)
     ranges = [top.action.frame_range]
-    tags = tk.TakeTags.read(top.action)
+    tags = store.TakeTags.read(top.action)
     ranges.append((tags.frame_start, tags.last_frame))
     if base is not None:
         ranges.append((base.start, base.end))
@@ -260,13 +260,13 @@ class SPEECH_GESTURES_OT_bake_to_action(TakeOperator, bpy.types.Operator):
     def poll(cls, context: bpy.types.Context) -> bool:
         if not super().poll(context):
             return False
-        if tk.active_take(context.active_object) is None:
+        if store.active_take(context.active_object) is None:
             cls.poll_message_set("The active armature plays no Speech Gestures take; pick one in the Takes list")
             return False
         return True
 
     def act_on(self, obj: Any) -> str:
-        take = tk.active_take(obj)
+        take = store.active_take(obj)
         baked = bake_stack(obj)
         lo, hi = baked[layers.BAKED_TAG]["frames"]
         return (f"Baked {getattr(take, 'name', '')!r} into {baked.name!r} (frames {lo}-{hi}), playing it alone; "

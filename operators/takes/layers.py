@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-from . import store as tk
+from . import store
 from .actions import SLOTTED, assign_action
 from ...errors import InputError
 
@@ -76,7 +76,7 @@ def push_base(obj: Any, frames: tuple[int, int]) -> Any | None:
     new track, or None when there was nothing to push (no action, or a take playing)."""
     adt = obj.animation_data
     action = adt.action if adt is not None else None
-    if action is None or tk.is_take(action):
+    if action is None or store.is_take(action):
         return None
     check_layerable(obj)
     old = base_track(obj)

@@ -20,13 +20,13 @@ from typing import Any, Iterable
 
 from ...errors import MotionError
 from . import layers
-from . import store as tk
+from . import store
 from .actions import BoneRotation
 
 Record = dict[str, BoneRotation]  # bone name -> how it was before our first take keyed it
 
 
-def from_tags(tags: tk.TakeTags) -> Record:
+def from_tags(tags: store.TakeTags) -> Record:
     return {b: BoneRotation(m, q, e, aa) for b, m, q, e, aa in tags.bone_rotations}
 
 
@@ -40,9 +40,9 @@ def recorded(obj: Any, takes: Iterable[Any] | None = None) -> Record:
     record nothing (they cannot be read). Each take inherited the record of the takes before it, but
     an older take lacks the bones only a later generation keyed: hence the merge."""
     record: Record = {}
-    for act in tk.list_takes(obj) if takes is None else takes:
+    for act in store.list_takes(obj) if takes is None else takes:
         try:
-            stored = from_tags(tk.TakeTags.read(act))
+            stored = from_tags(store.TakeTags.read(act))
         except MotionError:
             continue
         for bone, rotation in stored.items():
@@ -55,7 +55,7 @@ def remember(takes: Iterable[Any], record: Record) -> None:
     stored = to_tags(record)
     for act in takes:
         try:
-            tags = tk.TakeTags.read(act)
+            tags = store.TakeTags.read(act)
         except MotionError:
             continue
         if tags.bone_rotations != stored:

@@ -13,7 +13,7 @@ from bpy.props import IntProperty, StringProperty
 
 from ...errors import InputError
 from . import layers, rotation_modes
-from . import store as tk
+from . import store
 from .actions import assign_action
 from ..reporting import ArmatureOperator, ReportingOperator
 
@@ -21,7 +21,7 @@ from ..reporting import ArmatureOperator, ReportingOperator
 def use_take(obj: Any, index: int = 1, action_name: str = "") -> Any:
     """Assign take ``index`` (1-based among the active take's generation) or the take named
     ``action_name`` to ``obj``; returns it."""
-    if not tk.list_takes(obj):
+    if not store.list_takes(obj):
         raise InputError(f"{obj.name!r} has no Speech Gestures takes.", "Generate takes first.")
     act = _pick_take(obj, index, action_name, zero_is_playing=False)
     previous = obj.animation_data.action
@@ -34,16 +34,16 @@ def _pick_take(obj: Any, index: int, action_name: str, zero_is_playing: bool = T
     """The take named ``action_name``, else take ``index`` (1-based) of the active generation, or
     for ``index`` 0 (when ``zero_is_playing``) the playing take; InputError saying what exists otherwise."""
     if action_name:
-        act = next((a for a in tk.list_takes(obj) if a.name == action_name), None)
+        act = next((a for a in store.list_takes(obj) if a.name == action_name), None)
         if act is None:
             raise InputError(f"{action_name!r} is not a take of {obj.name!r}.", "Pick one from the take list.")
         return act
     if index == 0 and zero_is_playing:
-        act = tk.active_take(obj)
+        act = store.active_take(obj)
         if act is None:
             raise InputError(f"{obj.name!r} plays no take.", "Pick the take to delete by its number.")
         return act
-    gen = tk.generation_takes(obj)
+    gen = store.generation_takes(obj)
     if not 1 <= index <= len(gen):
         raise InputError(f"Take {index} does not exist; this generation has takes 1..{len(gen)}.", "")
     return gen[index - 1]
@@ -57,9 +57,9 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
     act = _pick_take(obj, index, action_name)
     # How the takes' bones were before our first keys, read before this take's record goes.
     original = rotation_modes.recorded(obj)  # (operators/takes/rotation_modes.py)
-    playing = tk.active_take(obj) == act
+    playing = store.active_take(obj) == act
     # .get: a take whose tags lost keys can still be deleted (it is what one does with it).
-    siblings = tk.generation_takes(obj, tk.take_info(act)["generation"])
+    siblings = store.generation_takes(obj, store.take_info(act)["generation"])
     rest = [a for a in siblings if a != act]
     name = act.name
     if playing:
@@ -70,7 +70,7 @@ def delete_take(obj: Any, index: int = 0, action_name: str = "") -> str:
         else:
             obj.animation_data.action = None
     bpy.data.actions.remove(act)
-    left = tk.list_takes(obj)
+    left = store.list_takes(obj)
     if left:
         # The takes left carry the whole record on (a newer generation may have keyed more bones).
         rotation_modes.remember(left, original)
@@ -99,7 +99,7 @@ class TakeOperator(ArmatureOperator):
         if not cls.armature_poll(context):
             return False
         obj = context.active_object
-        if not tk.list_takes(obj):
+        if not store.list_takes(obj):
             cls.poll_message_set(f"{obj.name} has no Speech Gestures takes; generate some first")
             return False
         return True
@@ -156,13 +156,13 @@ class SPEECH_GESTURES_OT_jump_to_slot(ReportingOperator, bpy.types.Operator):
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         obj = context.active_object
-        if obj is None or tk.active_take(obj) is None:
+        if obj is None or store.active_take(obj) is None:
             cls.poll_message_set("The active object plays no Speech Gestures take")
             return False
         return True
 
     def run(self, context: bpy.types.Context) -> set[str]:
-        take = tk.active_take(context.active_object)
-        first, _end = tk.slot_frame_range(tk.TakeTags.read(take), self.slot)
+        take = store.active_take(context.active_object)
+        first, _end = store.slot_frame_range(store.TakeTags.read(take), self.slot)
         context.scene.frame_set(first)
         return {"FINISHED"}
