@@ -322,13 +322,13 @@ def synthetic_take(ext, arm, frame_start: int, num_frames: int, seed: int = 0, f
     amp, freq, phase = rng.uniform(0.1, 0.6, (1, 21, 3)), rng.uniform(0.3, 1.5, (1, 21, 3)), rng.uniform(0, 6, (1, 21, 3))
     aa = amp * np.sin(2 * np.pi * freq * t + phase)  # (N, 21, 3)
     q = ext.rotations.aa_to_quat(aa)
-    rig, actions, tk = ext.rig, ext.actions, ext.takes
-    names = [rig.find_smplx_bones(arm)[j].name for j in ext.skeleton.BODY_JOINT_NAMES]
+    armature, actions, store = ext.armature, ext.actions, ext.store
+    names = [armature.find_smplx_bones(arm)[j].name for j in ext.skeleton.BODY_JOINT_NAMES]
     act = actions.new_action(f"{arm.name} take 1", arm)
     frames = frame_start + np.arange(num_frames, dtype=np.float64)
-    actions.write_bone_quaternions(act, arm, names, frames, rig.smplx_to_bone_quats(arm, names, q))
+    actions.write_bone_quaternions(act, arm, names, frames, armature.smplx_to_bone_quats(arm, names, q))
     num_slots = int(np.ceil(num_frames / fps / 0.2))
-    tk.TakeTags.build(
+    store.TakeTags.build(
         candidate=1, seed=seed, model="synthetic", tokens=np.zeros((num_slots, 4), np.int64), generation="g0",
         armature=arm.name, strip="Speech", audio="/nonexistent.wav", audio_hash="0", sound_start=0.0,
         sound_end=num_frames / fps, frame_start=frame_start, fps=fps, num_frames=num_frames, top_k=10,

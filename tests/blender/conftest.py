@@ -79,7 +79,7 @@ _common_spec = importlib.util.spec_from_file_location("sg_tests_common", REPO / 
 common = importlib.util.module_from_spec(_common_spec)
 _common_spec.loader.exec_module(common)
 
-# Every module inside the extension that a test uses, by one short name (``ext.<short name>``).
+# Every module inside the extension that a test uses, by its module name (``ext.<module name>``).
 # operators/ and panels/ are being reorganised: when a module moves, change its path here only.
 INTERNALS = {
     "actions": "operators.takes.actions",
@@ -91,22 +91,22 @@ INTERNALS = {
     "bone_map_file": "core.rig.bone_map_file",
     "retarget": "core.rig.retarget",
     "bone_names": "core.rig.bone_names",
-    "cli_command": "operators.batch_command",
-    "engine_session": "operators.engine.session",
-    "engine_jobs": "operators.engine.jobs",
+    "batch_command": "operators.batch_command",
+    "session": "operators.engine.session",
+    "jobs": "operators.engine.jobs",
     "model_info": "operators.engine.model_info",
     "job_operator": "operators.engine.job_operator",
     "errors_text": "operators.errors_text",
-    "engine_result": "operators.engine.result",
-    "take_ops": "operators.takes.take_operators",
+    "result": "operators.engine.result",
+    "take_operators": "operators.takes.take_operators",
     "transcript_source": "operators.transcript_source",
     "operators": "operators",
     "export": "operators.export",
     "generate": "operators.generate",
     "reroll": "operators.reroll",
-    "rig": "operators.rig.armature",
+    "armature": "operators.rig.armature",
     "sequencer": "operators.sequencer",
-    "takes": "operators.takes.store",
+    "store": "operators.takes.store",
     "layers": "operators.takes.layers",
     "bake": "operators.takes.bake",
     "weight_shift": "core.motion.weight_shift",
@@ -115,7 +115,7 @@ INTERNALS = {
     "sidebar": "panels.sidebar",
     "errors": "errors",
     "limits": "limits",
-    "motion": "core.motion.clip",
+    "clip": "core.motion.clip",
     "rotations": "core.motion.rotations",
     "skeleton": "core.motion.skeleton",
 }
@@ -205,7 +205,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Install:
 class Extension:
     """The installed extension (``bl_ext.user_default.speech_gestures``) as the tests see it.
 
-    ``ext.module`` is the package, ``ext.prefs`` its preferences, and ``ext.<short name>`` one of
+    ``ext.module`` is the package, ``ext.prefs`` its preferences, and ``ext.<module name>`` one of
     its modules from :data:`INTERNALS`, imported when asked for (after a cold re-enable that is the
     new module object).
     """
@@ -329,6 +329,6 @@ def _no_torch_in_blender():
 
 def pytest_unconfigure(config: pytest.Config) -> None:
     # Stop the engine child before Blender exits (the extension's atexit hook would, too).
-    mod = sys.modules.get(f"{MODULE}.{INTERNALS['engine_jobs']}")
+    mod = sys.modules.get(f"{MODULE}.{INTERNALS['jobs']}")
     if mod is not None:
         mod.stop_all()

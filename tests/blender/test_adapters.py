@@ -169,10 +169,10 @@ def fcurve_arrays(actions, action, obj, names) -> dict:
 
 
 def test_actions(ext, record_property) -> None:
-    actions, rig = ext.actions, ext.rig
+    actions, armature = ext.actions, ext.armature
     quat_normalize = ext.rotations.quat_normalize
     scene = fresh_scene(25)
-    arm = rig.build_smplx_armature(bpy.context, "Rig", mannequin=False)
+    arm = armature.build_smplx_armature(bpy.context, "Rig", mannequin=False)
     names = list(ext.skeleton.BODY_JOINT_NAMES)
     rng = np.random.default_rng(0)
     frames = np.arange(1, 201, dtype=np.float64)
@@ -272,7 +272,7 @@ def build_other_rig(sk, name: str, heads: np.ndarray, direction, object_rot_x: f
 
 
 def test_rig(ext, record_property) -> None:
-    rig, sk, rot = ext.rig, ext.skeleton, ext.rotations
+    armature, sk, rot = ext.armature, ext.skeleton, ext.rotations
     names, rest_joints = sk.SMPLX_JOINT_NAMES, sk.REST_JOINTS
     left_elbow, left_wrist = names.index("left_elbow"), names.index("left_wrist")
 
@@ -282,7 +282,7 @@ def test_rig(ext, record_property) -> None:
         return p @ RX90.T + np.asarray(location)
 
     fresh_scene()
-    arm = rig.build_smplx_armature(bpy.context, "SMPLX")
+    arm = armature.build_smplx_armature(bpy.context, "SMPLX")
     bones = arm.data.bones
     assert len(bones) == 56 and set(bones.keys()) == set(names) | {"root"}
     for j, name in enumerate(names):
@@ -291,7 +291,7 @@ def test_rig(ext, record_property) -> None:
         assert np.allclose(np.array(bones[name].head_local), rest_joints[j], atol=1e-6)
     rot_err = max(np.abs(np.array(b.matrix_local.to_3x3()) - np.eye(3)).max() for b in bones)
     assert rot_err < 1e-6, rot_err
-    corr = rig.rest_correction(arm, names)
+    corr = armature.rest_correction(arm, names)
     assert np.abs(corr - [1, 0, 0, 0]).max() < 1e-6
     assert all(pb.rotation_mode == "QUATERNION" for pb in arm.pose.bones)
 
@@ -321,18 +321,18 @@ def test_rig(ext, record_property) -> None:
     rots = world_rots(arm, names)
 
     # Centimetre rig (object scale 0.01, bones x100): same quaternions, same world motion.
-    cm = rig.build_smplx_armature(bpy.context, "SMPLX_cm", centimetres=True)
+    cm = armature.build_smplx_armature(bpy.context, "SMPLX_cm", centimetres=True)
     assert max(np.abs(np.array(b.matrix_local.to_3x3()) - np.eye(3)).max() for b in cm.data.bones) < 1e-6
     assert np.allclose(np.array(cm.data.bones["left_wrist"].head_local), 100 * rest_joints[left_wrist], atol=1e-4)
-    pose_rig(cm, names, rig.smplx_to_bone_quats(cm, names, q[None])[0])
+    pose_rig(cm, names, armature.smplx_to_bone_quats(cm, names, q[None])[0])
     cm_err = float(np.abs(world_heads(cm, names) - heads).max())
     assert cm_err < 1e-4, cm_err
 
     # Bones pointing +Z in armature space with assorted rolls: rest_correction restores the motion.
     odd = build_other_rig(sk, "Odd", rest_joints, direction=(0, 0, 1), object_rot_x=math.pi / 2)
-    corr = rig.rest_correction(odd, names)
+    corr = armature.rest_correction(odd, names)
     assert np.abs(corr - [1, 0, 0, 0]).max() > 0.1  # not identity, so the check below means something
-    pose_rig(odd, names, rig.smplx_to_bone_quats(odd, names, q[None])[0])
+    pose_rig(odd, names, armature.smplx_to_bone_quats(odd, names, q[None])[0])
     odd_err = float(np.abs(world_heads(odd, names) - heads).max())
     assert odd_err < 1e-4, odd_err
     # ... and the bones turn the same: world rotation x rest^-1 equals the SMPL-style rig's.
@@ -345,7 +345,7 @@ def test_rig(ext, record_property) -> None:
     # A z-up armature space (joints already in Blender axes, object not rotated).
     zup = build_other_rig(sk, "Zup", rest_joints @ RX90.T, direction=(0, 1, 1), object_rot_x=0.0)
     a = rot.matrix_to_quat(RX90)
-    pose_rig(zup, names, rig.smplx_to_bone_quats(zup, names, q[None], smpl_to_armature=a)[0])
+    pose_rig(zup, names, armature.smplx_to_bone_quats(zup, names, q[None], smpl_to_armature=a)[0])
     zup_err = float(np.abs(world_heads(zup, names) - heads).max())
     assert zup_err < 1e-4, zup_err
     for key, value in (("fk_err", fk_err), ("cm_err", cm_err), ("odd_err", odd_err), ("zup_err", zup_err)):
@@ -353,10 +353,10 @@ def test_rig(ext, record_property) -> None:
 
 
 def test_find_bones(ext) -> None:
-    rig, names = ext.rig, ext.skeleton.SMPLX_JOINT_NAMES
+    armature, names = ext.armature, ext.skeleton.SMPLX_JOINT_NAMES
     fresh_scene()
-    arm = rig.build_smplx_armature(bpy.context, "SMPLX-neutral", mannequin=False)
-    found = rig.find_smplx_bones(arm)
+    arm = armature.build_smplx_armature(bpy.context, "SMPLX-neutral", mannequin=False)
+    found = armature.find_smplx_bones(arm)
     assert len(found) == 55 and found["left_eye_smplhf"].name == "left_eye_smplhf"
     # Prefixed names, plain eye names, one hand removed: still found, missing ones reported.
     bpy.context.view_layer.objects.active = arm
@@ -367,9 +367,9 @@ def test_find_bones(ext) -> None:
         elif eb.name != "root":
             eb.name = "SMPLX-neutral_" + eb.name.replace("_smplhf", "")
     bpy.ops.object.mode_set(mode="OBJECT")
-    found = rig.find_smplx_bones(arm)
+    found = armature.find_smplx_bones(arm)
     assert found["pelvis"].name == "SMPLX-neutral_pelvis" and found["left_eye_smplhf"].name == "SMPLX-neutral_left_eye"
     missing = [j for j in names if j not in found]
     assert missing == ["right_thumb1", "right_thumb2", "right_thumb3"], missing
     with pytest.raises(ext.errors.InputError, match="right_thumb1"):  # missing required joints
-        rig.find_smplx_bones(arm, required=names)
+        armature.find_smplx_bones(arm, required=names)

@@ -50,7 +50,7 @@ def _sway_pelvis(arm) -> None:
 def test_bake_to_action_merges_the_stack(ext, tmp_path: Path, record_property) -> None:
     """The baked action alone plays exactly what the stack played (every bone, every frame), in one
     new action; the walk and the take are unchanged and picking the take brings the stack back."""
-    tk, layers, acts = ext.takes, ext.layers, ext.actions
+    store, layers, acts = ext.store, ext.layers, ext.actions
     scene, strip, arm, walk = walking_rig(tmp_path)
     walk_keys = artist_keys(arm)
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=5)  # UPPER over the walk
@@ -83,7 +83,7 @@ def test_bake_to_action_merges_the_stack(ext, tmp_path: Path, record_property) -
     record_property("bake_frames", len(frames))
     assert ret == {"FINISHED"}, out
     baked = arm.animation_data.action
-    assert baked not in (take, walk) and not tk.is_take(baked), baked.name
+    assert baked not in (take, walk) and not store.is_take(baked), baked.name
     assert baked.use_fake_user, "going back to a take must not lose the bake on save"
     assert layers.base_track(arm) == track and track.mute, "our base track is kept, muted"
     assert arm.animation_data.action_influence == 1.0 and arm.animation_data.action_blend_type == "REPLACE"
@@ -106,7 +106,7 @@ def test_bake_to_action_merges_the_stack(ext, tmp_path: Path, record_property) -
     acts.assign_action(arm, walk)
     assert artist_keys(arm) == walk_keys
     acts.assign_action(arm, baked)
-    assert tk.list_takes(arm) == [take]
+    assert store.list_takes(arm) == [take]
 
     # Going back: picking the take plays the stack again, at the influence it was baked at.
     ret, out = run_op(bpy.ops.speech_gestures.use_candidate, index=1)
@@ -147,7 +147,7 @@ def test_bake_without_a_stack_and_without_a_take(ext, tmp_path: Path) -> None:
 def test_pelvis_weight_shifts(ext, tmp_path: Path, record_property) -> None:
     """Off by default: the pelvis is the artist's. On: a small, slow rotation on top of the artist's
     pelvis rotation, location untouched; stored in the tags, kept by a reroll; the bake keeps it."""
-    tk, rot = ext.takes, ext.rotations
+    store, rot = ext.store, ext.rotations
     scene, strip, arm, walk = walking_rig(tmp_path)
     _sway_pelvis(arm)
     frames = np.arange(int(strip.frame_final_start), int(strip.frame_final_end))
@@ -156,14 +156,14 @@ def test_pelvis_weight_shifts(ext, tmp_path: Path, record_property) -> None:
 
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1)
     assert ret == {"FINISHED"}, out
-    assert tk.TakeTags.read(arm.animation_data.action).weight_shift is False
+    assert store.TakeTags.read(arm.animation_data.action).weight_shift is False
     np.testing.assert_allclose(evaluated(arm, frames, ["pelvis"])[:, 0], pelvis_rot, atol=1e-6)
 
     scene.speech_gestures.weight_shift = True  # the panel's setting
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=1)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    assert tk.TakeTags.read(take).weight_shift is True
+    assert store.TakeTags.read(take).weight_shift is True
     assert ext.layers.base_action(arm) == walk
     np.testing.assert_allclose(evaluated(arm, frames, ["pelvis"], "location")[:, 0], pelvis_loc, atol=1e-6)
 
@@ -187,13 +187,13 @@ def test_pelvis_weight_shifts(ext, tmp_path: Path, record_property) -> None:
 
     # A reroll keeps the option: the pelvis is still the walk's rotation times a small shift, rewritten
     # over the rerolled frames only.
-    tags = tk.TakeTags.read(take)
+    tags = store.TakeTags.read(take)
     assert len(tags.weight_shift_center) == 3
     pelvis_before = evaluated(arm, frames, ["pelvis"])[:, 0]
-    scene.frame_set(tk.slot_frame_range(tags, 8)[0])
+    scene.frame_set(store.slot_frame_range(tags, 8)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
-    assert tk.TakeTags.read(take).weight_shift is True
+    assert store.TakeTags.read(take).weight_shift is True
     ang2 = shift_angles()
     assert 0.05 < ang2.max() < 8.0, ang2.max()
     first, end = ext.reroll.splice_span(tags, 8, ext.reroll.DEFAULT_FADE_S)
@@ -220,10 +220,10 @@ def test_cli_weight_shift_and_mask_aware_export(ext, tiny_model: Path, tmp_path:
     assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
     arm = bpy.data.objects["SMPLX"]
     take = arm.animation_data.action
-    tags = ext.takes.TakeTags.read(take)
+    tags = ext.store.TakeTags.read(take)
     assert tags.weight_shift is True and tags.mask == "UPPER", tags
     assert ext.layers.base_action(arm).name == "Walk"
-    motion = ext.motion.load_motion(next(out.glob("*.npz")))
+    motion = ext.clip.load_motion(next(out.glob("*.npz")))
     frames = np.arange(tags.frame_start, tags.last_frame + 1)
     assert motion.poses.shape[0] == len(frames)
     for group in (LEGS, ARMS):
@@ -268,7 +268,7 @@ def test_weight_shifts_on_a_retargeted_rig(ext, tmp_path: Path, record_property)
         make_active(arm)
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=7)
         assert ret == {"FINISHED"}, out
-        assert ext.takes.TakeTags.read(arm.animation_data.action).weight_shift
+        assert ext.store.TakeTags.read(arm.animation_data.action).weight_shift
         turns[arm.name] = _world_pelvis_turn(arm, bone, frames)
     smplx, mix = turns["SMPLX"], turns[mixamo.name]
     angle = np.degrees(np.arccos(np.clip((np.trace(smplx, axis1=1, axis2=2) - 1) / 2, -1, 1)))
@@ -281,16 +281,16 @@ def test_weight_shifts_on_a_retargeted_rig(ext, tmp_path: Path, record_property)
 def test_takes_made_before_weight_shifts_read_as_off(ext) -> None:
     """A take's tags without the weight-shift fields (an older version's) read as off, and survive a
     write / read round trip when on."""
-    tk = ext.takes
+    store = ext.store
     act = bpy.data.actions.new("old take")
-    tags = tk.TakeTags.build(tokens=np.zeros((2, 4), int), words=[["hi", 0.0, 0.2]], candidate=1, seed=0, model="m",
+    tags = store.TakeTags.build(tokens=np.zeros((2, 4), int), words=[["hi", 0.0, 0.2]], candidate=1, seed=0, model="m",
                              generation="g", armature="A", strip="S", audio="a.wav", audio_hash="h", sound_start=0.0,
                              sound_end=0.4, frame_start=1, fps=25.0, num_frames=10, top_k=10, temperature=1.0,
                              weight_shift=True, weight_shift_center=(0.1, -0.2, 0.3))
     tags.write(act)
-    again = tk.TakeTags.read(act)
+    again = store.TakeTags.read(act)
     assert again.weight_shift is True and np.allclose(again.weight_shift_center, (0.1, -0.2, 0.3)), again
-    del act[tk.TAG]["weight_shift"], act[tk.TAG]["weight_shift_center"]
-    old = tk.TakeTags.read(act)
+    del act[store.TAG]["weight_shift"], act[store.TAG]["weight_shift_center"]
+    old = store.TakeTags.read(act)
     assert old.weight_shift is False and old.weight_shift_center == ()
     bpy.data.actions.remove(act)

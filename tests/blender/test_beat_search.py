@@ -14,7 +14,7 @@ from blender_support import FIXTURE, TEXTGRID, run_op
 
 
 def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -> None:
-    tk, rr = ext.takes, ext.reroll
+    store, rr = ext.store, ext.reroll
     scene, strip = FIXTURE.open(25, tmp_path)
     shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
     assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
@@ -25,7 +25,7 @@ def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -
         settings.beat_choices = n
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=5)
         assert ret == {"FINISHED"}, out
-        tags = tk.TakeTags.read(arm.animation_data.action)
+        tags = store.TakeTags.read(arm.animation_data.action)
         assert tags.beat_choices == n, tags.beat_choices
         tokens[n] = tags.token_array()
     # Choosing among 3 samples per window gives other tokens than sampling once, same seed.
@@ -35,7 +35,7 @@ def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["beat_choices"] == 3
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot, slot=6, seed=9)
     assert ret == {"FINISHED"}, out
-    assert tk.TakeTags.read(take).beat_choices == 3
+    assert store.TakeTags.read(take).beat_choices == 3
     # A take from before beat search reads as 1 and rerolls sampling once.
-    del take[tk.TAG]["beat_choices"]
+    del take[store.TAG]["beat_choices"]
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["beat_choices"] == 1

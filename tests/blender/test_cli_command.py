@@ -28,7 +28,7 @@ FPS = 25
 def run_cli(ext, argv: list[str]) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = ext.cli_command.run_cli(argv)
+        rc = ext.batch_command.run_cli(argv)
     return rc, out.getvalue(), err.getvalue()
 
 
@@ -109,7 +109,7 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
         assert [sounds[0].frame_final_start, sounds[0].frame_final_end - 1] == [49, 489]
     n = sounds[0].frame_final_duration
     for f in files:
-        m = ext.motion.load_motion(out / f)
+        m = ext.clip.load_motion(out / f)
         assert m.poses.shape == (n, 55, 3) and m.fps == FPS, (f, m.poses.shape, m.fps)
         assert np.abs(m.poses[:, 1:22]).max() > 0  # the model moved the body
     assert saved.is_file() and summary["saved"] == str(saved)
@@ -123,10 +123,10 @@ def test_generate(ext, tiny_model: Path, src: StripSource, tmp_path: Path, recor
     assert rc == 0, f"rc {rc}\n{err}\n{stdout}"
     files2 = sorted(p.name for p in out2.iterdir() if p.name != ".speech_gestures-files.json")
     assert len(files2) == 1 and files2[0].endswith(".bvh"), files2
-    new = ext.takes.generation_takes(bpy.data.objects["SMPLX"])
+    new = ext.store.generation_takes(bpy.data.objects["SMPLX"])
     assert len(new) == 1 and files2[0] == bpy.path.clean_name(new[0].name) + ".bvh", (files2, new)
     # Both takes of the first run survived the save (the unassigned one too), plus the new one.
-    takes_in_file = len(ext.takes.list_takes(bpy.data.objects["SMPLX"]))
+    takes_in_file = len(ext.store.list_takes(bpy.data.objects["SMPLX"]))
     assert takes_in_file == 3, takes_in_file
     # --speaker reaches the engine, which names the model's speakers for an unknown one.
     rc, stdout, err = run_cli(ext, ["--blend", str(saved), "--out", str(tmp_path / "o_speaker"), "--candidates", "1",

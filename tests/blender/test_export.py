@@ -17,7 +17,7 @@ FPS = 25
 
 def rolled_armature(ext):
     """An SMPL-X armature whose body bones are rolled, so the rest correction is not the identity."""
-    arm = ext.rig.build_smplx_armature(bpy.context, "Rolled")
+    arm = ext.armature.build_smplx_armature(bpy.context, "Rolled")
     bpy.context.view_layer.objects.active = arm
     bpy.ops.object.mode_set(mode="EDIT")
     for i, joint in enumerate(ext.skeleton.BODY_JOINT_NAMES):
@@ -27,12 +27,12 @@ def rolled_armature(ext):
 
 
 def test_export_formats(ext, tmp_path: Path, record_property) -> None:
-    load_motion, exp = ext.motion.load_motion, ext.export
+    load_motion, exp = ext.clip.load_motion, ext.export
     aa_to_quat, quat_to_matrix = ext.rotations.aa_to_quat, ext.rotations.quat_to_matrix
     body = ext.skeleton.BODY_JOINT_NAMES
     scene = clear_scene(FPS)
     arm = rolled_armature(ext)
-    corr = ext.rig.rest_correction(arm, body)
+    corr = ext.armature.rest_correction(arm, body)
     assert not np.allclose(corr, [1, 0, 0, 0], atol=1e-3), "the rolled rig should need a rest correction"
     first, n = 11, 40
     action, q = synthetic_take(ext, arm, first, n, fps=FPS)
@@ -48,9 +48,9 @@ def test_export_formats(ext, tmp_path: Path, record_property) -> None:
     got = quat_to_matrix(aa_to_quat(motion.poses[:, 1:22].astype(np.float64)))
     want = quat_to_matrix(q)
     err_vs_source = float(np.abs(got - want).max())
-    names = [b.name for b in (ext.rig.find_smplx_bones(arm)[j] for j in body)]
+    names = [b.name for b in (ext.armature.find_smplx_bones(arm)[j] for j in body)]
     _frames, keys = ext.actions.read_bone_quaternions(action, arm, names)
-    from_keys = quat_to_matrix(ext.rig.bone_to_smplx_quats(arm, names, keys))
+    from_keys = quat_to_matrix(ext.armature.bone_to_smplx_quats(arm, names, keys))
     err_vs_keys = float(np.abs(got - from_keys).max())
     assert err_vs_keys < 1e-4 and err_vs_source < 1e-4, (err_vs_keys, err_vs_source)
     assert np.all(motion.poses[:, 0] == 0) and np.all(motion.poses[:, 22:] == 0)

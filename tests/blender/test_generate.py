@@ -54,12 +54,12 @@ def request_again(ext, tags: dict, workdir: Path, cmd: str = "generate", candida
     ``cmd`` "reroll" with ``tokens``, ``slots`` and ``seed`` in ``extra`` repeats a reroll.
     """
     out = workdir / f"{cmd}_{time.monotonic_ns()}.npz"
-    params = dict(ext.engine_session.engine_params(), audio=tags.audio, start=tags.sound_start, end=tags.sound_end,
+    params = dict(ext.session.engine_params(), audio=tags.audio, start=tags.sound_start, end=tags.sound_end,
                   words=tags.word_list(), candidates=candidates, top_k=tags.top_k,
                   temperature=tags.temperature, seed=tags.seed, fps=tags.fps,
                   num_frames=tags.num_frames, out=str(out))
     params.update(extra)
-    res = ext.engine_session.client().request(cmd, **params)
+    res = ext.session.client().request(cmd, **params)
     with np.load(res["npz"]) as data:
         return data["quats"].astype(np.float64), data["tokens"]
 
@@ -114,7 +114,7 @@ def modal_op(ext, job):
             self.reports.append((sorted(kind), message))
 
     op = ModalDriver()
-    op._runner = ext.engine_jobs.JobRunner(job, ext.engine_session.client())
+    op._runner = ext.jobs.JobRunner(job, ext.session.client())
     op._runner.start()
     return op
 
@@ -127,7 +127,7 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
     """Generate 2 takes: tagged actions keyed on exactly the strip's visible frames, the engine's
     motion (rebuilt from the tags alone), the artist's own action untouched. The transcript is a
     TextGrid file beside the audio (24 fps) or a Text named like the strip (25 fps)."""
-    tk = ext.takes
+    store = ext.store
     scene, strip, arm, cube, cube_action = generate_scene(src, fps, tmp_path, use_text)
     cube_before = artist_keys(cube)
     first, end = strip.frame_final_start, strip.frame_final_end
@@ -143,7 +143,7 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
     assert ret == {"FINISHED"}, (ret, out)
     made = [a for a in bpy.data.actions if a not in before]
     assert len(made) == 2, [a.name for a in made]
-    takes = tk.list_takes(arm)
+    takes = store.list_takes(arm)
     assert [a.name for a in takes] == ["SMPLX take 1", "SMPLX take 2"], [a.name for a in takes]
     assert arm.animation_data.action == takes[0]
     body = list(ext.skeleton.BODY_JOINT_NAMES)
@@ -151,7 +151,7 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
     assert all(arm.pose.bones[b].rotation_mode == "QUATERNION" for b in bones)
     gens = set()
     for k, act in enumerate(takes, 1):
-        tags = tk.TakeTags.read(act)
+        tags = store.TakeTags.read(act)
         gens.add(tags.generation)
         assert tags.candidate == k and tags.seed == 3 and tags.rerolls == 0 and act.use_fake_user
         assert tags.armature == arm.name and tags.strip == strip.name
@@ -184,7 +184,7 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
 
     # The keys are the engine's motion: same request rebuilt from the tags -> the same quaternions,
     # and the baked wrists land where core FK puts them.
-    tags = tk.TakeTags.read(takes[0])
+    tags = store.TakeTags.read(takes[0])
     quats, tokens = request_again(ext, tags, tmp_path, candidates=2)
     assert quats.shape == (2, end - first, 21, 4)
     assert np.array_equal(tokens[0].reshape(-1), np.asarray(tags.tokens)), "engine not reproducible from tags"
@@ -203,17 +203,17 @@ def test_generate(ext, src: StripSource, fps: int, use_text: bool, tmp_path: Pat
 def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_property) -> None:
     """Reroll a slot: only its tokens change, keys outside slot + fades are bitwise untouched; save,
     reload, reroll again from the tags alone; a moved strip warns; use_candidate and delete_take."""
-    tk, rr = ext.takes, ext.reroll
+    store, rr = ext.store, ext.reroll
     scene, strip, arm, cube, _ = generate_scene(src, 25, tmp_path, use_text=False)
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=11)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
     body = list(ext.skeleton.BODY_JOINT_NAMES)
-    tags0 = tk.TakeTags.read(take)
+    tags0 = store.TakeTags.read(take)
     slot = 20
-    a, b = tk.slot_frame_range(tags0, slot)
+    a, b = store.slot_frame_range(tags0, slot)
     scene.frame_set(a + 2)
-    assert tk.slot_at_frame(tags0, scene.frame_current) == slot
+    assert store.slot_at_frame(tags0, scene.frame_current) == slot
     co0 = fcurve_co(ext, take, arm, body)
     _, q_old = ext.actions.read_bone_quaternions(take, arm, body)
     t = time.perf_counter()
@@ -221,7 +221,7 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
     record_property("reroll_s", round(time.perf_counter() - t, 3))
     assert ret == {"FINISHED"}, out
     assert arm.animation_data.action == take
-    tags1 = tk.TakeTags.read(take)
+    tags1 = store.TakeTags.read(take)
     assert tags1.rerolls == 1
     tok0, tok1 = tags0.token_array(), tags1.token_array()
     changed_slots = sorted(set(np.flatnonzero((tok0 != tok1).any(1)).tolist()))
@@ -244,7 +244,7 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
                         slots=[slot], seed=rr.reroll_seed(tags0))
     assert np.array_equal(res[1][0].reshape(-1), np.asarray(tags1.tokens)), "reroll not reproducible"
     _, q_new_keys = ext.actions.read_bone_quaternions(take, arm, body)
-    w = tk.crossfade_weights(tags0, slot, 0.3)
+    w = store.crossfade_weights(tags0, slot, 0.3)
     want = ext.rotations.quat_slerp(q_old, res[0][0], np.broadcast_to(w[:, None], q_old.shape[:2]))
     inside = w > 0
     splice_err = float(np.abs(q_new_keys[inside] - want[inside]).max())
@@ -257,7 +257,7 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
     assert bpy.ops.speech_gestures.reroll_slot.poll()  # a take plays
     # Jump to slot: the playhead lands on the slot's first frame.
     assert bpy.ops.speech_gestures.jump_to_slot(slot=3) == {"FINISHED"}
-    assert scene.frame_current == tk.slot_frame_range(tags1, 3)[0]
+    assert scene.frame_current == store.slot_frame_range(tags1, 3)[0]
 
     # Save, reload, reroll again: everything it needs is in the tags.
     path = str(tmp_path / "rerolled.blend")
@@ -268,15 +268,15 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
     arm = bpy.data.objects["SMPLX"]
     context.view_layer.objects.active = arm
     take = arm.animation_data.action
-    assert tk.TakeTags.read(take).rerolls == 1
+    assert store.TakeTags.read(take).rerolls == 1
     # Both takes survived the save (the unassigned one only has its fake user).
-    assert [a.name for a in tk.list_takes(arm)] == ["SMPLX take 1", "SMPLX take 2"]
+    assert [a.name for a in store.list_takes(arm)] == ["SMPLX take 1", "SMPLX take 2"]
     before = fcurve_co(ext, take, arm, body)
     ret, out2 = run_op(bpy.ops.speech_gestures.reroll_slot, slot=5, seed=1234)
     assert ret == {"FINISHED"}, out2
-    tags2 = tk.TakeTags.read(take)
+    tags2 = store.TakeTags.read(take)
     assert tags2.rerolls == 2
-    lo, hi = tk.slot_frame_range(tags2, 5)
+    lo, hi = store.slot_frame_range(tags2, 5)
     after = fcurve_co(ext, take, arm, body)
     untouched = all(np.array_equal(after[k][(c[:, 0] < lo - 7.5) | (c[:, 0] > hi - 1 + 7.5)],
                                    c[(c[:, 0] < lo - 7.5) | (c[:, 0] > hi - 1 + 7.5)]) for k, c in before.items())
@@ -291,7 +291,7 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
     finally:
         moved.frame_start -= 10
     assert ret == {"FINISHED"} and "moved since this take was generated" in out4 and "Generate again" in out4, out4
-    assert tk.TakeTags.read(take).rerolls == 3 and tk.TakeTags.read(take).frame_start == tags2.frame_start
+    assert store.TakeTags.read(take).rerolls == 3 and store.TakeTags.read(take).frame_start == tags2.frame_start
 
     # use_candidate and delete_take.
     ret, _ = run_op(bpy.ops.speech_gestures.use_candidate, index=2)
@@ -302,7 +302,7 @@ def test_reroll_and_reload(ext, src: StripSource, tmp_path: Path, record_propert
     ret, _ = run_op(bpy.ops.speech_gestures.delete_take)  # the playing one
     assert ret == {"FINISHED"} and "SMPLX take 2" not in bpy.data.actions
     assert arm.animation_data.action.name == "SMPLX take 1"
-    assert [a.name for a in tk.list_takes(arm)] == ["SMPLX take 1"]
+    assert [a.name for a in store.list_takes(arm)] == ["SMPLX take 1"]
 
 
 @per_source
@@ -352,10 +352,10 @@ def test_errors_with_sound(ext, src: StripSource, tmp_path: Path, monkeypatch) -
 def test_engine_crash(ext, src: StripSource, tmp_path: Path) -> None:
     """A killed engine: the request fails with a clear EngineError; the next one restarts it."""
     generate_scene(src, 24, tmp_path, use_text=False)
-    ext.engine_jobs.stop_all()  # a cold engine needs seconds to import torch: the kill lands mid-request
-    client = ext.engine_session.client()
+    ext.jobs.stop_all()  # a cold engine needs seconds to import torch: the kill lands mid-request
+    client = ext.session.client()
     job = ext.generate.prepare_generate(bpy.context, candidates=1)
-    runner = ext.engine_jobs.JobRunner(job, client)
+    runner = ext.jobs.JobRunner(job, client)
     runner.start()
     time.sleep(0.3)
     client.kill()
@@ -391,7 +391,7 @@ def test_modal_cancel(ext, src: StripSource, tmp_path: Path) -> None:
     ret = op.modal(bpy.context, FakeEvent("ESC", "PRESS"))
     assert ret == {"CANCELLED"} and "cancelled" in op.reports[-1][1], (ret, op.reports)
     time.sleep(1.0)  # let the engine finish or drop the cancelled request
-    assert len(bpy.data.actions) == n and arm.animation_data is None and not ext.engine_jobs.busy()
+    assert len(bpy.data.actions) == n and arm.animation_data is None and not ext.jobs.busy()
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1)
     assert ret == {"FINISHED"}, out
     assert len(bpy.data.actions) == n + 1
@@ -412,7 +412,7 @@ def _modal_generate(ext, tagged: list):
     gen = ext.generate
     t = time.perf_counter()
     op = modal_op(ext, gen.prepare_generate(bpy.context, candidates=2))
-    assert ext.engine_jobs.busy() and not bpy.ops.speech_gestures.generate.poll()  # one job at a time
+    assert ext.jobs.busy() and not bpy.ops.speech_gestures.generate.poll()  # one job at a time
     polls, fractions, snapshot = 0, [], None
     while True:
         assert op.modal(bpy.context, FakeEvent("MOUSEMOVE")) == {"PASS_THROUGH"}
@@ -422,14 +422,14 @@ def _modal_generate(ext, tagged: list):
         if ret != {"PASS_THROUGH"}:
             break
         polls += 1
-        snapshot = ext.engine_jobs.current_job()  # what the sidebar draws
+        snapshot = ext.jobs.current_job()  # what the sidebar draws
         assert snapshot is not None and snapshot.fraction == max(0.0, min(1.0, op._runner.fraction))
         assert snapshot.message == op._runner.message
         fractions.append(round(snapshot.fraction, 2))
         time.sleep(ext.job_operator.TIMER_INTERVAL_S)
     assert ret == {"FINISHED"}, (ret, op.reports)
     op.seconds = round(time.perf_counter() - t, 3)
-    assert not ext.engine_jobs.busy() and ext.engine_jobs.current_job() is None and bpy.ops.speech_gestures.generate.poll()
+    assert not ext.jobs.busy() and ext.jobs.current_job() is None and bpy.ops.speech_gestures.generate.poll()
     return polls, fractions, op, snapshot
 
 
@@ -438,7 +438,7 @@ def test_timings(ext, src: StripSource, tmp_path: Path, monkeypatch, record_prop
     """Generate 2 takes on the example (~17.5 s visible) through execute and through the modal's
     submit/poll loop; the loop must tag the sidebar for redraw on each tick."""
     scene, strip, arm, _cube, _ = generate_scene(src, 24, tmp_path, use_text=False)
-    ext.engine_jobs.stop_all()  # a cold engine for the first number
+    ext.jobs.stop_all()  # a cold engine for the first number
     frames = strip.frame_final_end - strip.frame_final_start
     t = time.perf_counter()
     ret = bpy.ops.speech_gestures.generate(candidates=2)
@@ -448,9 +448,9 @@ def test_timings(ext, src: StripSource, tmp_path: Path, monkeypatch, record_prop
     # so compare the medians of one run, not numbers across runs).
     execute_s, modal_s = [], []
     # Count the sidebar redraw requests the modal loop makes (the real function still runs).
-    real_tag, tagged = ext.engine_jobs.tag_sidebar_redraw, []
+    real_tag, tagged = ext.jobs.tag_sidebar_redraw, []
     with monkeypatch.context() as patch:
-        patch.setattr(ext.engine_jobs, "tag_sidebar_redraw", lambda wm: tagged.append(real_tag(wm)) or tagged[-1])
+        patch.setattr(ext.jobs, "tag_sidebar_redraw", lambda wm: tagged.append(real_tag(wm)) or tagged[-1])
         for _ in range(3):
             execute_s.append(_timed_generate())
             polls, fractions, op, snapshot = _modal_generate(ext, tagged)
@@ -468,7 +468,7 @@ def test_timings(ext, src: StripSource, tmp_path: Path, monkeypatch, record_prop
     record_property("modal_apply_s", op._runner.job.info.get("apply_s"))
     record_property("modal_report", op.reports[-1][1])
     record_property("keys_written_per_generate", 2 * 21 * 4 * frames)
-    assert len(ext.takes.list_takes(arm)) == 14
+    assert len(ext.store.list_takes(arm)) == 14
     scene.frame_set(strip.frame_final_start + 200)
     t = time.perf_counter()
     ret = bpy.ops.speech_gestures.reroll_slot()

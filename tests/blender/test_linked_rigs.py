@@ -114,16 +114,16 @@ def test_override_generates_rerolls_and_exports_like_a_local_rig(ext, tmp_path: 
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    assert ext.takes.is_take(take) and take.library is None and take.override_library is None
+    assert ext.store.is_take(take) and take.library is None and take.override_library is None
     assert ext.layers.base_action(arm) == walk  # layered over the linked action, which is not copied
-    tags = ext.takes.TakeTags.read(take)
+    tags = ext.store.TakeTags.read(take)
     # The take's keys are the engine's SMPL-X take, as on a local SMPL-X armature.
     keyed = [ext.skeleton.BODY_JOINT_NAMES[i] for i in range(21) if ext.skeleton.BODY_JOINT_NAMES[i] in tags.joints]
     _frames, got = ext.actions.read_bone_quaternions(take, arm, keyed)
     ref = engine_take(ext, tags, tmp_path)[:, [ext.skeleton.BODY_JOINT_NAMES.index(j) for j in keyed]]
     np.testing.assert_allclose(np.abs((got * ref).sum(-1)), 1.0, atol=1e-5)
 
-    bpy.context.scene.frame_set(ext.takes.slot_frame_range(tags, 8)[0])
+    bpy.context.scene.frame_set(ext.store.slot_frame_range(tags, 8)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     npz = ext.export.export_take(bpy.context, arm, tmp_path / "take.npz", "NPZ")
@@ -138,21 +138,21 @@ def test_override_generates_rerolls_and_exports_like_a_local_rig(ext, tmp_path: 
     # The batch command on the shot file picks the override, not the linked object it stands in for
     # (both are in the scene: override_hierarchy_create leaves the linked collection there).
     assert {o.library is None for o in bpy.context.scene.objects if o.name == "Hero"} == {True, False}
-    assert ext.cli_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--candidates", "1",
+    assert ext.batch_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--candidates", "1",
                                     "--format", "npz"]) == 0
     assert len(list((tmp_path / "batch").glob("*.npz"))) == 1
     bpy.ops.wm.open_mainfile(filepath=str(shot))
     arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE" and o.library is None)
-    assert arm.override_library is not None and ext.takes.is_take(arm.animation_data.action)
+    assert arm.override_library is not None and ext.store.is_take(arm.animation_data.action)
     assert ext.layers.base_action(arm).library is not None
     make_active(arm)
-    bpy.context.scene.frame_set(ext.takes.slot_frame_range(tags, 12)[0])
+    bpy.context.scene.frame_set(ext.store.slot_frame_range(tags, 12)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
-    assert ext.takes.TakeTags.read(arm.animation_data.action).rerolls == 2  # the first survived the reload
+    assert ext.store.TakeTags.read(arm.animation_data.action).rerolls == 2  # the first survived the reload
 
     # Deleting the takes puts the linked action back; the library data and the rig are as they were.
-    while ext.takes.list_takes(arm):
+    while ext.store.list_takes(arm):
         ret, out = run_op(bpy.ops.speech_gestures.delete_take)
         assert ret == {"FINISHED"}, out
     assert arm.animation_data.action.name == "Idle legs" and arm.animation_data.action.library is not None
@@ -200,7 +200,7 @@ def test_system_override_needs_making_editable(ext, tmp_path: Path, how: str) ->
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1)
     if how == "system override":
         assert ret == {"CANCELLED"} and "not editable" in out and "Library Override > Make" in out, out
-        assert not any(ext.takes.is_take(a) for a in bpy.data.actions)
+        assert not any(ext.store.is_take(a) for a in bpy.data.actions)
     else:
         assert ret == {"FINISHED"}, out
 
@@ -215,10 +215,10 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    assert ext.takes.is_take(take) and ext.target.rig_target(arm).retargeted
+    assert ext.store.is_take(take) and ext.target.rig_target(arm).retargeted
     fcurves = ext.actions.action_fcurves(take, arm, ensure=False)
     assert fcurves.find(ext.actions.bone_data_path("mixamorig:LeftForeArm"), index=0) is not None
-    bpy.context.scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 5)[0])
+    bpy.context.scene.frame_set(ext.store.slot_frame_range(ext.store.TakeTags.read(take), 5)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     assert len(arm.data.speech_gestures.joints) == 0  # nothing stored on the linked armature
@@ -226,7 +226,7 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED, weight_shift=True)
     assert ret == {"FINISHED"}, out
     shifted = arm.animation_data.action
-    assert ext.takes.TakeTags.read(shifted).weight_shift
+    assert ext.store.TakeTags.read(shifted).weight_shift
     assert ext.actions.action_fcurves(shifted, arm, ensure=False).find(
         ext.actions.bone_data_path("mixamorig:Hips"), index=0) is not None
     assert len(arm.data.speech_gestures.joints) == 0
@@ -236,6 +236,6 @@ def test_override_of_a_rig_mapped_by_detection(ext, tmp_path: Path) -> None:
     # The batch command with the override named (a linked object of the same name is in the scene).
     shot = tmp_path / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
-    assert ext.cli_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--armature", "Hero",
+    assert ext.batch_command.run_cli(["--blend", str(shot), "--out", str(tmp_path / "batch"), "--armature", "Hero",
                                     "--candidates", "1", "--format", "npz"]) == 0
     assert len(list((tmp_path / "batch").glob("*.npz"))) == 1

@@ -80,14 +80,14 @@ def test_add_armature(ext) -> None:
 
 def test_takes_helpers(ext, tmp_path) -> None:
     """The tag and slot-grid helpers (used by the panel) on real Actions; no engine involved."""
-    tk = ext.takes
+    store = ext.store
     fresh(ext, 25)
     arm = add_armature()
     tokens = np.arange(12 * 4).reshape(12, 4) % 7
     words = [["hello", 10.05, 10.3], ["big", 10.35, 10.7], ["world", 11.0, 11.6]]
 
     def tags(fps, gen, cand, created):
-        return tk.TakeTags.build(candidate=cand, seed=5, model="m", tokens=tokens, generation=gen, armature=arm.name,
+        return store.TakeTags.build(candidate=cand, seed=5, model="m", tokens=tokens, generation=gen, armature=arm.name,
                              strip="s", audio="/a.wav", audio_hash="h", sound_start=10.0, sound_end=12.4,
                              frame_start=37, fps=fps, num_frames=int(round(2.4 * fps)), top_k=10, temperature=1.0,
                              words=words, created=created)
@@ -98,65 +98,65 @@ def test_takes_helpers(ext, tmp_path) -> None:
             act = bpy.data.actions.new(f"{gen}-{cand}")
             tags(25.0, gen, cand, created + cand).write(act)
             made.append(act)
-    back = tk.TakeTags.read(made[0])
+    back = store.TakeTags.read(made[0])
     assert np.array_equal(back.token_array(), tokens) and back.num_slots == 12 and back.depth == 4
     assert isinstance(back.fps, float) and back.candidate == 2 and back.word_list() == words
     assert back == tags(25.0, "g2", 2, 202.0)  # what was written reads back, field for field
     # A wrong token count is refused with the counts (MotionError), as is a tag group that lacks keys.
     damaged = bpy.data.actions.new("damaged")
     tags(25.0, "g9", 1, 0.0).write(damaged)
-    damaged[tk.TAG]["tokens"] = [1, 2, 3]
+    damaged[store.TAG]["tokens"] = [1, 2, 3]
     with pytest.raises(ext.errors.MotionError, match="12 slots"):
-        tk.TakeTags.read(damaged)
-    del damaged[tk.TAG]["seed"]
+        store.TakeTags.read(damaged)
+    del damaged[store.TAG]["seed"]
     with pytest.raises(ext.errors.MotionError, match="lack seed"):
-        tk.TakeTags.read(damaged)
+        store.TakeTags.read(damaged)
     bpy.data.actions.remove(damaged)
-    order = [a.name for a in tk.list_takes(arm)]
+    order = [a.name for a in store.list_takes(arm)]
     assert order == ["g1-1", "g1-2", "g2-1", "g2-2"], order
-    assert tk.active_take(arm) is None
-    assert [a.name for a in tk.generation_takes(arm)] == ["g2-1", "g2-2"]  # newest when none plays
+    assert store.active_take(arm) is None
+    assert [a.name for a in store.generation_takes(arm)] == ["g2-1", "g2-2"]  # newest when none plays
     ext.actions.assign_action(arm, bpy.data.actions["g1-2"])
-    assert tk.active_take(arm).name == "g1-2"
-    assert [a.name for a in tk.generation_takes(arm)] == ["g1-1", "g1-2"]
+    assert store.active_take(arm).name == "g1-2"
+    assert [a.name for a in store.generation_takes(arm)] == ["g1-1", "g1-2"]
     plain = bpy.data.actions.new("artist")
-    assert not tk.is_take(plain)
+    assert not store.is_take(plain)
     with pytest.raises(ext.errors.MotionError, match="not a Speech Gestures take"):
-        tk.TakeTags.read(plain)
+        store.TakeTags.read(plain)
 
     for fps in (24.0, 25.0, 30 / 1.001, 60.0):
         t = tags(fps, "g", 1, 0.0)
         frames = range(t.frame_start, t.frame_start + t.num_frames)
         covered = []
         for s in range(12):
-            a, b = tk.slot_frame_range(t, s)
+            a, b = store.slot_frame_range(t, s)
             covered += list(range(a, b))
-            assert all(tk.slot_at_frame(t, f) == s for f in range(a, b)), (fps, s)
+            assert all(store.slot_at_frame(t, f) == s for f in range(a, b)), (fps, s)
             # The slot starts at the first frame whose time is >= 0.2 s * s.
             assert (a - 37) / fps >= 0.2 * s - 1e-9 and (a - 1 - 37) / fps < 0.2 * s + 1e-9, (fps, s, a)
         assert covered == list(frames), fps
-        assert tk.slot_at_frame(t, 36) is None and tk.slot_at_frame(t, frames[-1] + 1) is None
+        assert store.slot_at_frame(t, 36) is None and store.slot_at_frame(t, frames[-1] + 1) is None
     t = tags(25.0, "g", 1, 0.0)
-    assert np.allclose(tk.slot_time_range(t, 1), (10.2, 10.4), atol=1e-12, rtol=0)
-    assert tk.words_in_slot(t, 0) == ["hello"] and tk.words_in_slot(t, 1) == ["hello", "big"]
-    assert tk.words_in_slot(t, 4) == [] and tk.words_in_slot(t, 5) == ["world"]
-    w = tk.crossfade_weights(t, 5, 0.3)  # slot 5 = frames 25..29 relative, fade 7.5 frames
+    assert np.allclose(store.slot_time_range(t, 1), (10.2, 10.4), atol=1e-12, rtol=0)
+    assert store.words_in_slot(t, 0) == ["hello"] and store.words_in_slot(t, 1) == ["hello", "big"]
+    assert store.words_in_slot(t, 4) == [] and store.words_in_slot(t, 5) == ["world"]
+    w = store.crossfade_weights(t, 5, 0.3)  # slot 5 = frames 25..29 relative, fade 7.5 frames
     assert np.all(w[25:30] == 1) and w[17] == 0 and 0 < w[18] < w[24] < 1 and w[37] == 0 and 0 < w[36] < 1
     assert np.count_nonzero(w) == 5 + 2 * 7, np.count_nonzero(w)
     # Out of range slots are refused with the valid range.
     with pytest.raises(Exception, match=r"0\.\.11"):
-        tk.slot_frame_range(t, 12)
+        store.slot_frame_range(t, 12)
     # The engine result shared by generate and reroll: shapes checked before anything is written.
     gen = ext.generate
     bones = list(ext.skeleton.BODY_JOINT_NAMES)
     npz = tmp_path / "result.npz"
     quats = np.tile(np.array([1.0, 0, 0, 0], np.float32), (2, 5, 21, 1))
     np.savez(npz, quats=quats, tokens=np.zeros((2, 3, 4), np.int64))
-    bone_q, toks = ext.engine_result.result_bone_quats({"npz": str(npz)}, arm, bones, 2, 5, (3, 4), "hint")
+    bone_q, toks = ext.result.result_bone_quats({"npz": str(npz)}, arm, bones, 2, 5, (3, 4), "hint")
     assert bone_q.shape == (2, 5, 21, 4) and np.allclose(bone_q, quats) and toks.shape == (2, 3, 4)
     for args in ((1, 5, None), (2, 6, None), (2, 5, (3, 5))):
         with pytest.raises(ext.errors.MotionError) as err:
-            ext.engine_result.result_bone_quats({"npz": str(npz)}, arm, bones, *args, "Regenerate.")
+            ext.result.result_bone_quats({"npz": str(npz)}, arm, bones, *args, "Regenerate.")
         assert err.type is ext.errors.MotionError, err.type
         assert "expected" in str(err.value) and "Regenerate." in str(err.value), (args, err.value)
 
@@ -188,21 +188,21 @@ def test_engine_python_preference(ext, record_property) -> None:
     prefs = ext.prefs
     other = os.environ.get("SG_ENGINE_PYTHON", "")
     configured = prefs.engine_python  # the session's choice; put back for the tests after this one
-    wheels = ext.engine_session.wheels_site_packages()
+    wheels = ext.session.wheels_site_packages()
     try:
         prefs.engine_python = "/nonexistent/bin/python3"
         with pytest.raises(ext.errors.EngineError) as err:  # a missing engine Python
-            ext.engine_session.client().request("ping", timeout=60)
+            ext.session.client().request("ping", timeout=60)
         assert err.type is ext.errors.EngineError and "does not exist" in str(err.value), err.value
         if other:
             prefs.engine_python = other
-            res = ext.engine_session.client().request("ping", timeout=120)
+            res = ext.session.client().request("ping", timeout=120)
             assert os.path.realpath(res["python"]) == os.path.realpath(other), res
             record_property("ping", {k: res[k] for k in ("python", "torch")})
     finally:
         prefs.engine_python = ""
-        ext.engine_jobs.stop_all()
-    python, extra = ext.engine_session.engine_python()
+        ext.jobs.stop_all()
+    python, extra = ext.session.engine_python()
     assert python == sys.executable and extra == ((wheels,) if wheels else ())
     prefs.engine_python = configured
 
@@ -213,7 +213,7 @@ def test_stop_on_disable(ext) -> None:
     other = os.environ.get("SG_ENGINE_PYTHON", "")
     if other:
         ext.prefs.engine_python = other
-    client = ext.engine_session.client()
+    client = ext.session.client()
     pid = client.request("ping", timeout=120)["pid"]
     proc = client._proc
     assert proc is not None and proc.pid == pid and proc.poll() is None
@@ -235,12 +235,12 @@ def test_stop_on_disable(ext) -> None:
         def status_text_set(self, text):
             calls.append(("status", text))
 
-    runner = ext.engine_jobs.JobRunner(ext.engine_jobs.EngineJob("generate", {}, "Generating 2 takes", lambda result: ""), SilentEngine(calls))
+    runner = ext.jobs.JobRunner(ext.jobs.EngineJob("generate", {}, "Generating 2 takes", lambda result: ""), SilentEngine(calls))
     runner.start()
     runner.ui = (_WM(), "timer-1", _Workspace())
-    assert ext.engine_jobs.busy()
+    assert ext.jobs.busy()
     addon_utils.disable(ext.name, default_set=True)
     assert proc.poll() is not None, "the engine still runs after disabling the extension"
-    assert ext.engine_session._client is None
+    assert ext.session._client is None
     assert ("timer removed", "timer-1") in calls and "progress_end" in calls and ("status", None) in calls, calls
-    assert runner.finished and not os.path.exists(runner._tmp) and not ext.engine_jobs.busy(), calls
+    assert runner.finished and not os.path.exists(runner._tmp) and not ext.jobs.busy(), calls

@@ -187,10 +187,10 @@ CESIUM_MAN_MAP = {
 def engine_take(ext, tags, tmp_path: Path) -> np.ndarray:
     """The engine's SMPL-X take (N, 21, 4) for the take's own request (what an SMPL-X armature gets)."""
     out = tmp_path / f"ref_{tags.seed}.npz"
-    params = dict(ext.engine_session.engine_params(), audio=tags.audio, start=tags.sound_start, end=tags.sound_end,
+    params = dict(ext.session.engine_params(), audio=tags.audio, start=tags.sound_start, end=tags.sound_end,
                   words=tags.word_list(), candidates=1, top_k=tags.top_k, temperature=tags.temperature,
                   seed=tags.seed, guidance=tags.guidance, fps=tags.fps, num_frames=tags.num_frames, out=str(out))
-    res = ext.engine_session.client().request("generate", **params)
+    res = ext.session.client().request("generate", **params)
     with np.load(res["npz"]) as data:
         return data["quats"][0].astype(np.float64)
 
@@ -240,7 +240,7 @@ def generate_on(ext, arm, tmp_path: Path):
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=SEED)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    tags = ext.takes.TakeTags.read(take)
+    tags = ext.store.TakeTags.read(take)
     return take, tags, out
 
 
@@ -259,7 +259,7 @@ def test_mixamo_named_rigs_generate_with_no_manual_step(ext, tmp_path: Path, rec
         ext.actions.assign_action(arm, own)
         own_keys = ext.actions.read_bone_quaternions(own, arm, [prefix + "Head"])
         take, tags, out = generate_on(ext, arm, tmp_path)
-        assert take != own and ext.takes.is_take(take)
+        assert take != own and ext.store.is_take(take)
         assert own.use_fake_user  # kept, and never modified
         again = ext.actions.read_bone_quaternions(own, arm, [prefix + "Head"])
         assert all(np.array_equal(a, b) for a, b in zip(own_keys, again))
@@ -347,7 +347,7 @@ def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_p
     assert tags0.mask == "UPPER" and 8 <= len(bones) < len(target.bones), bones
     assert not any("Leg" in b or "Foot" in b for b in bones), bones
     slot = 10
-    a, b = ext.takes.slot_frame_range(tags0, slot)
+    a, b = ext.store.slot_frame_range(tags0, slot)
     scene.frame_set(a + 1)
 
     def keys():
@@ -382,10 +382,10 @@ def test_reroll_reload_and_fbx_on_a_retargeted_rig(ext, tmp_path: Path, record_p
     arm = bpy.data.objects[arm_name]
     assert ext.map_storage.stored_map(arm)["left_elbow"] == "mixamorig:LeftForeArm"
     make_active(arm)
-    bpy.context.scene.frame_set(ext.takes.slot_frame_range(tags0, 14)[0])
+    bpy.context.scene.frame_set(ext.store.slot_frame_range(tags0, 14)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
-    assert ext.takes.TakeTags.read(arm.animation_data.action).rerolls == 2
+    assert ext.store.TakeTags.read(arm.animation_data.action).rerolls == 2
 
     fbx = ext.export.export_take(bpy.context, arm, tmp_path / "take.fbx", "FBX")
     frames = tags0.frame_start + np.arange(0, tags0.num_frames, 25)
@@ -408,7 +408,7 @@ def test_cli_armature_option_on_a_mapped_rig(ext, tmp_path: Path) -> None:
     blend = tmp_path / "hero.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     out = tmp_path / "takes"
-    rc = ext.cli_command.run_cli(["--blend", str(blend), "--out", str(out), "--armature", "Hero",
+    rc = ext.batch_command.run_cli(["--blend", str(blend), "--out", str(out), "--armature", "Hero",
                                   "--candidates", "1", "--format", "npz"])
     assert rc == 0
     files = list(out.glob("*.npz"))

@@ -69,7 +69,7 @@ def assert_same_pose(now: list, before: list) -> None:
 
 
 def _recorded(ext, take) -> dict:
-    return {b: m for b, m, *_ in ext.takes.TakeTags.read(take).bone_rotations}
+    return {b: m for b, m, *_ in ext.store.TakeTags.read(take).bone_rotations}
 
 
 def _sample(strip) -> np.ndarray:
@@ -79,7 +79,7 @@ def _sample(strip) -> np.ndarray:
 def test_deleting_the_takes_puts_the_rotation_modes_back(ext, tmp_path: Path) -> None:
     """UPPER over the Euler action, a reroll, delete the playing take until none is left: every bone's
     mode and rotation values are back and the evaluated pose is the artist's action again."""
-    tk = ext.takes
+    store = ext.store
     scene, strip, arm, action = euler_rig(tmp_path)
     frames = _sample(strip)
     before, rig, keys = pose_at(arm, frames), rig_snapshot(arm), artist_keys(arm)
@@ -94,12 +94,12 @@ def test_deleting_the_takes_puts_the_rotation_modes_back(ext, tmp_path: Path) ->
     assert {n: recorded[n] for n in EULER_ARMS} == dict.fromkeys(EULER_ARMS, "XYZ")
     assert {n: recorded[n] for n in POSED} == {n: m for n, (m, _p, _v) in POSED.items()}
     assert "left_knee" not in recorded and arm.pose.bones["left_knee"].rotation_mode == "XYZ"  # outside UPPER
-    assert all(_recorded(ext, t) == recorded for t in tk.list_takes(arm))
+    assert all(_recorded(ext, t) == recorded for t in store.list_takes(arm))
     # The leg outside the mask plays the artist's Euler keys under the take.
     knee = [p["left_knee"][2] for p in pose_at(arm, frames)]
     np.testing.assert_allclose(knee, [p["left_knee"][2] for p in before], atol=1e-6)
 
-    scene.frame_set(tk.slot_frame_range(tk.TakeTags.read(take), 10)[0])
+    scene.frame_set(store.slot_frame_range(store.TakeTags.read(take), 10)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     assert _recorded(ext, take) == recorded  # a reroll keeps the original modes
@@ -107,11 +107,11 @@ def test_deleting_the_takes_puts_the_rotation_modes_back(ext, tmp_path: Path) ->
     ret, out = run_op(bpy.ops.speech_gestures.delete_take)
     assert ret == {"FINISHED"}, out
     # One take left, still playing quaternions: the bones stay switched for it.
-    assert tk.active_take(arm) is not None
+    assert store.active_take(arm) is not None
     assert all(arm.pose.bones[n].rotation_mode == "QUATERNION" for n in EULER_ARMS)
     ret, out = run_op(bpy.ops.speech_gestures.delete_take)
     assert ret == {"FINISHED"}, out
-    assert not tk.list_takes(arm) and arm.animation_data.action == action
+    assert not store.list_takes(arm) and arm.animation_data.action == action
     assert_same_pose(pose_at(arm, frames), before)
     assert rig_snapshot(arm) == rig and artist_keys(arm) == keys
 
@@ -120,14 +120,14 @@ def test_deleting_takes_one_by_one_across_generations(ext, tmp_path: Path) -> No
     """An UPPER generation, then a FULL one (it switches the leg too, and inherits the arms' original
     modes, not QUATERNION); deleting the newest take first, then the others by name: the bones stay
     switched while any take is left, and all of them, the leg too, are back after the last."""
-    tk = ext.takes
+    store = ext.store
     scene, strip, arm, action = euler_rig(tmp_path)
     frames = _sample(strip)
     before, rig = pose_at(arm, frames), rig_snapshot(arm)
     scene.frame_set(int(strip.frame_final_start))
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=1)
     assert ret == {"FINISHED"}, out
-    first = tk.list_takes(arm)
+    first = store.list_takes(arm)
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=2, mask="FULL")
     assert ret == {"FINISHED"}, out
     full = arm.animation_data.action
@@ -147,7 +147,7 @@ def test_deleting_takes_one_by_one_across_generations(ext, tmp_path: Path) -> No
     assert all(arm.pose.bones[n].rotation_mode == "QUATERNION" for n in EULER_ARMS)
     ret, out = run_op(bpy.ops.speech_gestures.delete_take, action=names[0])
     assert ret == {"FINISHED"}, out
-    assert not tk.list_takes(arm) and arm.animation_data.action == action
+    assert not store.list_takes(arm) and arm.animation_data.action == action
     assert_same_pose(pose_at(arm, frames), before)
     assert rig_snapshot(arm) == rig
 
@@ -165,7 +165,7 @@ def test_a_baked_action_keeps_the_quaternions(ext, tmp_path: Path) -> None:
     playing = pose_at(arm, frames)
     ret, out = run_op(bpy.ops.speech_gestures.delete_take, index=1)
     assert ret == {"FINISHED"}, out
-    assert not ext.takes.list_takes(arm) and arm.animation_data.action == baked
+    assert not ext.store.list_takes(arm) and arm.animation_data.action == baked
     assert arm.pose.bones["left_shoulder"].rotation_mode == "QUATERNION"
     assert_same_pose(pose_at(arm, frames), playing)
 
@@ -208,7 +208,7 @@ def test_weight_shifts_over_an_euler_pelvis(ext, tmp_path: Path) -> None:
         assert ret == {"FINISHED"}, out
         assert 0.05 < shift_deg().max() < 8.0, (index, shift_deg().max())  # the turn, plus a small shift
     take = arm.animation_data.action
-    scene.frame_set(ext.takes.slot_frame_range(ext.takes.TakeTags.read(take), 6)[0])
+    scene.frame_set(ext.store.slot_frame_range(ext.store.TakeTags.read(take), 6)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     assert 0.05 < shift_deg().max() < 8.0, shift_deg().max()
@@ -235,5 +235,5 @@ def test_a_failed_generate_puts_the_modes_back(ext, tmp_path: Path, monkeypatch)
     monkeypatch.setattr(gen, "write_bone_quaternions", failing_write)
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2)
     assert ret == {"CANCELLED"} and "disk full (simulated)" in out, out
-    assert len(calls) == 3 and not ext.takes.list_takes(arm) and arm.animation_data.action == action
+    assert len(calls) == 3 and not ext.store.list_takes(arm) and arm.animation_data.action == action
     assert_same_pose(pose_at(arm, frames), before)

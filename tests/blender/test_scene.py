@@ -73,7 +73,7 @@ def action_values(ext, action, arm, frames, names) -> np.ndarray:
 def test_upper_mask_layers_over_the_walk(ext, tmp_path: Path) -> None:
     """UPPER: legs and pelvis are the artist's walk at every frame, arms the take's; the walk's keys
     are unchanged; use take / reroll keep the stack; deleting the takes restores the scene."""
-    tk, layers = ext.takes, ext.layers
+    store, layers = ext.store, ext.layers
     scene, strip, arm, walk = walking_rig(tmp_path)
     arm.pose.bones["head"].constraints.new("LIMIT_ROTATION")  # the artist's (no limit ticked: no effect)
     rig = rig_snapshot(arm)  # rest pose, rolls, constraints, the mannequin's modifiers: never ours to change
@@ -86,7 +86,7 @@ def test_upper_mask_layers_over_the_walk(ext, tmp_path: Path) -> None:
     assert ret == {"FINISHED"}, out
     assert "over 'Walk'" in out, out
     take = arm.animation_data.action
-    tags = tk.TakeTags.read(take)
+    tags = store.TakeTags.read(take)
     assert tags.mask == "UPPER" and set(tags.joints) == set(ext.body_mask.MASKS["UPPER"])
     track = layers.base_track(arm)
     assert track is not None and layers.base_action(arm) == walk
@@ -116,7 +116,7 @@ def test_upper_mask_layers_over_the_walk(ext, tmp_path: Path) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.use_candidate, index=2)
     assert ret == {"FINISHED"}, out
     assert layers.base_track(arm) == track and layers.base_action(arm) == walk
-    scene.frame_set(tk.slot_frame_range(tk.TakeTags.read(arm.animation_data.action), 10)[0])
+    scene.frame_set(store.slot_frame_range(store.TakeTags.read(arm.animation_data.action), 10)[0])
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot)
     assert ret == {"FINISHED"}, out
     assert layers.base_action(arm) == walk and len(arm.animation_data.nla_tracks) == 1
@@ -144,7 +144,7 @@ def test_other_masks(ext, tmp_path: Path, mask: str) -> None:
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, mask=mask)
     assert ret == {"FINISHED"}, out
     take = arm.animation_data.action
-    assert ext.takes.TakeTags.read(take).mask == mask
+    assert ext.store.TakeTags.read(take).mask == mask
     keyed = ext.actions.action_fcurves(take, arm, ensure=False)
     has = {n: keyed.find(ext.actions.bone_data_path(n), index=0) is not None
            for n in ext.skeleton.BODY_JOINT_NAMES}
@@ -167,7 +167,7 @@ def test_custom_mask_and_no_layer(ext, tmp_path: Path) -> None:
     settings.custom_joints = [j in ("neck", "head") for j in ext.skeleton.BODY_JOINT_NAMES]
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, layer=False)
     assert ret == {"FINISHED"}, out
-    tags = ext.takes.TakeTags.read(arm.animation_data.action)
+    tags = ext.store.TakeTags.read(arm.animation_data.action)
     assert tags.mask == "CUSTOM" and tags.joints == ("neck", "head")
     assert len(arm.animation_data.nla_tracks) == 0
     ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, mask="CUSTOM", mask_joints="")

@@ -33,7 +33,7 @@ def test_registration(ext) -> None:
     assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == ("VIEW_3D", "UI", "Gestures")
     assert hasattr(bpy.types.WindowManager, "speech_gestures_ui")
     assert hasattr(bpy.ops.speech_gestures, "export")
-    assert ext.cli_command._handle is not None, "CLI command not registered"
+    assert ext.batch_command._handle is not None, "CLI command not registered"
 
 
 def test_panel_lists(ext) -> None:
@@ -56,7 +56,7 @@ def test_panel_lists(ext) -> None:
     assert fc is not None and len(fc.keyframe_points) == 60
     flags = filter_flags(sb.SPEECH_GESTURES_UL_slots, fc, "keyframe_points")
     rows = [i for i, f in enumerate(flags) if f]
-    tags = ext.takes.TakeTags.read(act)
+    tags = ext.store.TakeTags.read(act)
     assert len(rows) == tags.num_slots == 12, (len(rows), tags.num_slots)
     assert rows[:3] == [0, 5, 10], rows[:3]  # 25 fps: a slot every 5 frames from the take's first key
     scene.frame_set(5 + 12)  # slot 2 (frames 15..19 relative 10..14)
@@ -163,16 +163,16 @@ def test_panel_draw(ext) -> None:
     assert any("hello" in str(t) for t in jumps), jumps[:4]
     # A Generate in progress (a real job runner on an engine that never answers): the progress bar
     # instead of the button, from the public snapshot current_job().
-    runner = ext.engine_jobs.JobRunner(ext.engine_jobs.EngineJob("generate", {}, "Generating 3 takes", lambda result: ""), SilentEngine())
+    runner = ext.jobs.JobRunner(ext.jobs.EngineJob("generate", {}, "Generating 3 takes", lambda result: ""), SilentEngine())
     runner.start()
     try:
         runner.fraction, runner.message = 0.4, "sampling tokens"
-        assert ext.engine_jobs.current_job() == ext.engine_jobs.JobStatus("generate", "Generating 3 takes", 0.4, "sampling tokens")
+        assert ext.jobs.current_job() == ext.jobs.JobStatus("generate", "Generating 3 takes", 0.4, "sampling tokens")
         drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_generate])
     finally:
         runner.cancel()
     assert drawn[0][0] == "progress" and "40%" in drawn[0][1], drawn
-    assert ext.engine_jobs.current_job() is None
+    assert ext.jobs.current_job() is None
     drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_generate])
     assert drawn and drawn[-1][0] == "operator", drawn  # the Generate button is back
     # A transcript file path is shown as a path, not as a (red) Text search.
@@ -181,10 +181,10 @@ def test_panel_draw(ext) -> None:
     assert ("prop", "transcript") in drawn and ("prop_search", "transcript") not in drawn, drawn
     # A playing take whose tags lost keys (edited by hand, or another version's): every panel and
     # list still draws and says so, the highlight is off, Jump refuses with a report, Delete works.
-    tk = ext.takes
+    store = ext.store
     damaged, _q = synthetic_take(ext, arm, 1, 30)
     for key in ("num_slots", "generation"):
-        del damaged[tk.TAG][key]
+        del damaged[store.TAG][key]
     drawn = _draw_all(panels)
     assert any("lacks Speech Gestures tags" in str(t) for k, t in drawn if k == "label"), drawn
     assert bpy.context.window_manager.speech_gestures_ui.slot_index == -1
@@ -197,18 +197,18 @@ def test_panel_draw(ext) -> None:
         bpy.ops.speech_gestures.jump_to_slot(slot=1)
     name = damaged.name
     assert bpy.ops.speech_gestures.delete_take() == {"FINISHED"}
-    assert name not in bpy.data.actions and tk.active_take(arm) is None
+    assert name not in bpy.data.actions and store.active_take(arm) is None
 
 
 @pytest.mark.disables_extension
 def test_disable_unregisters_sidebar_and_command(ext) -> None:
-    ext.engine_jobs.stop_all()
+    ext.jobs.stop_all()
     addon_utils.disable(ext.name, default_set=True)
     left = [n for n in ("VIEW3D_PT_speech_gestures", "SPEECH_GESTURES_UL_takes", "SPEECH_GESTURES_UL_slots")
             if hasattr(bpy.types, n)]
     if hasattr(bpy.types.WindowManager, "speech_gestures_ui"):
         left.append("WindowManager.speech_gestures_ui")
-    if ext.cli_command._handle is not None:
+    if ext.batch_command._handle is not None:
         left.append("cli command handle")
     left += [f"ops.{op}" for op in dir(bpy.ops.speech_gestures)]
     assert not left, f"left after disable: {left}"

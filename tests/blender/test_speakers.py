@@ -22,7 +22,7 @@ def _scene(tmp_path: Path):
 
 
 def test_take_records_its_speaker_and_rerolls_with_it(ext, speaker_model, tmp_path: Path) -> None:
-    tk, rr, mi = ext.takes, ext.reroll, ext.model_info
+    store, rr, mi = ext.store, ext.reroll, ext.model_info
     ext.prefs.model_dir = str(speaker_model)
     scene, arm = _scene(tmp_path)
     settings = scene.speech_gestures
@@ -32,31 +32,31 @@ def test_take_records_its_speaker_and_rerolls_with_it(ext, speaker_model, tmp_pa
         settings.speaker_menu = name
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=11)
         assert ret == {"FINISHED"}, out
-        tags = tk.TakeTags.read(arm.animation_data.action)
+        tags = store.TakeTags.read(arm.animation_data.action)
         assert tags.speaker == name, tags.speaker  # what the engine sampled, stored with the take
         tokens[name] = tags.token_array()
     assert not np.array_equal(tokens["4_lawrence"], tokens["6_carla"]), "the menu's speaker did not reach the model"
     take = arm.animation_data.action  # the 6_carla take
     # The menu moves on; the take's reroll still asks for the take's speaker.
     settings.speaker_menu = "2_scott"
-    tags = tk.TakeTags.read(take)
+    tags = store.TakeTags.read(take)
     slot = 9
     job = rr.prepare_reroll(bpy.context, slot=slot, seed=77)
     assert job.params["speaker"] == "6_carla", job.params
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot, slot=slot, seed=77)
     assert ret == {"FINISHED"}, out
-    after = tk.TakeTags.read(take)
+    after = store.TakeTags.read(take)
     assert after.speaker == "6_carla" and after.rerolls == 1
     # The same reroll asked of the engine directly as speaker 6_carla gives the take's new tokens.
     params = dict(job.params, out=str(tmp_path / "again.npz"))
-    res = ext.engine_session.client().request("reroll", **params)
+    res = ext.session.client().request("reroll", **params)
     assert res["speaker"] == "6_carla"
     with np.load(res["npz"]) as data:
         np.testing.assert_array_equal(data["tokens"][0], after.token_array())
     # A take from before speakers (no speaker in its tags) reads as the default and rerolls as it.
-    raw = take[tk.TAG]
+    raw = take[store.TAG]
     del raw["speaker"]
-    old = tk.TakeTags.read(take)
+    old = store.TakeTags.read(take)
     assert old.speaker == "" and old.tokens == after.tokens
     assert rr.prepare_reroll(bpy.context, slot=slot, seed=78).params["speaker"] is None
     # A speaker the model does not know (a script's typo): the engine's message lists the known ones.

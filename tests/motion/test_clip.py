@@ -247,11 +247,11 @@ def test_continuous_quats_removes_sign_flips_and_keeps_rotations():
 
 
 def test_body_quats_are_converted_in_blocks_exactly_as_in_one_pass(monkeypatch) -> None:
-    import speech_gestures.core.motion.clip as motion_module
+    from speech_gestures.core.motion import clip
 
     q = aa_to_quat(np.random.default_rng(0).normal(size=(50, 21, 3)) * 0.7).astype(np.float32)
     whole = Motion.from_body_quats(q, 30.0).poses
-    monkeypatch.setattr(motion_module, "_BLOCK_FRAMES", 7)  # 8 blocks, the last one short
+    monkeypatch.setattr(clip, "_BLOCK_FRAMES", 7)  # 8 blocks, the last one short
     assert np.array_equal(Motion.from_body_quats(q, 30.0).poses, whole)
 
 

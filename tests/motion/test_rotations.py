@@ -147,9 +147,9 @@ def test_sixd_to_matrix_is_rotation(backend):
 def test_numpy_path_never_imports_torch():
     code = (
         "import sys, numpy as np\n"
-        "from speech_gestures.core.motion import rotations, skeleton, clip as motion\n"
+        "from speech_gestures.core.motion import rotations, skeleton, clip\n"
         "aa = np.random.default_rng(0).normal(size=(4, 55, 3))\n"
-        "motion.body_features(aa); skeleton.joint_positions(aa)\n"
+        "clip.body_features(aa); skeleton.joint_positions(aa)\n"
         "rotations.quat_slerp(rotations.aa_to_quat(aa), rotations.aa_to_quat(-aa), 0.5)\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
