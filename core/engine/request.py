@@ -250,7 +250,7 @@ def _frames(value: Any) -> tuple[int, int] | None:
 def _words(value: Any) -> list[Word]:
     if not isinstance(value, list):
         raise _bad("words", "a list of [text, start, end]", value)
-    if len(value) > max_words(None):  # checked before any per-word work (1.5 million words took 132 s)
+    if len(value) > max_words(None):  # before any per-word work (docs/performance.md, "Request checks")
         raise InputError(f"Request field 'words' holds {len(value):,} words; the longest recording a request "
                          f"may cover holds at most about {max_words(None):,}.",
                          "Send the words of the audio range of the request only.")

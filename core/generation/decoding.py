@@ -155,7 +155,7 @@ class Decoder:
         step = max(1, int(chunk_windows(k) * plan.stride * SLOT_FRAMES * fps / MODEL_FPS))
         prev: tuple[int, np.ndarray] | None = None  # (first model frame, its sign-continuous rotations)
         for a in range(first, end, step):
-            stop_if(cancelled)  # between decode chunks (a chunk takes < 0.1 s)
+            stop_if(cancelled)  # between decode chunks, each short (docs/performance.md)
             b = min(a + step, end)
             report(progress, 0.85 + 0.14 * (a - first) / (end - first), "decoding motion")
             m0, m1, pos = output_positions(a, b, fps, total)

@@ -89,9 +89,9 @@ class Generator:
                  threads: int | None = 1) -> None:
         # ``use_cache``: KV cache in sampling; False only to benchmark against.
         # Sampling runs many small sequential steps. One CPU thread never thrashes when Blender or
-        # another process shares the cores; several do (measured on this 2-core machine, 60 s of
-        # speech x 5 takes: idle, 0.83 s with 1 thread and 0.58 s with 2; busy, 1.8 s with 1 thread
-        # and 80 s with 2). So 1 by default; ``threads=None`` leaves torch's setting alone.
+        # another process shares the cores; several gain a little on an idle machine and lose many
+        # times that on a busy one (docs/performance.md, "Threads"). So 1 by default;
+        # ``threads=None`` leaves torch's setting alone.
         if threads:
             torch.set_num_threads(threads)
         self.model_dir = Path(model_dir) if model_dir else DEFAULT_MODEL

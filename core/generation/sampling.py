@@ -24,8 +24,9 @@ from .decoding import chunk_windows
 from .speech_gain import SpeechGain
 
 # Rows (candidates x beat choices x windows) of one sampling batch: beat search multiplies a
-# window's rows by its choices (5 takes x 4 = 20), and at 64 a chunk held only 3 windows, paying the
-# per-step overhead 4x as often (15% slower on the paper-size model). KV caches stay under ~0.3 GB.
+# window's rows by its choices (5 takes x 4 = 20), and a batch of few windows pays the per-step
+# overhead more often; 256 rows keep the KV caches small (docs/performance.md, "Sampling and
+# decoding internals").
 SAMPLE_ROWS = 256
 
 # (wav, words, plan, windows, speaker row) -> (len(windows), F, C) speech condition (Generator.condition)

@@ -47,11 +47,11 @@ def decoder(kind: str):
             # wider than the defaults (1e-48): a word said unlike its dictionary entry (a guessed
             # pronunciation, a disfluency) otherwise falls off the beam, and the only path left
             # skips it or calls the rest of the chunk silence. 1e-64 with the aligner's skip arcs
-            # cost what 1e-80 without them did (0.16x of the audio, BEAT2 clips, 2 loaded cores);
-            # with 1e-48, 15 unsaid words in 2_scott_0_2_2's text left 47 % of its words within
-            # 100 ms (81 % at 1e-64); 1e-80 doubled the time. Recognition caps the HMMs searched
-            # per frame (default 30000) and skips the second, flat-lexicon pass: 2.6x faster on
-            # three real recordings, word error rate 0.18 / 0.47 / 0.46 vs 0.18 / 0.46 / 0.40.
+            # costs what 1e-80 without them did, and 1e-80 doubles the time; with 1e-48, 15 unsaid
+            # words in 2_scott_0_2_2's text left 47 % of its words within 100 ms (81 % at 1e-64).
+            # Recognition caps the HMMs searched per frame (default 30000) and skips the second,
+            # flat-lexicon pass: several times faster for a slightly higher word error rate
+            # (docs/performance.md, "Word alignment and recognition").
             args = ({"lm": None, "beam": 1e-64, "wbeam": 1e-44, "pbeam": 1e-64} if kind == "align"
                     else {"fwdflat": False, "maxhmmpf": 3000})
             _decoders[kind] = pocketsphinx.Decoder(loglevel="FATAL", **args)

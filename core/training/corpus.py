@@ -391,8 +391,9 @@ class WindowSource:
         A faster window ends where the recorded one ends (it reads earlier frames, never later
         ones, so a time-split training part never reads its validation frames). Returns normalised
         features (F, 126), the audio (samples,) resampled to the window's length (its pitch moves
-        with the tempo, as a higher or lower voice: a phase vocoder keeping the pitch cost 200 ms a
-        window, more than the training step), and the take-local word index of each frame (F,)."""
+        with the tempo, as a higher or lower voice: a phase vocoder keeping the pitch cost more than
+        the training step, docs/performance.md, "Training"), and the take-local word index of each
+        frame (F,)."""
         F, n = self.frames, motion.shape[0]
         tempo = min(tempo, (a + F) / F)                 # a window near the take's start cannot reach back
         s0 = a + F - F * tempo if tempo > 1 else float(a)
