@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any, Callable
 
 import pytest
 
@@ -70,6 +71,26 @@ def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -
 
     return common.speaker_model(tmp_path_factory.mktemp("speaker_model"), train,
                                 lambda data: build_corpus(data, shared_data / "beat2", common.SPEAKER_TAKES, split=None))
+
+
+@pytest.fixture
+def conditioned_windows(monkeypatch: pytest.MonkeyPatch) -> Callable[[Any], list[list[int]]]:
+    """``record(gen)``: until the test ends, ``gen``'s sampler appends the windows of each
+    conditioning call to the list ``record`` returns (the real conditioning still runs), so a test
+    sees which windows a request conditioned and sampled."""
+
+    def record(gen: Any) -> list[list[int]]:
+        calls: list[list[int]] = []
+        real = gen.sampler.condition
+
+        def counting(wav, words, plan, windows, speaker=0):
+            calls.append(list(windows))
+            return real(wav, words, plan, windows, speaker)
+
+        monkeypatch.setattr(gen.sampler, "condition", counting)
+        return calls
+
+    return record
 
 
 # A test that needs a trained model (the tiny models train for a minute on first use) or the full

@@ -106,34 +106,24 @@ def test_bad_sampling_settings_name_the_field_and_its_range(gen, speech):
         gen.generate(wav, words, S(), fps=0.0)
 
 
-def test_local_reroll_returns_exactly_the_full_rerolls_frames(gen, shared_data):
+def test_local_reroll_returns_exactly_the_full_rerolls_frames(gen, shared_data, conditioned_windows):
     # 60 s: a one-slot reroll asked for a span samples one window and decodes the windows covering
     # the span, and gives the same tokens and, on the span, the same frames as the whole-take reroll.
     wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")[: 60 * 16000]
     words = [w for w in load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid") if w.start < 60]
     take = gen.generate(wav, words, S(candidates=1, seed=2), fps=30.0)
-    conditioned = []
-    real_condition = gen.sampler.condition
-
-    def counting_condition(wav_, words_, plan, windows, speaker=0):
-        conditioned.append(list(windows))
-        return real_condition(wav_, words_, plan, windows, speaker)
-
-    gen.sampler.condition = counting_condition
-    try:
-        for slot, span in ((150, (438, 474)), (14, (30, 66)), (0, (0, 12)), (take.tokens.shape[1] - 1, (1785, 1800))):
-            full = gen.reroll(wav, words, take.tokens[0], [slot], S(seed=5), fps=30.0)
-            conditioned.clear()
-            local = gen.reroll(wav, words, take.tokens[0], [slot], S(seed=5), fps=30.0, frames=span)
-            assert [len(w) for w in conditioned] == [1], conditioned  # one window conditioned and sampled
-            np.testing.assert_array_equal(local.tokens, full.tokens)
-            assert local.first_frame == span[0] and local.num_frames == span[1] - span[0]
-            # Same rotations (q or -q: the local span starts its own sign-continuous run).
-            dots = np.abs(np.sum(local.quats[0] * full.quats[0, span[0]:span[1]], axis=-1))
-            assert dots.min() > 1 - 1e-5
-            assert not np.array_equal(full.tokens[0, slot], take.tokens[0, slot]) or slot == 0
-    finally:
-        gen.sampler.condition = real_condition
+    conditioned = conditioned_windows(gen)
+    for slot, span in ((150, (438, 474)), (14, (30, 66)), (0, (0, 12)), (take.tokens.shape[1] - 1, (1785, 1800))):
+        full = gen.reroll(wav, words, take.tokens[0], [slot], S(seed=5), fps=30.0)
+        conditioned.clear()
+        local = gen.reroll(wav, words, take.tokens[0], [slot], S(seed=5), fps=30.0, frames=span)
+        assert [len(w) for w in conditioned] == [1], conditioned  # one window conditioned and sampled
+        np.testing.assert_array_equal(local.tokens, full.tokens)
+        assert local.first_frame == span[0] and local.num_frames == span[1] - span[0]
+        # Same rotations (q or -q: the local span starts its own sign-continuous run).
+        dots = np.abs(np.sum(local.quats[0] * full.quats[0, span[0]:span[1]], axis=-1))
+        assert dots.min() > 1 - 1e-5
+        assert not np.array_equal(full.tokens[0, slot], take.tokens[0, slot]) or slot == 0
     with pytest.raises(InputError, match="frames"):
         gen.reroll(wav, words, take.tokens[0], [3], S(seed=5), fps=30.0, frames=(10, 5))
 

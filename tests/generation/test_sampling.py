@@ -18,7 +18,7 @@ def gen(tiny_model):
     return Generator(tiny_model)
 
 
-def test_only_free_slots_are_sampled_and_only_their_windows_conditioned(gen, shared_data):
+def test_only_free_slots_are_sampled_and_only_their_windows_conditioned(gen, shared_data, conditioned_windows):
     wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
     words = load_transcript(shared_data / "speech" / "acoustic_corpus.TextGrid")
     plan = plan_windows(num_slots_for(len(wav) / 16000), gen.window_slots)
@@ -26,21 +26,11 @@ def test_only_free_slots_are_sampled_and_only_their_windows_conditioned(gen, sha
     slot = 40
     locked = take.tokens.copy()
     locked[:, slot] = -1
-    conditioned: list[list[int]] = []
-    real_condition = gen.sampler.condition
-
-    def counting_condition(wav_, words_, plan_, windows, speaker=0):
-        conditioned.append(list(windows))
-        return real_condition(wav_, words_, plan_, windows, speaker)
-
-    gen.sampler.condition = counting_condition
-    try:
-        tokens = gen.sampler.sample(wav, words, plan, S(candidates=1, seed=3, beat_choices=2), locked=locked)
-        one_free = list(conditioned)
-        conditioned.clear()
-        none_free = gen.sampler.sample(wav, words, plan, S(candidates=1, seed=3), locked=take.tokens)
-    finally:
-        gen.sampler.condition = real_condition
+    conditioned = conditioned_windows(gen)
+    tokens = gen.sampler.sample(wav, words, plan, S(candidates=1, seed=3, beat_choices=2), locked=locked)
+    one_free = list(conditioned)
+    conditioned.clear()
+    none_free = gen.sampler.sample(wav, words, plan, S(candidates=1, seed=3), locked=take.tokens)
     # One window (holding the slot) conditioned and sampled, though the slot may lie in two windows'
     # overlap: the second pass finds it filled.
     assert len(one_free) == 1 and len(one_free[0]) == 1, one_free
