@@ -122,13 +122,7 @@ def _pick_scene(name: str | None) -> Any:
 
 def _is_smplx(obj: Any) -> bool:
     """An SMPL-X armature, or one with a stored bone map (operators/rig/map_storage.py)."""
-    if stored_map(obj):
-        return True
-    try:
-        armature.find_smplx_bones(obj)
-    except SpeechGesturesError:
-        return False
-    return True
+    return bool(stored_map(obj)) or armature.smplx_bones_or_none(obj) is not None
 
 
 def _pick_armature(context: Any, name: str | None) -> Any:

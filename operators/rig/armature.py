@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import bpy
 import numpy as np
 
-from ...errors import InputError
+from ...errors import InputError, SpeechGesturesError
 from .linked import check_animatable
 from ...core.motion.rotations import matrix_to_quat, quat_conjugate, quat_mul
 from ...core.motion.hand_pose import FINGER_JOINT_NAMES, finger_quats
@@ -237,6 +237,15 @@ def find_smplx_bones(armature_obj: Any, required: Sequence[str] = BODY_JOINT_NAM
                          "Use an SMPL-X armature (Add > SMPL-X Armature, or the official SMPL-X add-on), "
                          "or rename its bones to the SMPL-X joint names.")
     return found
+
+
+def smplx_bones_or_none(armature_obj: Any) -> dict[str, Any] | None:
+    """:func:`find_smplx_bones` for the body joints, or None (no error) when ``armature_obj`` is not
+    an SMPL-X armature: the test every caller that also handles other rigs makes first."""
+    try:
+        return find_smplx_bones(armature_obj)
+    except SpeechGesturesError:
+        return None
 
 
 def rest_correction(armature_obj: Any, bone_names: Sequence[str],

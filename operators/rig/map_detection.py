@@ -13,7 +13,7 @@ from typing import Any
 
 from ...core.rig.bone_names import MAP_JOINTS, detect_bone_map
 from ...core.rig.retarget import REQUIRED_JOINTS
-from ...errors import InputError, SpeechGesturesError
+from ...errors import InputError
 from . import armature, linked
 from .map_storage import MANUAL_SCHEME, SMPLX_SCHEME, store_map
 
@@ -29,10 +29,7 @@ _RIGIFY_TORSO_PROPS = {"neck_follow": 1.0, "head_follow": 1.0}  # neck and head 
 def detect(obj: Any) -> tuple[dict[str, str], str]:
     """(joint -> bone, scheme) detected from the armature's bone names and tree."""
     armature.check_armature(obj)
-    try:
-        found = armature.find_smplx_bones(obj)
-    except SpeechGesturesError:
-        found = None
+    found = armature.smplx_bones_or_none(obj)
     if found is not None:
         return {j: pb.name for j, pb in found.items() if j in MAP_JOINTS}, SMPLX_SCHEME
     bones = list(obj.data.bones)

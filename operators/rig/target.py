@@ -20,7 +20,7 @@ from ...core.motion.body_mask import hands_in
 from ...core.motion.hand_pose import FINGER_JOINT_NAMES
 from ...core.motion.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from ...core.rig.retarget import RetargetPlan, TargetSkeleton
-from ...errors import InputError, SpeechGesturesError
+from ...errors import InputError
 from . import armature, linked
 from .map_detection import detect, map_bones, missing_arms, use_rigify_fk
 from .map_storage import MANUAL_SCHEME, SMPLX_SCHEME, map_settings, stored_map
@@ -138,10 +138,7 @@ def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
     bones = stored_map(obj)
     scheme = map_settings(obj).scheme if bones is not None else ""
     if bones is None:
-        try:
-            found = armature.find_smplx_bones(obj)
-        except SpeechGesturesError:
-            found = None
+        found = armature.smplx_bones_or_none(obj)
         if found is not None:
             return RigTarget(obj, [found[j].name for j in BODY_JOINT_NAMES], None, SMPLX_SCHEME)
         if not linked.map_is_local(obj):
@@ -166,8 +163,7 @@ def rig_target(obj: Any, detect_missing: bool = True) -> RigTarget:
 
 
 def _smplx_names(obj: Any) -> dict[str, str]:
-    try:
-        found = armature.find_smplx_bones(obj)
-    except SpeechGesturesError:
+    found = armature.smplx_bones_or_none(obj)
+    if found is None:
         return {"pelvis": "\0"}  # never equal: not an SMPL-X armature
     return {j: found[j].name for j in BODY_JOINT_NAMES}
