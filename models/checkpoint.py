@@ -61,11 +61,8 @@ def _tensor_bytes(tensors: dict[str, torch.Tensor], path: Path) -> None:
 
 
 def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict, list]:
@@ -139,12 +136,18 @@ def read_json(path: str | Path, hint: str = REINSTALL) -> Any:
         raise ModelError(f"{path} is damaged: it is not valid JSON ({e}).", hint) from None
 
 
-def read_tensors(path: str | Path, hint: str = REINSTALL) -> dict[str, torch.Tensor]:
-    """Tensors of a safetensors file (no pickle); ModelError when missing, damaged or non-finite."""
+def _weights_file(path: str | Path) -> Path:
+    """``path`` as a Path; ModelError naming the folder when it has no such weights file."""
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"Model folder {path.parent} has no {path.name}.",
                          "Train that part first, or point to a complete model folder.")
+    return path
+
+
+def read_tensors(path: str | Path, hint: str = REINSTALL) -> dict[str, torch.Tensor]:
+    """Tensors of a safetensors file (no pickle); ModelError when missing, damaged or non-finite."""
+    path = _weights_file(path)
     try:
         tensors = load_file(str(path))
     except Exception as e:  # SafetensorError (truncated, random bytes), OSError; the library has no common base
@@ -250,10 +253,7 @@ def load_module(folder: str | Path, part: str, build: Callable) -> tuple[torch.n
 
 def weight_shapes(path: str | Path, hint: str = REINSTALL) -> dict[str, tuple[int, ...]]:
     """Tensor name -> shape from a safetensors file's header alone (no tensor is read)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ModelError(f"Model folder {path.parent} has no {path.name}.",
-                         "Train that part first, or point to a complete model folder.")
+    path = _weights_file(path)
     try:
         with safe_open(str(path), "pt") as f:
             return {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}

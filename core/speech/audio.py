@@ -239,8 +239,5 @@ def file_hash(path: str | Path) -> str:
     path = Path(path)
     if not path.is_file():
         raise AudioError(f"Audio file not found: {path}", "Check the path of the sound file.")
-    h = hashlib.sha1()
     with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha1").hexdigest()
