@@ -280,7 +280,8 @@ def test_metrics_module_does_not_import_torch():
 
     code = ("import sys, speech_gestures.core.evaluation.metrics as m; "
             "assert 'torch' not in sys.modules, 'torch imported'")
-    subprocess.run([sys.executable, "-c", code], check=True)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
 
 
 # -- FGD ------------------------------------------------------------------------------------------
