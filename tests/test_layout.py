@@ -48,7 +48,9 @@ def test_package_imports_without_bpy_and_light_modules_without_torch():
 
 
 def test_no_pickle_in_model_loading():
-    for path in (ROOT / "models").rglob("*.py"):
+    paths = sorted((ROOT / "models").rglob("*.py"))
+    assert paths, ROOT / "models"  # the check below would pass on nothing
+    for path in paths:
         text = path.read_text()
         assert "torch.load(" not in text and "pickle" not in _imports(path), path
 

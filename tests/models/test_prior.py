@@ -160,6 +160,7 @@ def test_prefix_caches_equal_the_full_pass_keys_and_values(model_cond):
     with torch.no_grad():
         _, full = model.temporal(prefix)
         only = model.temporal_prefix(prefix)
+    assert len(full) > 0  # one cache per temporal layer
     for a, b in zip(full, only, strict=True):
         assert torch.allclose(a.keys, b.keys, atol=1e-6) and torch.allclose(a.values, b.values, atol=1e-6)
 

@@ -74,6 +74,7 @@ def test_two_ranks_give_the_gradients_and_codebook_of_one_process(windows, tmp_p
     one = _steps(windows, tmp_path / "one", 1, 3, threshold=0.0)[0]
     acc = _steps(windows, tmp_path / "acc", 1, 3, threshold=0.0, micro=3)[0]  # gradient accumulation
     r0, r1 = _steps(windows, tmp_path / "two", 2, 3, threshold=0.0)
+    assert any(name.startswith("grad.") for name in one), sorted(one)  # the loop below compares something
     for name, g in one.items():
         if name.startswith("grad."):
             torch.testing.assert_close(r0[name], g, rtol=1e-4, atol=1e-6)
