@@ -24,7 +24,7 @@ def _quats(arm, bone: str, frames: range) -> np.ndarray:
 
 
 def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: Path) -> None:
-    tk, rr = ext.takes, ext.reroll
+    store, rr = ext.store, ext.reroll
     scene, strip = FIXTURE.open(25, tmp_path)
     shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
     assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
@@ -38,10 +38,10 @@ def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: 
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=5)
         assert ret == {"FINISHED"}, out
         takes[gain] = arm.animation_data.action
-        tags = tk.TakeTags.read(takes[gain])
+        tags = store.TakeTags.read(takes[gain])
         assert tags.speech_gain == gain, tags.speech_gain
         motion[gain] = _quats(arm, "right_elbow", frames)
-    np.testing.assert_array_equal(tk.TakeTags.read(takes[0.0]).token_array(), tk.TakeTags.read(takes[1.0]).token_array())
+    np.testing.assert_array_equal(store.TakeTags.read(takes[0.0]).token_array(), store.TakeTags.read(takes[1.0]).token_array())
     assert np.abs(motion[0.0] - motion[1.0]).max() > 1e-3, "the panel's Calm in Pauses did not reach the engine"
 
     take = takes[0.0]
@@ -49,8 +49,8 @@ def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: 
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["speech_gain"] == 0.0
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot, slot=6, seed=9)
     assert ret == {"FINISHED"}, out
-    assert tk.TakeTags.read(take).speech_gain == 0.0
-    del take[tk.TAG]["speech_gain"]  # a take from before the setting had the full calming
+    assert store.TakeTags.read(take).speech_gain == 0.0
+    del take[store.TAG]["speech_gain"]  # a take from before the setting had the full calming
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["speech_gain"] == 1.0
 
 
