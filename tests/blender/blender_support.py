@@ -179,6 +179,15 @@ class StripSource:
 # The strip a test makes itself (needs Audaspace), and the fixture's (scripts/make_blend_fixture.py).
 CREATED = StripSource("created", start=37, trims=(10, 20))
 FIXTURE = StripSource("fixture", start=37, trims=(12, 30))
+
+
+def fixture_with_armature(folder: Path, name: str = "SMPLX", fps: int = 25) -> tuple[Any, Any, Any]:
+    """The fixture's strip at ``fps`` with the example's TextGrid beside its audio (Generate finds it
+    there) and a new SMPL-X armature ``name``, the active object: (scene, strip, armature)."""
+    scene, strip = FIXTURE.open(fps, folder)
+    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
+    assert bpy.ops.speech_gestures.add_armature(name=name) == {"FINISHED"}
+    return scene, strip, bpy.context.active_object
 SOURCES = (FIXTURE, CREATED)
 # For @pytest.mark.parametrize("src", **PER_SOURCE): test ids [fixture] and [created].
 PER_SOURCE = {"argvalues": SOURCES, "ids": [s.label for s in SOURCES]}

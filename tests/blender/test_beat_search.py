@@ -4,21 +4,17 @@ it, and its rerolls use it again even after the panel changed; a take from befor
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from blender_support import FIXTURE, TEXTGRID, run_op
+from blender_support import fixture_with_armature, run_op
 
 
 def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -> None:
     store, rr = ext.store, ext.reroll
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
-    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
-    arm = bpy.context.active_object
+    scene, _strip, arm = fixture_with_armature(tmp_path)
     settings = scene.speech_gestures
     tokens = {}
     for n in (1, 3):

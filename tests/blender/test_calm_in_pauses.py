@@ -5,13 +5,12 @@ moved on; a take from before the setting rerolls with the full calming it was ma
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from blender_support import FIXTURE, TEXTGRID, run_op
+from blender_support import fixture_with_armature, run_op
 
 
 def _quats(arm, bone: str, frames: range) -> np.ndarray:
@@ -25,10 +24,7 @@ def _quats(arm, bone: str, frames: range) -> np.ndarray:
 
 def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: Path) -> None:
     store, rr = ext.store, ext.reroll
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
-    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
-    arm = bpy.context.active_object
+    scene, strip, arm = fixture_with_armature(tmp_path)
     settings = scene.speech_gestures
     assert settings.beat_choices == 1 and settings.speech_gain == 1.0  # the defaults: fast, fully calmed
     frames = range(strip.frame_final_start, strip.frame_final_end, 3)

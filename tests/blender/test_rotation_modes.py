@@ -7,13 +7,12 @@ come from the tiny model through the engine."""
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from blender_support import FIXTURE, TEXTGRID, artist_keys, pose_rotations, rig_snapshot, run_op
+from blender_support import artist_keys, fixture_with_armature, pose_rotations, rig_snapshot, run_op
 
 EULER_ARMS = tuple(f"{side}_{part}" for side in ("left", "right") for part in ("collar", "shoulder", "elbow", "wrist"))
 KEYED = ("left_shoulder", "left_knee")  # the artist keys rotation_euler on an arm and a leg
@@ -27,10 +26,7 @@ POSED = {  # bones the artist posed without keys, in other modes: (mode, propert
 def euler_rig(tmp_path: Path):
     """The fixture's 25 fps strip, its transcript, and an SMPL-X armature with Euler arms playing the
     artist's Euler action."""
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
-    assert bpy.ops.speech_gestures.add_armature(name="Euler") == {"FINISHED"}
-    arm = bpy.context.active_object
+    scene, strip, arm = fixture_with_armature(tmp_path, name="Euler")
     pose = arm.pose.bones
     for name in EULER_ARMS + ("left_knee",):
         pose[name].rotation_mode = "XYZ"

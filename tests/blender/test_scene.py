@@ -7,14 +7,13 @@ the arms; Generate layers the take over it through the NLA (operators/takes/laye
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 import pytest
 
-from blender_support import FIXTURE, TEXTGRID, artist_keys, rig_snapshot, run_op
+from blender_support import artist_keys, fixture_with_armature, rig_snapshot, run_op
 
 LEGS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")
 ARMS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")
@@ -22,10 +21,7 @@ ARMS = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")
 
 def walking_rig(tmp_path: Path):
     """The fixture's 25 fps strip, its transcript, and an SMPL-X armature playing the artist's walk."""
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
-    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
-    arm = bpy.context.active_object
+    scene, strip, arm = fixture_with_armature(tmp_path)
     pose = arm.pose.bones
     for f in range(1, 501, 20):  # a walk: legs swing, the pelvis bobs and moves on; the arms hold a pose
         s = math.sin(f / 20.0 * math.pi)

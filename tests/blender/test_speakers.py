@@ -4,21 +4,18 @@ before speakers rerolls with the model's default). A tiny model of three speaker
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from blender_support import FIXTURE, TEXTGRID, run_op
+from blender_support import fixture_with_armature, run_op
 
 
 def _scene(tmp_path: Path):
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
+    scene, _strip, arm = fixture_with_armature(tmp_path)
     scene.speech_gestures.mask = "FULL"
-    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
-    return scene, bpy.context.active_object
+    return scene, arm
 
 
 def test_take_records_its_speaker_and_rerolls_with_it(ext, speaker_model, tmp_path: Path) -> None:
