@@ -4,28 +4,24 @@ it, and its rerolls use it again even after the panel changed; a take from befor
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from blender_support import FIXTURE, TEXTGRID, run_op
+from blender_support import fixture_with_armature, run_op
 
 
 def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -> None:
-    tk, rr = ext.takes, ext.reroll
-    scene, strip = FIXTURE.open(25, tmp_path)
-    shutil.copy(TEXTGRID, Path(bpy.path.abspath(strip.sound.filepath)).with_suffix(".TextGrid"))
-    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
-    arm = bpy.context.active_object
+    store, rr = ext.store, ext.reroll
+    scene, _strip, arm = fixture_with_armature(tmp_path)
     settings = scene.speech_gestures
     tokens = {}
     for n in (1, 3):
         settings.beat_choices = n
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=1, seed=5)
         assert ret == {"FINISHED"}, out
-        tags = tk.TakeTags.read(arm.animation_data.action)
+        tags = store.TakeTags.read(arm.animation_data.action)
         assert tags.beat_choices == n, tags.beat_choices
         tokens[n] = tags.token_array()
     # Choosing among 3 samples per window gives other tokens than sampling once, same seed.
@@ -35,7 +31,7 @@ def test_take_records_its_beat_search_and_rerolls_with_it(ext, tmp_path: Path) -
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["beat_choices"] == 3
     ret, out = run_op(bpy.ops.speech_gestures.reroll_slot, slot=6, seed=9)
     assert ret == {"FINISHED"}, out
-    assert tk.TakeTags.read(take).beat_choices == 3
+    assert store.TakeTags.read(take).beat_choices == 3
     # A take from before beat search reads as 1 and rerolls sampling once.
-    del take[tk.TAG]["beat_choices"]
+    del take[store.TAG]["beat_choices"]
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["beat_choices"] == 1
