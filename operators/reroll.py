@@ -102,7 +102,10 @@ def prepare_reroll(context: bpy.types.Context, *, slot: int = -1, seed: int = -1
         raise InputError(f"{arm.name!r} plays no Speech Gestures take.",
                          "Generate takes, or pick one with 'Use Take', before rerolling a slot.")
     tags = store.TakeTags.read(action)
-    if slot < 0:
+    if slot < -1 or seed < -1:
+        name, value, auto = ("slot", slot, "the slot under the playhead") if slot < -1 else ("seed", seed, "a new seed")
+        raise InputError(f"There is no {name} {value}; only -1 stands for {auto}.", f"Give a {name} of 0 or more, or -1.")
+    if slot == -1:
         frame = context.scene.frame_current
         slot = store.slot_at_frame(tags, frame)
         if slot is None:
@@ -232,10 +235,12 @@ class SPEECH_GESTURES_OT_reroll_slot(EngineJobOperator, ArmatureOperator, bpy.ty
     bl_label = "Reroll Slot"
     bl_options = {"REGISTER", "UNDO"}
 
+    # Soft limits only: Blender clamps a value outside a hard range, so slot=-7 would reroll the
+    # slot under the playhead and seed=-9 a derived seed; prepare_reroll refuses them instead.
     slot: IntProperty(name="Slot", description="Slot to resample (-1: the slot under the playhead)", default=-1,
-                      min=-1)
+                      soft_min=-1)
     seed: IntProperty(name="Seed", description="Random seed (-1: a new one derived from the take's seed)",
-                      default=-1, min=-1, max=LIMITS["seed"][1])
+                      default=-1, soft_min=-1, soft_max=LIMITS["seed"][1])
     fade: FloatProperty(name="Cross-fade (s)",
                         description="Seconds on each side of the slot over which the new motion blends into the old",
                         default=DEFAULT_FADE_S, min=0.0, max=MAX_FADE_S)

@@ -24,6 +24,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ...errors import InputError, MotionError
+from ...limits import LIMITS
 from ...core.motion.skeleton import BODY_JOINT_NAMES
 from ...core.motion.windows import SLOT_SECONDS
 
@@ -109,6 +110,7 @@ class TakeTags:
             tags = cls(**values)
         except (TypeError, ValueError) as err:
             raise MotionError(f"The tags of {label} are damaged ({err}).", "Generate a new take.") from err
+        _check_extent(tags, label)
         if len(tags.tokens) != tags.num_slots * tags.depth:
             raise MotionError(f"The take stores {len(tags.tokens)} tokens, but {tags.num_slots} slots x {tags.depth} "
                               f"levels need {tags.num_slots * tags.depth}.",
@@ -161,6 +163,20 @@ def _bone_rotations(stored: str) -> tuple:
 
 
 _TYPES["bone_rotations"] = _bone_rotations
+
+
+def _check_extent(tags: "TakeTags", label: str) -> None:
+    """MotionError for tags whose length or rate no take can have (edited by hand): a reroll or a
+    redraw sizes its arrays from them, so ``num_frames = 2**31 - 1`` must be refused, not allocated."""
+    lo, hi = LIMITS["fps"]
+    longest = LIMITS["seconds"][1]
+    ok = (math.isfinite(tags.fps) and lo <= tags.fps <= hi and 1 <= tags.num_frames <= math.ceil(longest * hi) + 1
+          and tags.num_frames <= math.ceil(longest * tags.fps) + 1 and 1 <= tags.depth <= 16
+          and 1 <= tags.num_slots <= math.ceil(tags.num_frames / tags.fps / SLOT_SECONDS) + 1)
+    if not ok:
+        raise MotionError(f"The tags of {label} give an impossible extent ({tags.num_frames} frames at {tags.fps:g} fps, "
+                          f"{tags.num_slots} slots x {tags.depth} levels).",
+                          "The take's tags were edited or damaged; generate a new take.")
 
 
 def _raw_tags(action: Any) -> dict | None:

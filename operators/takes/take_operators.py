@@ -119,8 +119,8 @@ class SPEECH_GESTURES_OT_use_candidate(TakeOperator, bpy.types.Operator):
     bl_label = "Use Take"
     bl_options = {"REGISTER", "UNDO"}
 
-    index: IntProperty(name="Take", description="Take number within its generation (1 = first)", default=1, min=1,
-                       max=64)
+    index: IntProperty(name="Take", description="Take number within its generation (1 = first)", default=1,
+                       soft_min=1, soft_max=64)  # soft: Blender clamps to a hard range, and take 1 is no answer to -5
     action: StringProperty(name="Action", description="Name of the take's Action (overrides the number)", default="")
 
     def act_on(self, obj: Any) -> str:
@@ -135,7 +135,7 @@ class SPEECH_GESTURES_OT_delete_take(TakeOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     index: IntProperty(name="Take", description="Take number within the active generation (0 = the playing take)",
-                       default=0, min=0, max=64)
+                       default=0, soft_min=0, soft_max=64)  # soft: a clamped -5 would delete the playing take
     action: StringProperty(name="Action", description="Name of the take's Action (overrides the number)", default="")
 
     def act_on(self, obj: Any) -> str:
@@ -151,7 +151,7 @@ class SPEECH_GESTURES_OT_jump_to_slot(ReportingOperator, bpy.types.Operator):
     bl_options = {"REGISTER"}
 
     slot: IntProperty(name="Slot", description="Slot number (0.2 s each, from the strip's first frame)",
-                      default=0, min=0)
+                      default=0, soft_min=0)  # soft: an out-of-range slot is refused by slot_frame_range, not clamped
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
