@@ -30,6 +30,10 @@ class _Server:
         self.generators: dict[tuple[str, str], Any] = {}
         self.audio_cache: dict[tuple, tuple] = {}  # see audio()
         self.cancelled: set[int] = set()
+        # Ids of the requests queued or running: a cancel for any other id (a request that has
+        # finished, or never came) is dropped, so it cannot cancel a later request reusing the id.
+        self.pending: set[int] = set()
+        self.pending_lock = threading.Lock()
         self.requests: "queue.Queue[dict | None]" = queue.Queue()
         # Set when the parent has gone (stdin closed, or stdout no longer writable): the running
         # request stops at its next check, as if cancelled, and the loop exits.
@@ -79,10 +83,13 @@ class _Server:
         except SpeechGesturesError as e:
             self.send({"id": request_id(e), "event": "error", "error": e.to_dict()})
             return
-        if req["cmd"] == "cancel":
-            self.cancelled.add(req["target"])
-        else:
-            self.requests.put(req)
+        with self.pending_lock:
+            if req["cmd"] == "cancel":
+                if req["target"] in self.pending:
+                    self.cancelled.add(req["target"])
+                return
+            self.pending.add(req.get("id", 0))
+        self.requests.put(req)
 
     def run(self) -> int:
         threading.Thread(target=self.read_stdin, daemon=True).start()
@@ -108,7 +115,9 @@ class _Server:
                 "type": "EngineError", "message": f"Internal engine error: {type(e).__name__}: {e}",
                 "hint": "Please report this with the engine log."}})
         finally:
-            self.cancelled.discard(rid)  # ids may be reused; a late cancel must not hit the next one
+            with self.pending_lock:  # ids may be reused; a late cancel must not hit the next one
+                self.pending.discard(rid)
+                self.cancelled.discard(rid)
         return None
 
     def stop_requested(self, rid: int) -> bool:

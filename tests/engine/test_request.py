@@ -222,3 +222,16 @@ def test_any_generate_or_reroll_gets_a_result_or_a_typed_error(harness, take_fie
     assert events[-1]["id"] == 1
     last = events[-1]
     event(f"{cmd}: " + (last["event"] if last["event"] == "result" else last["error"]["type"]))
+
+
+def test_a_late_cancel_is_dropped_and_cannot_cancel_a_later_request_with_its_id():
+    h = Harness()
+    assert h.feed(b'{"id": 3, "cmd": "ping"}')[-1]["event"] == "result"
+    h.feed(b'{"id": 4, "cmd": "cancel", "target": 3}')  # its target finished already
+    assert 3 not in h.server.cancelled
+    # A cancel for a queued request is kept until that request has run, then forgotten.
+    h.server.accept(b'{"id": 3, "cmd": "ping"}')
+    h.server.accept(b'{"id": 5, "cmd": "cancel", "target": 3}')
+    assert h.server.stop_requested(3)
+    h.server.serve(h.server.requests.get_nowait())
+    assert 3 not in h.server.cancelled and not h.server.pending
