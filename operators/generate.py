@@ -38,7 +38,8 @@ from .rig.pelvis import pelvis_bone, pelvis_keys
 from .rig.armature import active_armature_or_error
 from .takes import layers, rotation_modes
 from .engine import model_info
-from .properties import (custom_joint_names, influence_property, mask_property, sampling_property, weight_shift_property)
+from .properties import (custom_joint_names, influence_property, mask_property, sampling_properties,
+                         weight_shift_property)
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
 
@@ -238,13 +239,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
                                             "JSON). Empty: a Text named like the strip or a file beside the audio"),
                                default="")
     # Unset, each falls back to the scene setting of the same name (``_setting``).
-    candidates: sampling_property("candidates")
-    top_k: sampling_property("top_k")
-    temperature: sampling_property("temperature")
-    seed: sampling_property("seed")
-    guidance: sampling_property("guidance")
-    beat_choices: sampling_property("beat_choices")
-    speech_gain: sampling_property("speech_gain", subtype="FACTOR")
+    __annotations__.update(sampling_properties())  # candidates .. speech_gain, here in the property order
     speaker: StringProperty(name="Speaker",
                             description="Speaker (style) of a multi-speaker model (unset: the Sampling panel's "
                                         "Speaker menu; empty: the model's first)",

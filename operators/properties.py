@@ -41,10 +41,20 @@ def sampling_property(field: str, **overrides) -> Any:
     name, description = _SAMPLING_UI[field]
     lo, hi = LIMITS[field]
     kw = dict(name=name, description=description, default=getattr(_DEFAULTS, field), min=lo, max=hi, options=set())
-    if field in ("temperature", "guidance", "speech_gain"):
+    if field == "speech_gain":  # a 0-1 share: a slider
+        return FloatProperty(**{**kw, "subtype": "FACTOR", **overrides})
+    if field in ("temperature", "guidance"):
         kw.update(soft_max=min(hi, 3.0), step=5, precision=2)
         return FloatProperty(**{**kw, **overrides})
     return IntProperty(**{**kw, **overrides})
+
+
+
+def sampling_properties() -> dict[str, Any]:
+    """{field: Blender property} of every SamplingSettings field but the speaker (a name the model's
+    menu sets), in the dataclass's order: the Sampling panel's settings and the Generate operator's
+    options are the same list. Used as ``__annotations__.update(sampling_properties())`` in a class body."""
+    return {name: sampling_property(name) for name in _SAMPLING_UI}
 
 
 MASK_ITEMS = [
@@ -97,13 +107,7 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
         default="",
         options=set(),
     )
-    candidates: sampling_property("candidates")
-    top_k: sampling_property("top_k")
-    temperature: sampling_property("temperature")
-    seed: sampling_property("seed")
-    guidance: sampling_property("guidance")
-    beat_choices: sampling_property("beat_choices")
-    speech_gain: sampling_property("speech_gain", subtype="FACTOR")
+    __annotations__.update(sampling_properties())  # candidates .. speech_gain, here in the property order
     # The speaker (style) is a name, saved as it is: the menu over it is rebuilt from the model the
     # engine reports (operators/engine/model_info.py), so a file keeps its choice across models and sessions.
     speaker: StringProperty(

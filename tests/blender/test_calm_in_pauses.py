@@ -50,6 +50,13 @@ def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: 
     assert rr.prepare_reroll(bpy.context, slot=6, seed=9).params["speech_gain"] == 1.0
 
 
-def test_calm_in_pauses_is_a_factor_slider_over_its_range(ext) -> None:
-    prop = bpy.types.Scene.bl_rna.properties["speech_gestures"].fixed_type.properties["speech_gain"]
+def test_calm_in_pauses_is_a_factor_slider_and_generate_has_the_panels_sampling_options(ext) -> None:
+    scene_props = bpy.types.Scene.bl_rna.properties["speech_gestures"].fixed_type.properties
+    prop = scene_props["speech_gain"]
     assert (prop.name, prop.hard_min, prop.hard_max, prop.subtype) == ("Calm in Pauses", 0.0, 1.0, "FACTOR")
+    op_props = bpy.ops.speech_gestures.generate.get_rna_type().properties
+    fields = ["candidates", "top_k", "temperature", "seed", "guidance", "beat_choices", "speech_gain"]
+    assert [p.identifier for p in op_props if p.identifier in fields] == fields  # in this order, as the panel's
+    for name in fields:
+        a, b = scene_props[name], op_props[name]
+        assert (a.name, a.default, a.hard_min, a.hard_max) == (b.name, b.default, b.hard_min, b.hard_max), name
