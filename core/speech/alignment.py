@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Callable
 
 import numpy as np
 
 from .pauses import speech_chunks
 from .pronounce import pronounce
-from .sphinx import decode, decoder, spoken
+from .sphinx import decode, decoder, restart, spoken
 from .word_timing import estimate_word_times
-from .words import Word, normalize_word, spread_words
+from .words import TimedWords, Word, normalize_word, spread_words
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,8 @@ MAX_UNKNOWN_FRACTION = 0.5
 
 
 def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
-                warnings: list[str] | None = None) -> list[Word]:
+                warnings: list[str] | None = None,
+                progress: Callable[[float], None] | None = None) -> TimedWords:
     """Word times for untimed ``tokens`` spoken in ``wav``.
 
     Args:
@@ -54,31 +56,35 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
         wav: (S,) float waveform at ``sr`` (16 kHz: the acoustic model's rate).
         sr: sample rate; only 16000 is aligned, other rates get the estimate.
         warnings: if given, what could not be aligned is appended here (else logged).
+        progress: if given, called with the fraction of the recording aligned after each chunk
+            (it may raise to stop the alignment, e.g. a cancelled request's CancelledError).
 
     Returns:
-        one Word per non-empty token, in order, with the token's spelling.
+        one Word per non-empty token, in order, with the token's spelling; its ``source`` is
+        ``aligned``, or ``estimated`` when no chunk could be aligned (the reason is a warning).
     """
     tokens = [t for t in tokens if normalize_word(t)]
     wav = None if wav is None else np.asarray(wav).reshape(-1)
     if not tokens or wav is None or len(wav) == 0:
-        return estimate_word_times(tokens, wav, sr)  # raises the transcript errors it documents
+        return _estimated(tokens, wav, sr)  # raises the transcript errors the estimate documents
     if sr != 16000:
         _warn(warnings, f"Audio at {sr} Hz cannot be aligned (16 kHz needed); word times are estimated.")
-        return estimate_word_times(tokens, wav, sr)
+        return _estimated(tokens, wav, sr)
     keys = [normalize_word(t) for t in tokens]
     try:
         dec, lock = decoder("align")
     except ImportError:
         _warn(warnings, "pocketsphinx is not installed, so plain text cannot be aligned; word times are "
                         "estimated from the audio (pip install pocketsphinx into the engine's Python).")
-        return estimate_word_times(tokens, wav, sr)
+        return _estimated(tokens, wav, sr)
     with lock:
+        restart("align")
         unknown = _add_pronunciations(dec, keys)
         lacking = [k for k in keys if k in unknown]  # every occurrence counts
         if len(lacking) > MAX_UNKNOWN_FRACTION * len(keys):
             _warn(warnings, f"{len(lacking)} of {len(keys)} words are not English words the aligner knows "
                             f"(e.g. '{lacking[0]}'); word times are estimated from the audio instead.")
-            return estimate_word_times(tokens, wav, sr)
+            return _estimated(tokens, wav, sr)
         unsayable = [k for k in lacking if dec.lookup_word(k) is None]
         if lacking:
             _warn(warnings, f"{len(lacking)} of {len(keys)} words are not in the pronouncing dictionary "
@@ -88,7 +94,8 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
         # Words with no pronunciation at all (another script) are left out of the grammar and
         # timed between their aligned neighbours.
         sayable = [i for i, k in enumerate(keys) if dec.lookup_word(k) is not None]
-        found = _align_chunks(dec, [tokens[i] for i in sayable], [keys[i] for i in sayable], wav, sr, warnings)
+        found, estimated = _align_chunks(dec, [tokens[i] for i in sayable], [keys[i] for i in sayable], wav, sr,
+                                         warnings, progress)
     times: list[tuple[float, float] | None] = [None] * len(tokens)
     for i, t in zip(sayable, found):
         times[i] = t
@@ -96,7 +103,13 @@ def align_words(tokens: list[str], wav: np.ndarray | None, sr: int = 16000,
     if skipped:
         _warn(warnings, f"{skipped} of {len(keys)} words were not found in the speech (not said, or said "
                         "very differently); they are timed between their neighbours.")
-    return _between_neighbours(tokens, times, len(wav) / sr)
+    source = "estimated" if estimated == len(sayable) else "aligned"
+    return TimedWords(_between_neighbours(tokens, times, len(wav) / sr), source)
+
+
+def _estimated(tokens: list[str], wav: np.ndarray | None, sr: int) -> TimedWords:
+    """Today's estimate for the whole text (core/speech/word_timing.py), marked as such."""
+    return TimedWords(estimate_word_times(tokens, wav, sr), "estimated")
 
 
 def _between_neighbours(tokens: list[str], times: list[tuple[float, float] | None],
@@ -126,8 +139,12 @@ def _between_neighbours(tokens: list[str], times: list[tuple[float, float] | Non
 
 
 def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: int,
-                  warnings: list[str] | None) -> list[tuple[float, float] | None]:
+                  warnings: list[str] | None,
+                  progress: Callable[[float], None] | None) -> tuple[list[tuple[float, float] | None], int]:
     """Align chunk after chunk, each from the first word the previous ones left.
+
+    Returns:
+        ((start, end) s or None per word, how many words got the estimate of a failed chunk).
 
     Each chunk is decoded together with up to ``LOOKAHEAD_S`` of the next one and keeps only the words that end in its own
     time: the look-ahead makes the text cross the pause where the acoustics say. Decoded alone, a
@@ -139,7 +156,11 @@ def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: 
     n = len(keys)
     times: list[tuple[float, float] | None] = [None] * n  # (start, end) s per word; None: not aligned
     pos = 0  # first word not yet placed
+    estimated = 0
+    duration = len(wav) / sr
     for c, (t0, t1, _) in enumerate(chunks):
+        if progress is not None:
+            progress(t0 / duration)
         last = c == len(chunks) - 1
         left = n - pos
         own = left * voiced[c] / voiced[c:].sum()  # this chunk's share of the words by voiced time
@@ -171,11 +192,14 @@ def _align_chunks(dec, tokens: list[str], keys: list[str], wav: np.ndarray, sr: 
                 for i, w in enumerate(estimate_word_times(tokens[pos:pos + take], piece, sr)):
                     times[pos + i] = (w.start + t0, w.end + t0)
             pos += take
+            estimated += take
             continue
         for i, (a, b) in words.items():
             times[i] = (a, b)
         pos = max(words) + 1 if words else pos
-    return times
+    if progress is not None:
+        progress(1.0)
+    return times, estimated
 
 
 def _align_chunk(dec, keys: list[str], pos: int, ends: tuple[int, int], piece: np.ndarray,

@@ -3,6 +3,9 @@
 pocketsphinx's wheel ships the CMU en-us acoustic model, a language model and CMUdict, so nothing
 is downloaded. It is imported only here and only when a decoder is first needed, so Blender-side
 code that imports core/speech stays light. A decoder is not thread-safe: each is used under its lock.
+A decoder's feature extractor adapts its noise estimate to what it hears, utterance after
+utterance; :func:`restart` makes it anew, so one recording's times never depend on what was decoded
+before it (the command line's ``align`` writes the times a Generate in another process uses).
 """
 
 from __future__ import annotations
@@ -56,6 +59,12 @@ def decoder(kind: str):
                     else {"fwdflat": False, "maxhmmpf": 3000})
             _decoders[kind] = pocketsphinx.Decoder(loglevel="FATAL", **args)
     return _decoders[kind], _locks[kind]
+
+
+def restart(kind: str) -> None:
+    """Give decoder ``kind`` a new feature extractor (0.1 ms); call it holding its lock, at the start
+    of a recording (its chunks then share the noise estimate, as one stream)."""
+    _decoders[kind].reinit_feat()
 
 
 def pcm16(wav: np.ndarray) -> bytes:

@@ -1,11 +1,12 @@
 """Transcripts: words with start/end times, from TextGrid, SRT, WebVTT, JSON or plain text.
 
-Every format ends as a list of :class:`Word` in seconds, sorted by start. Plain text has no times,
-so they are estimated from the audio (core/speech/word_timing.py). Words per model frame are in core/speech/words.py.
+Every format ends as :class:`~.words.TimedWords` (a list of :class:`Word` in seconds, sorted by
+start) whose ``source`` says where the times came from. Plain text has no times, so it is aligned
+to the audio (core/speech/alignment.py, which falls back to core/speech/word_timing.py's estimate).
+Words per model frame are in core/speech/words.py.
 
-
-Blender-side code imports this module (Text datablocks go through :func:`parse_transcript_text`),
-so it depends on numpy only.
+Blender-side code imports this module (for its suffix list and writers; the engine parses), so it
+depends on numpy only at import: pocketsphinx is imported when plain text is first aligned.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
 from ...errors import TranscriptError
 from .input_checks import MAX_WORD_CHARS, REFUSE_CHARS_PER_WORD, max_words
-from .word_timing import estimate_word_times
-from .words import Word, normalize_word, split_words, spread_words, valid_time
+from .alignment import align_words
+from .words import TimedWords, Word, normalize_word, split_words, spread_words, valid_time
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +50,8 @@ _FORMAT_HINT = ("Use a Praat TextGrid, an .srt or .vtt subtitle file, Whisper-st
 
 
 def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 16000,
-                    warnings: list[str] | None = None) -> list[Word]:
+                    warnings: list[str] | None = None,
+                    progress: Callable[[float], None] | None = None) -> TimedWords:
     """Read a transcript file as timed words.
 
     The kind comes from the extension (.TextGrid, .srt, .vtt, .json, .txt/.lab); for other
@@ -57,12 +59,13 @@ def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 1
 
     Args:
         path: transcript file; UTF-8, UTF-8 with BOM, or UTF-16 with BOM.
-        wav: (S,) speech waveform; needed only for plain text, whose times are estimated from it.
+        wav: (S,) speech waveform; needed only for plain text, which is aligned to it.
         sr: sample rate of ``wav``.
         warnings: if given, what was dropped or repaired is appended here (else logged).
+        progress: see :func:`parse_transcript_text`.
 
     Returns:
-        Words sorted by start time, each with finite times and ``end >= start``.
+        Words sorted by start time, each with finite times and ``end >= start``, and their source.
 
     Raises:
         TranscriptError: the file is missing, not text, holds no words, or is plain text without audio.
@@ -77,24 +80,28 @@ def load_transcript(path: str | Path, wav: np.ndarray | None = None, sr: int = 1
         # A .txt may well hold subtitles or a TextGrid someone renamed; plain text is the fallback.
         kind = guess_kind(text)
     try:
-        return parse_transcript_text(text, kind=kind, wav=wav, sr=sr, warnings=warnings)
+        return parse_transcript_text(text, kind=kind, wav=wav, sr=sr, warnings=warnings, progress=progress)
     except TranscriptError as err:
         raise TranscriptError(f"{path.name}: {err.message}", err.hint) from None
 
 
 def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | None = None,
-                          sr: int = 16000, warnings: list[str] | None = None) -> list[Word]:
+                          sr: int = 16000, warnings: list[str] | None = None,
+                          progress: Callable[[float], None] | None = None) -> TimedWords:
     """Parse a transcript held in a string (e.g. a Blender Text datablock).
 
     Args:
         text: the transcript's content.
         kind: one of :data:`KINDS`; guessed from the content when None.
-        wav: (S,) waveform, needed when the transcript is plain text.
+        wav: (S,) waveform, needed when the transcript is plain text (aligned to it).
         sr: sample rate of ``wav``.
         warnings: if given, what was dropped or repaired is appended here (else logged).
+        progress: plain text only: called with the fraction of the alignment done (it may raise
+            to stop it); see ``alignment.align_words``.
 
     Returns:
-        Words sorted by start time (never empty), each with finite times and ``end >= start``.
+        Words sorted by start time (never empty), each with finite times and ``end >= start``;
+        ``source`` ``textgrid`` for a timed transcript, ``aligned`` or ``estimated`` for plain text.
 
     A transcript far larger than the audio can hold (:func:`~.input_checks.max_words`: by its
     characters, then its words) is refused before the per-word work, and tokens longer than any
@@ -123,7 +130,7 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
             raise TranscriptError(
                 "A plain text transcript has no word timings, and no audio was given to estimate them.",
                 "Pass the speech audio too, or use a timed transcript (TextGrid, SRT, VTT, JSON).")
-        return estimate_word_times(tokens, wav, sr)
+        return align_words(tokens, wav, sr, warnings=warnings, progress=progress)
     if kind not in parsers:
         raise TranscriptError(f"Unknown transcript format '{kind}'.", _FORMAT_HINT)
     parsed = parsers[kind](text)
@@ -145,7 +152,7 @@ def parse_transcript_text(text: str, kind: str | None = None, wav: np.ndarray | 
         _warn(warnings, f"{len(words) - len(timed)} of {len(words)} words of the {kind} transcript have impossible "
                         f"times (e.g. '{bad.text}' at {bad.start}-{bad.end}: not a number, or ending before it "
                         "starts) and are ignored.")
-    return sorted(timed, key=lambda w: (w.start, w.end))
+    return TimedWords(sorted(timed, key=lambda w: (w.start, w.end)), "textgrid")
 
 
 def _too_big(size: str, limit: int, unit: str, duration: float | None) -> None:
@@ -593,7 +600,21 @@ def _num(x) -> float | None:
 
 
 # --------------------------------------------------------------------------------------------
-# Plain text: timings estimated from the audio
+# Plain text: the words alone, as a user edits them
+
+
+def format_text(words: Iterable[Word], pause_s: float = 0.7) -> str:
+    """Timed words as plain text: one line per phrase (a new line after a pause of at least
+    ``pause_s`` seconds), so a recognised transcript is easy to read and correct. Line breaks carry
+    no times: aligning the text again finds them in the audio."""
+    lines: list[list[str]] = []
+    last_end = None
+    for w in sorted(words, key=lambda w: w.start):
+        if last_end is None or w.start - last_end >= pause_s:
+            lines.append([])
+        lines[-1].append(w.text)
+        last_end = w.end
+    return "".join(" ".join(line) + "\n" for line in lines)
 
 
 # --------------------------------------------------------------------------------------------

@@ -25,6 +25,29 @@ class Word:
     end: float
 
 
+WORD_SOURCES = ("textgrid", "aligned", "recognised", "estimated", "none")
+"""Where a transcript's word times came from: ``textgrid`` any timed transcript (TextGrid, SRT,
+WebVTT, timed JSON, or words given with times), ``aligned`` plain text forced-aligned to the audio
+(core/speech/alignment.py; a chunk that could not be aligned has estimated times and a warning),
+``recognised`` words and times heard in the audio (core/speech/recognition.py), ``estimated``
+plain text timed from the audio's levels alone (core/speech/word_timing.py), ``none`` no words."""
+
+
+class TimedWords(list):
+    """A transcript's words (a list of :class:`Word`) and ``source``, where their times came from
+    (one of :data:`WORD_SOURCES`). A list, so every reader of words takes it as it is; slicing or
+    copying it gives a plain list (the source then is the caller's to carry)."""
+
+    def __init__(self, words: Iterable[Word] = (), source: str = "textgrid") -> None:
+        super().__init__(words)
+        if source not in WORD_SOURCES:
+            raise ValueError(f"unknown word source {source!r}; one of {', '.join(WORD_SOURCES)}")
+        self.source = source
+
+    def __repr__(self) -> str:
+        return f"TimedWords({list.__repr__(self)}, source={self.source!r})"
+
+
 def words_in(words: Iterable[Word], t0: float, t1: float) -> list[Word]:
     """The words that overlap [t0, t1) s, with times from t0 (a clip cut from a longer recording)."""
     return [Word(w.text, w.start - t0, w.end - t0) for w in words if w.end > t0 and w.start < t1]

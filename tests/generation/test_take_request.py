@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.generation.generator import Generator
-from speech_gestures.core.generation.take_request import Reroll, read_speech, sample_takes
-from speech_gestures.core.speech.audio import SAMPLE_RATE
+from speech_gestures.core.engine.cache import LRUCache
+from speech_gestures.core.generation.take_request import (ALIGNING, Reroll, read_speech, remember_text, sample_takes,
+                                                          timed_words)
+from speech_gestures.core.speech.audio import SAMPLE_RATE, load_audio
 from speech_gestures.core.speech.words import Word
 from speech_gestures.errors import InputError, TranscriptError
 from speech_gestures.sampling_settings import SamplingSettings
@@ -47,12 +49,40 @@ def test_inputs_are_refused_before_the_model_with_their_messages(tmp_path):
         read_speech(wav, SETTINGS, 30.0, transcript=str(tmp_path / "missing.TextGrid"))
 
 
-def test_transcript_text_is_timed_on_the_whole_file_and_its_notes_collected():
+def test_transcript_text_is_aligned_on_the_whole_file_and_its_notes_collected(shared_data):
+    wav = load_audio(shared_data / "speech" / "mfa_michael.flac")  # 1.4 s: "montreal forced aligner"
     notes: list[str] = []
-    speech = read_speech(_wav(3.0), SETTINGS, 30.0, start=1.0, transcript_text="hello there world", notes=notes)
-    assert [w.text for w in speech.words] == ["hello", "there", "world"]
+    speech = read_speech(wav, SETTINGS, 30.0, start=0.5, transcript_text="Montreal forced aligner", notes=notes)
+    assert [w.text for w in speech.words] == ["Montreal", "forced", "aligner"] and speech.word_source == "aligned"
     assert speech.words[0].start < 0  # timed over the file from its start, then shifted into the range
-    assert notes == []  # nothing dropped or repaired in plain text
+    assert len(notes) == 1 and "'aligner'" in notes[0]  # not in the dictionary: a guessed pronunciation
+
+
+def test_timed_words_are_kept_per_recording_and_transcript_content(shared_data):
+    """What the engine keeps between requests (its LRUCache): a second reading of the same text, re-wrapped, is
+    not aligned again and tells its notes again; another recording is another entry; a transcription's text is
+    its recognised words."""
+    wav = load_audio(shared_data / "speech" / "mfa_michael.flac")
+    cache = LRUCache(max_items=8)
+    calls: list[tuple[float, str]] = []
+    first_notes: list[str] = []
+    first = timed_words(wav, transcript_text="montreal forced aligner", cache=cache, audio_hash="a",
+                        notes=first_notes, progress=lambda f, m: calls.append((f, m)))
+    assert first.source == "aligned" and calls and calls[-1] == (1.0, ALIGNING) and len(first_notes) == 1
+    calls.clear()
+    again_notes: list[str] = []
+    again = timed_words(wav, transcript_text="montreal\n  forced aligner\n", cache=cache, audio_hash="a",
+                        notes=again_notes, progress=lambda f, m: calls.append((f, m)))
+    assert again is first and calls == [] and again_notes == first_notes
+    timed_words(wav, transcript_text="montreal forced aligner", cache=cache, audio_hash="b",
+                progress=lambda f, m: calls.append((f, m)), notes=[])
+    assert calls and len(cache) == 2  # another recording: aligned again
+    heard = timed_words(wav, recognise=True, cache=cache, audio_hash="a", notes=[])
+    assert heard.source == "recognised" and heard
+    remember_text(cache, "a", "Montreal, forced aligner.", heard)
+    assert timed_words(wav, transcript_text="Montreal, forced aligner.", cache=cache, audio_hash="a") is heard
+    assert timed_words(wav).source == "none" and timed_words(wav, words=[]).source == "none"
+    assert timed_words(wav, words=[Word("hi", 0.1, 0.2)]).source == "textgrid"
 
 
 def test_words_past_the_range_are_warned_about_and_not_heard(tiny_model):

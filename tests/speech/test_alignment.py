@@ -130,3 +130,14 @@ def test_no_words_or_no_audio_raise_as_the_estimate_does() -> None:
     for tokens, wav in (([], np.zeros(16000, np.float32)), (["hi"], None), (["hi"], np.zeros(0, np.float32))):
         with pytest.raises(TranscriptError):
             align_words(tokens, wav)
+
+
+def test_a_recording_aligns_the_same_after_other_recordings(shared_data: Path) -> None:
+    """The shared decoder starts each recording afresh (sphinx.restart): the times of the command
+    line's align are those of a Generate in a process that decoded other speech first."""
+    wav, ref, tokens = _case(shared_data, *RECORDINGS[1])
+    piece, words = wav[: int(13.8 * 16000)], [w.text for w in ref if w.end <= 13.8]  # cut in a pause
+    first = align_words(words, piece, warnings=[])
+    other = load_audio(shared_data / "speech/mfa_michael.flac")
+    align_words(["montreal", "forced", "aligner"], other, warnings=[])
+    assert align_words(words, piece, warnings=[]) == first and first.source == "aligned"

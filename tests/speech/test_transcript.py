@@ -1,4 +1,4 @@
-"""core/speech/transcript.py: TextGrid (long, short, UTF-16), SRT, VTT, JSON, plain-text estimation."""
+"""core/speech/transcript.py: TextGrid (long, short, UTF-16), SRT, VTT, JSON, plain text aligned (or estimated)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ import pytest
 
 from speech_gestures.core.speech.audio import load_audio
 from speech_gestures.errors import TranscriptError
-from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_textgrid, format_words, guess_kind, load_transcript, parse_transcript_text)
+from speech_gestures.core.evaluation.word_accuracy import start_errors, summary
+from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_json, format_text, format_textgrid,
+                                                    format_words, guess_kind, load_transcript, parse_transcript_text)
 from speech_gestures.core.speech.word_timing import estimate_word_times
 from speech_gestures.core.speech.words import Word, normalize_word, split_words, words_to_frames
 
@@ -205,14 +207,32 @@ def _midpoint_errors(est: list[Word], ref: list[Word]) -> np.ndarray:
     return np.array(errs)
 
 
-def test_plain_text_estimation_real_speech(shared_data: Path, caplog) -> None:
+def test_plain_text_is_aligned_to_real_speech(shared_data: Path) -> None:
+    """A .lab file (plain text) gets its word times from the aligner (core/speech/alignment.py), and
+    says so; today's estimate stays its fallback."""
     base = shared_data / "speech" / "acoustic_corpus"
     wav = load_audio(base.with_suffix(".wav"))
+    notes: list[str] = []
+    words = load_transcript(base.with_suffix(".lab"), wav=wav, warnings=notes)
+    ref = load_transcript(base.with_suffix(".TextGrid"))
+    assert (words.source, ref.source) == ("aligned", "textgrid")
+    assert [w.text for w in words] == base.with_suffix(".lab").read_text().split()
+    got = summary(start_errors(words, ref))
+    assert got["median_ms"] <= 40 and got["within_100"] >= 0.8, got
+    assert any("'yknow'" in n for n in notes), notes  # a word CMUdict lacks, counted
+    # No word straddles the long pause 17.2-18.35 s (silence in the reference).
+    assert not any(w.start < 17.4 and w.end > 18.2 for w in words)
+
+
+def test_plain_text_estimation_real_speech(shared_data: Path, caplog) -> None:
+    """The estimate (the aligner's fallback) on its own."""
+    base = shared_data / "speech" / "acoustic_corpus"
+    wav = load_audio(base.with_suffix(".wav"))
+    lab = base.with_suffix(".lab").read_text().split()
     with caplog.at_level(logging.INFO):
-        est = load_transcript(base.with_suffix(".lab"), wav=wav)
+        est = estimate_word_times(lab, wav)
     assert any("ESTIMATED" in r.message for r in caplog.records)
     ref = load_transcript(base.with_suffix(".TextGrid"))
-    lab = base.with_suffix(".lab").read_text().split()
     assert [w.text for w in est] == lab
     starts = np.array([w.start for w in est])
     assert np.all(np.diff(starts) > 0) and est[-1].end <= len(wav) / 16000
@@ -226,14 +246,33 @@ def test_plain_text_estimation_real_speech(shared_data: Path, caplog) -> None:
     assert not any(w.start < 17.4 and w.end > 18.2 for w in est)
 
 
-def test_plain_text_estimation_example(caplog) -> None:
-    """The synthetic example has exact times; estimation from its .txt should be close."""
+def test_plain_text_example_is_aligned() -> None:
+    """The synthetic example (espeak-ng, exact times): its .txt aligned is far closer than the
+    estimate. espeak's voice is unlike the acoustic model's speakers, so a few words are not found
+    and sit between their neighbours."""
     wav = load_audio(EXAMPLE.with_suffix(".wav"))
-    est = load_transcript(EXAMPLE.with_suffix(".txt"), wav=wav)
+    words = load_transcript(EXAMPLE.with_suffix(".txt"), wav=wav, warnings=[])
+    est = estimate_word_times(split_words(EXAMPLE.with_suffix(".txt").read_text()), wav)
     ref = load_transcript(EXAMPLE.with_suffix(".TextGrid"))
-    assert len(est) == len(ref)
-    errs = _midpoint_errors(est, ref)
-    assert errs.mean() < 0.5
+    assert len(words) == len(ref) and words.source == "aligned"
+    assert _midpoint_errors(est, ref).mean() < 0.5
+    got, was = summary(start_errors(words, ref)), summary(start_errors(est, ref))
+    assert got["median_ms"] <= 40 and got["median_ms"] < was["median_ms"], (got, was)
+
+
+def test_timed_transcripts_say_textgrid_and_plain_text_without_audio_is_refused() -> None:
+    srt = "1\n00:00:00,500 --> 00:00:01,800\nHello there\n"
+    assert parse_transcript_text(srt).source == "textgrid"
+    assert parse_transcript_text(format_json([Word("hi", 0.1, 0.4)])).source == "textgrid"
+    with pytest.raises(TranscriptError, match="no audio was given"):
+        parse_transcript_text("hello there", kind="text")
+
+
+def test_format_text_breaks_lines_at_pauses() -> None:
+    words = [Word("so", 0.0, 0.2), Word("then", 0.3, 0.5), Word("we", 1.5, 1.7), Word("went", 1.8, 2.0)]
+    text = format_text(words)
+    assert text == "so then\nwe went\n"
+    assert split_words(text) == ["so", "then", "we", "went"]
 
 
 def test_example_files_consistent() -> None:
