@@ -1,7 +1,8 @@
 """Command line tool: ``speech-gestures <command>`` (also ``python -m speech_gestures``).
 
-Commands: generate, train-vae, train-prior, train-fgd, evaluate, engine. User errors print one
-clear message (what was wrong, what to do) and exit with status 2; no traceback.
+Commands: generate, align, transcribe, train-vae, train-prior, train-fgd, train-hands, evaluate,
+evaluate-listening, engine. User errors print one clear message (what was wrong, what to do) and
+exit with status 2; no traceback.
 """
 
 from __future__ import annotations
@@ -75,9 +76,12 @@ def cmd_generate(a: argparse.Namespace) -> int:
     with OutputSet(a.out, ("candidate_*.npz", "tokens.json"), "tokens.json", "--out") as staging:
         t0 = time.monotonic()
         notes: list[str] = []  # what does not fit the audio or the model: shown, not fatal
-        speech = read_speech(load_audio(a.audio), settings, fps, transcript=a.transcript, notes=notes)
         if not a.transcript:
-            log.warning("no transcript given: generating from the audio alone")
+            log.warning("no transcript given (--no-asr): generating from the audio alone" if a.no_asr else
+                        "no transcript given: recognising the words in the audio (--no-asr: from the audio alone)")
+        speech = read_speech(load_audio(a.audio), settings, fps, transcript=a.transcript,
+                             recognise=not a.no_asr, notes=notes)
+        log.info("%d words, times %s", len(speech.words), speech.word_source)
         t_inputs = time.monotonic()
         gen = Generator(a.model, a.device, threads=threads)
         gen.speaker_name(settings.speaker)  # an unknown --speaker fails now, naming the model's speakers
@@ -89,6 +93,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
                              progress=bar and (lambda f, msg: bar.show(f, msg)))
         if bar:
             bar.close()
+        speech_source = speech.word_source
         del speech  # its audio is not needed any more: the takes' conversion below has the memory
         for k in range(settings.candidates):
             save_motion(staging / f"candidate_{k + 1}.npz", takes.motion(k))
@@ -97,7 +102,7 @@ def cmd_generate(a: argparse.Namespace) -> int:
             "temperature": settings.temperature, "guidance": takes.guidance, "fps": takes.fps,
             "num_frames": takes.num_frames, "slot_seconds": 0.2, "num_slots": int(takes.tokens.shape[1]),
             "depth": int(takes.tokens.shape[2]), "audio": str(Path(a.audio).resolve()),
-            "speaker": takes.speaker,
+            "speaker": takes.speaker, "word_source": speech_source,
             "tokens": {f"candidate_{k + 1}": takes.tokens[k].tolist() for k in range(settings.candidates)},
         }
         (staging / "tokens.json").write_text(json.dumps(tokens))
@@ -105,6 +110,84 @@ def cmd_generate(a: argparse.Namespace) -> int:
     print(f"wrote {settings.candidates} takes of {takes.duration:.1f} s ({takes.num_frames} frames at {takes.fps:g} fps) "
           f"to {Path(a.out)}  [audio and transcript {t_inputs - t0:.1f} s, model load {t_load - t_inputs:.1f} s, "
           f"generation {t1 - t_load:.1f} s]")
+    return 0
+
+
+def _words_out(out: str, audio: str) -> Path:
+    """``--out`` of align / transcribe, checked before any work: a suffix the transcript writers
+    know, in a folder we can write to (made if missing); and the audio file is there."""
+    from ..errors import AudioError
+    from .output_files import prepare_folder
+    from .speech.transcript import WRITABLE_SUFFIXES
+
+    path = Path(out)
+    example = f"For example --out {Path(audio).with_suffix('.TextGrid').name}."
+    if path.is_dir():
+        raise InputError(f"--out {out} is a folder.", "Give the path of the transcript file to write. " + example)
+    if path.suffix.lower() not in {x.lower() for x in WRITABLE_SUFFIXES}:
+        raise InputError(f"--out {out} must end in {', '.join(WRITABLE_SUFFIXES)} (the format is taken from it).",
+                         example)
+    if not Path(audio).is_file():
+        raise AudioError(f"Audio file not found: {audio}", "Check the --audio path.")
+    prepare_folder(path.parent, "The folder of --out")
+    return path
+
+
+def _write_words(path: Path, words, wav_seconds: float, quiet: bool) -> None:
+    """Write timed words to ``path`` in its suffix's format, whole or not at all; say what was written."""
+    from .output_files import write_file_atomic
+    from .speech.transcript import format_words
+
+    body = format_words(words, path.suffix, wav_seconds, words.source).encode("utf-8")
+    write_file_atomic(path, lambda f: f.write(body), "the transcript")
+    if not quiet:
+        print(f"wrote {len(words)} words ({words.source}) of {wav_seconds:.1f} s to {path}")
+
+
+def _words_progress(quiet: bool, label: str):
+    """(progress callback for timed_words, the bar to close) — (None, None) when quiet."""
+    from .progress import ProgressBar
+
+    if quiet:
+        return None, None
+    bar = ProgressBar(100, label)
+    return (lambda f, msg: bar.show(f)), bar
+
+
+def cmd_align(a: argparse.Namespace) -> int:
+    from .generation.take_request import timed_words
+    from .speech.audio import SAMPLE_RATE, load_audio
+
+    out = _words_out(a.out, a.audio)
+    wav = load_audio(a.audio)
+    notes: list[str] = []
+    progress, bar = _words_progress(a.quiet, "aligning")
+    words = timed_words(wav, transcript=a.transcript, notes=notes, progress=progress)  # exactly Generate's times
+    if bar:
+        bar.close()
+    for msg in notes:
+        log.warning("%s", msg)
+    _write_words(out, words, len(wav) / SAMPLE_RATE, a.quiet)
+    return 0
+
+
+def cmd_transcribe(a: argparse.Namespace) -> int:
+    from .generation.take_request import timed_words
+    from .speech.audio import SAMPLE_RATE, load_audio
+
+    out = _words_out(a.out, a.audio)
+    wav = load_audio(a.audio)
+    notes: list[str] = []
+    progress, bar = _words_progress(a.quiet, "recognising")
+    words = timed_words(wav, recognise=True, notes=notes, progress=progress)  # what Generate hears without a transcript
+    if bar:
+        bar.close()
+    for msg in notes:
+        log.warning("%s", msg)
+    if words.source != "recognised":
+        raise InputError("Speech recognition is not available here: " + " ".join(notes),
+                         "pip install pocketsphinx==5.1.1 into this Python.")
+    _write_words(out, words, len(wav) / SAMPLE_RATE, a.quiet)
     return 0
 
 
@@ -203,8 +286,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"CPU threads ({range_text('threads')}; default 1: as fast on a busy machine, never "
                         "thrashes; 0 = torch's default)")
     g.add_argument("--out", required=True, help="output folder (an earlier run's candidate files there are replaced)")
+    g.add_argument("--no-asr", action="store_true",
+                   help="without --transcript, generate from the audio alone (default: recognise the words)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_generate)
+
+    al = sub.add_parser("align", help="the word times Generate uses for a transcript: plain text aligned to the audio")
+    al.add_argument("--audio", required=True, help="speech audio (wav, flac, ogg, mp3)")
+    al.add_argument("--transcript", required=True, help="plain text (.txt, .lab) or any transcript Generate reads")
+    al.add_argument("--out", required=True, help="transcript to write: .TextGrid, .srt or .json (by its suffix)")
+    al.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    al.set_defaults(func=cmd_align)
+
+    tr = sub.add_parser("transcribe", help="recognise the words of a recording, with their times")
+    tr.add_argument("--audio", required=True, help="speech audio (wav, flac, ogg, mp3)")
+    tr.add_argument("--out", required=True, help="transcript to write: .TextGrid, .srt or .json (by its suffix)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    tr.set_defaults(func=cmd_transcribe)
 
     def train_args(q, epochs: int) -> None:
         q.add_argument("--data", required=True, help="folder of <name>.npz/.wav/.TextGrid triplets or BEAT2 layout")

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from speech_gestures.core.cli import main
@@ -130,3 +131,100 @@ def test_progress_is_shown_and_model_load_is_timed_alone(generate_args, tmp_path
     assert "audio and transcript" in captured.out and "model load" in captured.out, captured.out
     assert main(generate_args(tmp_path / "q") + ["--quiet"]) == 0
     assert "generating [" not in capsys.readouterr().err
+
+
+# ---- issue 16: align and transcribe; Generate without a transcript hears the words ----
+
+def _speech_slice(shared_data: Path, folder: Path, seconds: float = 13.8, clip: str = "2_scott_0_2_2"):
+    """(wav, plain-text .txt, reference words) of the first ``seconds`` of a BEAT2 recording (cut in a
+    pause), the text being its forced-aligned TextGrid's words."""
+    import soundfile as sf
+
+    from speech_gestures.core.speech.transcript import load_transcript
+
+    data, sr = sf.read(shared_data / "beat2" / f"{clip}.wav", dtype="float32")
+    wav = folder / f"{clip}_start.wav"
+    sf.write(wav, data[: int(seconds * sr)], sr, subtype="PCM_16")
+    ref = [w for w in load_transcript(shared_data / "beat2" / f"{clip}.TextGrid") if w.end <= seconds]
+    txt = folder / f"{clip}_start.txt"
+    txt.write_text(" ".join(w.text for w in ref) + "\n")
+    return wav, txt, ref
+
+
+def test_align_writes_the_times_generate_uses(shared_data, tmp_path, capsys):
+    from speech_gestures.core.evaluation.word_accuracy import start_errors, summary
+    from speech_gestures.core.generation.take_request import read_speech
+    from speech_gestures.core.speech.audio import load_audio
+    from speech_gestures.core.speech.transcript import load_transcript
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    wav, txt, ref = _speech_slice(shared_data, tmp_path)
+    generate_uses = read_speech(load_audio(wav), SamplingSettings(), 30.0, transcript=str(txt), notes=[])
+    assert generate_uses.word_source == "aligned"
+    for suffix in (".TextGrid", ".srt", ".json"):
+        out = tmp_path / "out" / f"words{suffix}"
+        assert main(["align", "--audio", str(wav), "--transcript", str(txt), "--out", str(out)]) == 0
+        assert "(aligned)" in capsys.readouterr().out
+        back = load_transcript(out)
+        assert [w.text for w in back] == [w.text for w in ref]
+        # The file holds Generate's times (to the millisecond the formats keep).
+        assert max(abs(a.start - b.start) + abs(a.end - b.end) for a, b in zip(back, generate_uses.words)) < 2e-3
+    got = summary(start_errors(back, ref))
+    assert got["median_ms"] <= 40 and got["within_100"] >= 0.8, got
+    assert '"source": "aligned"' in (tmp_path / "out" / "words.json").read_text()
+
+
+def test_transcribe_writes_the_recognised_words_with_their_times(shared_data, tmp_path, capsys):
+    from speech_gestures.core.evaluation.word_accuracy import start_errors, word_error_rate
+    from speech_gestures.core.speech.transcript import load_transcript
+
+    wav, _, ref = _speech_slice(shared_data, tmp_path)
+    out = tmp_path / "heard.TextGrid"
+    assert main(["transcribe", "--audio", str(wav), "--out", str(out), "--quiet"]) == 0
+    heard = load_transcript(out)
+    wer = word_error_rate([w.text for w in heard], [w.text for w in ref])
+    print(f"word error rate {wer:.2f} on {len(ref)} words")
+    assert wer <= 0.6
+    err = start_errors(heard, ref)  # the words it got right are where the forced aligner put them
+    assert len(err) >= 0.4 * len(ref) and float(np.median(err)) <= 0.05
+
+
+def test_align_and_transcribe_refuse_bad_arguments_before_any_work(shared_data, tmp_path, capsys):
+    audio = str(shared_data / "speech" / "mfa_michael.flac")
+    text = tmp_path / "t.txt"
+    text.write_text("montreal forced aligner")
+    cases = [
+        (["transcribe", "--audio", audio, "--out", str(tmp_path / "x.docx")], "must end in .TextGrid, .srt, .json"),
+        (["align", "--audio", audio, "--transcript", str(text), "--out", str(tmp_path / "x.txt")], "must end in"),
+        (["transcribe", "--audio", str(tmp_path / "missing.wav"), "--out", str(tmp_path / "x.srt")],
+         "Audio file not found"),
+        (["align", "--audio", audio, "--transcript", str(tmp_path / "missing.txt"), "--out", str(tmp_path / "x.srt")],
+         "Transcript file not found"),
+        (["transcribe", "--audio", audio, "--out", str(tmp_path)], "is a folder"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and message in err and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.txt"]  # nothing written
+
+
+def test_generate_records_where_its_word_times_came_from(tiny_model, shared_data, tmp_path, caplog):
+    """tokens.json's word_source: recognised without a transcript (with a log line saying so), none
+    with --no-asr, aligned for plain text, textgrid for a TextGrid."""
+    import json
+    import logging
+
+    wav, txt, _ = _speech_slice(shared_data, tmp_path, seconds=7.3)
+    grid = tmp_path / "words.TextGrid"
+    assert main(["align", "--audio", str(wav), "--transcript", str(txt), "--out", str(grid), "--quiet"]) == 0
+    base = ["generate", "--audio", str(wav), "--model", str(tiny_model), "--candidates", "1", "--quiet"]
+    for extra, source in (([], "recognised"), (["--no-asr"], "none"), (["--transcript", str(txt)], "aligned"),
+                          (["--transcript", str(grid)], "textgrid")):
+        out = tmp_path / source
+        with caplog.at_level(logging.INFO):
+            assert main(base + extra + ["--out", str(out)]) == 0
+        assert json.loads((out / "tokens.json").read_text())["word_source"] == source
+        if source == "recognised":
+            assert any("recognising the words in the audio" in r.message for r in caplog.records)
+        caplog.clear()
