@@ -22,7 +22,7 @@ from ...sampling_settings import SamplingSettings
 from ..speech.input_checks import MAX_WORD_CHARS, max_words
 from ..speech.words import Word
 
-COMMANDS = ("ping", "load", "generate", "reroll", "cancel", "shutdown")
+COMMANDS = ("ping", "load", "generate", "reroll", "transcribe", "cancel", "shutdown")
 MAX_TOKEN = int(CONFIG_LIMITS["codebook_size"][1])  # tokens are codes: 0 <= token < codebook size
 MAX_LINE_BYTES = 64 << 20  # a 3 h clip's tokens and words are a few MB of JSON; more is no request
 _DEVICES = ("cpu", "gpu", "cuda", "auto")
@@ -75,7 +75,8 @@ class TakeRequest:
     audio: str                          # audio file
     start: float                        # seconds in the file (may be < 0: a delayed sound)
     end: float | None                   # seconds in the file; None = the file's end
-    words: list[Word] | None            # file time; None = use transcript / transcript_text
+    words: list[Word] | None            # file time ([]: no words); None = transcript / transcript_text,
+                                        # else the words recognised in the audio
     transcript: str | None              # transcript file
     transcript_text: str | None         # transcript content
     settings: SamplingSettings
@@ -127,6 +128,11 @@ def parse_take_request(req: dict, reroll: bool) -> TakeRequest:
         slots=_int_list(req, "slots", min_len=1) if reroll else None,
         frames=_frames(req.get("frames")) if reroll else None,
     )
+
+
+def parse_transcribe_request(req: dict) -> str:
+    """The audio file of a transcribe request (its only field; InputError when it is missing)."""
+    return _text(req, "audio", default="", hint="Pick a sound strip or pass the audio file's path.") or _no_audio()
 
 
 # -- field parsers: each raises InputError naming its field ---------------------------------------

@@ -16,11 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import CancelledError, EngineError, SpeechGesturesError
-from .request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request, request_id)
+from .cache import LRUCache
+from .request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request,
+                      parse_transcribe_request, request_id)
 
 log = logging.getLogger(__name__)
 
 _AUDIO_CACHE_FILES = 4  # recordings kept decoded between requests
+_WORDS_KEPT = 32  # aligned / recognised transcripts kept (a few kB each), per recording and text content
+# The part of a generate's progress bar that aligning or recognising its words takes (about a
+# fifth of the time of a default generate; 0 when the words were kept from an earlier request).
+_WORDS_SHARE = 0.2
 
 
 class _Server:
@@ -29,6 +35,9 @@ class _Server:
         self.lock = threading.Lock()
         self.generators: dict[tuple[str, str], Any] = {}
         self.audio_cache: dict[tuple, tuple] = {}  # see audio()
+        # Timed words per (audio hash, transcript content): Generate after Transcribe, rerolls and
+        # a second Generate do not align or recognise again (core/generation/take_request.py).
+        self.words_cache = LRUCache(max_items=_WORDS_KEPT)
         self.cancelled: set[int] = set()
         self.requests: "queue.Queue[dict | None]" = queue.Queue()
         # Set when the parent has gone (stdin closed, or stdout no longer writable): the running
@@ -128,6 +137,8 @@ class _Server:
                     **self.speaker_info(g)}
         if cmd in ("generate", "reroll"):
             return self.generate(req, cmd == "reroll")
+        if cmd == "transcribe":
+            return self.transcribe(req)
         raise EngineError(f"Unknown engine command '{cmd}'.", "The extension and engine versions may differ.")
 
     @staticmethod
@@ -166,6 +177,15 @@ class _Server:
                     self.audio_cache.pop(next(iter(self.audio_cache)))
         return hit
 
+    def progress_for(self, rid: int):
+        """``progress(fraction, message)`` of request ``rid``: a progress event, or CancelledError
+        once the request is cancelled (so every step that reports progress is a place to stop)."""
+        def progress(frac: float, msg: str) -> None:
+            if self.stop_requested(rid):
+                raise CancelledError("Cancelled.", "")
+            self.send({"id": rid, "event": "progress", "fraction": frac, "message": msg})
+        return progress
+
     def generate(self, req: dict, reroll: bool) -> dict:
         from ..generation.take_request import Reroll, read_speech, sample_takes
         from ..output_files import prepare_folder, write_file_atomic, write_npz
@@ -174,22 +194,28 @@ class _Server:
         p = parse_take_request(req, reroll)  # every field checked before any work
         out = Path(p.out or Path(os.environ.get("TMPDIR", "/tmp")) / f"speech_gestures_{os.getpid()}_{rid}.npz")
         prepare_folder(out.parent, "The request's 'out' folder")  # fail now, not after generating
-
-        def progress(frac: float, msg: str) -> None:
-            if self.stop_requested(rid):
-                raise CancelledError("Cancelled.", "")
-            self.send({"id": rid, "event": "progress", "fraction": frac, "message": msg})
-
+        progress = self.progress_for(rid)
         progress(0.0, "loading model")
         g = self.generator(p.model, p.device)
         check_speaker(p.settings.speaker, g)  # one loaded model serves every speaker: no reload
         wav, audio_hash = self.audio(p.audio)
+        share = 0.0  # of the progress bar, the words' (once they are aligned or recognised here)
+
+        def words_progress(frac: float, msg: str) -> None:
+            nonlocal share
+            share = _WORDS_SHARE
+            progress(share * frac, msg)
+
+        notes: list[str] = []
         speech = read_speech(wav, p.settings, p.fps, start=p.start, end=p.end, num_frames=p.num_frames,
-                             words=p.words, transcript=p.transcript, transcript_text=p.transcript_text)
-        warnings = speech.warnings(g)
+                             words=p.words, transcript=p.transcript, transcript_text=p.transcript_text,
+                             recognise=True, notes=notes, cache=self.words_cache, audio_hash=audio_hash,
+                             progress=words_progress)
+        warnings = notes + speech.warnings(g)
         takes = sample_takes(g, speech, p.settings, p.fps, num_frames=p.num_frames,
                              reroll=Reroll(p.tokens, p.slots, p.frames) if reroll else None,
-                             progress=progress, cancelled=lambda: self.stop_requested(rid))
+                             progress=lambda frac, msg: progress(share + (1.0 - share) * frac, msg),
+                             cancelled=lambda: self.stop_requested(rid))
         arrays = {"quats": takes.quats, "tokens": takes.tokens}
         if takes.hands is not None:
             arrays["hands"] = takes.hands
@@ -201,8 +227,32 @@ class _Server:
                 "fps": takes.fps, "num_frames": total, "first_frame": takes.first_frame,
                 "frames": takes.num_frames, "seed": takes.seed, "guidance": takes.guidance, "duration": takes.duration,
                 "speaker": takes.speaker, **self.speaker_info(g),
-                "warnings": warnings,
+                "warnings": warnings, "word_source": speech.word_source,
                 "words": [[w.text, w.start + speech.start, w.end + speech.start] for w in takes.words]}
+
+    def transcribe(self, req: dict) -> dict:
+        """The words recognised in a recording, with their times and as plain text to edit; the text
+        is kept as giving those words, so a Generate with it unedited aligns nothing."""
+        from ..generation.take_request import remember_text, timed_words
+        from ..speech.audio import SAMPLE_RATE
+        from ..speech.transcript import format_text
+
+        audio = parse_transcribe_request(req)
+        progress = self.progress_for(req.get("id", 0))
+        progress(0.0, "reading the audio")
+        wav, audio_hash = self.audio(audio)
+        notes: list[str] = []
+        words = timed_words(wav, recognise=True, notes=notes, cache=self.words_cache, audio_hash=audio_hash,
+                            progress=progress)
+        if words.source != "recognised":
+            raise EngineError("Speech recognition is not available in the engine: " + " ".join(notes),
+                              "Install pocketsphinx==5.1.1 into the engine's Python (see the README), or type "
+                              "the transcript.")
+        text = format_text(words)
+        if words:
+            remember_text(self.words_cache, audio_hash, text, words)
+        return {"words": [[w.text, w.start, w.end] for w in words], "text": text, "word_source": words.source,
+                "audio_hash": audio_hash, "duration": len(wav) / SAMPLE_RATE, "warnings": notes}
 
 
 def serve() -> int:

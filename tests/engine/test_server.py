@@ -172,3 +172,73 @@ def test_a_huge_token_and_an_out_folder_are_input_errors_before_the_work(client,
         client.request("reroll", timeout=120, **dict(request_args, tokens=tokens, slots=[1]))
     assert "Internal" not in str(info.value)
     assert client.request("ping", timeout=60)["pid"]
+
+
+# ---- issue 16: words where they are spoken, in the engine ----
+
+@pytest.fixture()
+def speech_slice(shared_data, tmp_path):
+    """(wav path, its reference words): the first 7.3 s of a BEAT2 recording, cut in a pause."""
+    import soundfile as sf
+
+    from speech_gestures.core.speech.transcript import load_transcript
+
+    data, sr = sf.read(shared_data / "beat2" / "2_scott_0_2_2.wav", dtype="float32")
+    wav = tmp_path / "slice.wav"
+    sf.write(wav, data[: int(7.3 * sr)], sr, subtype="PCM_16")
+    return wav, [w for w in load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid") if w.end <= 7.3]
+
+
+def _messages(events: list) -> list[str]:
+    return [m for _, m in events]
+
+
+def test_transcribe_returns_the_words_and_keeps_them(client, speech_slice, tmp_path):
+    from speech_gestures.core.evaluation.word_accuracy import word_error_rate
+
+    wav, ref = speech_slice
+    events: list = []
+    r = client.request("transcribe", audio=str(wav), on_progress=lambda f, m: events.append((f, m)), timeout=120)
+    assert r["word_source"] == "recognised" and r["audio_hash"] == file_hash(wav)
+    assert word_error_rate([w[0] for w in r["words"]], [w.text for w in ref]) <= 0.6
+    assert r["text"].split() == [w[0] for w in r["words"]] and r["duration"] == pytest.approx(7.3, abs=1e-3)
+    assert "recognising the words" in _messages(events) and [f for f, _ in events] == sorted(f for f, _ in events)
+    events.clear()
+    again = client.request("transcribe", audio=str(wav), on_progress=lambda f, m: events.append((f, m)), timeout=60)
+    assert again["words"] == r["words"] and "recognising the words" not in _messages(events)  # kept
+    with pytest.raises(AudioError, match="missing.wav"):
+        client.request("transcribe", audio=str(tmp_path / "missing.wav"), timeout=60)
+    with pytest.raises(InputError, match="No audio file"):
+        client.request("transcribe", timeout=60)
+
+
+def test_words_are_aligned_once_per_recording_and_text(client, request_args, speech_slice):
+    """Generate after Transcribe aligns nothing (the text is the recognised words), an edited text
+    is aligned once (a second Generate and a reroll align nothing), and no transcript at all is the
+    recognised words; the result says where the times came from, and the progress rises to 1."""
+    wav, ref = speech_slice
+    base = dict(request_args, audio=str(wav), transcript=None, candidates=1)
+
+    def generate(cmd: str = "generate", **extra) -> tuple[dict, list[str]]:
+        events: list = []
+        result = client.request(cmd, on_progress=lambda f, m: events.append((f, m)), timeout=300, **dict(base, **extra))
+        fractions = [f for f, _ in events]
+        assert fractions == sorted(fractions) and fractions[-1] == 1.0, events
+        return result, _messages(events)
+
+    heard = client.request("transcribe", audio=str(wav), timeout=120)
+    r, said = generate(transcript_text=heard["text"])
+    assert r["word_source"] == "recognised" and "aligning the transcript to the audio" not in said
+    assert [w[0] for w in r["words"]] == [w[0] for w in heard["words"]]
+    edited = " ".join(w.text for w in ref)  # the artist corrected the recognised text
+    r, said = generate(transcript_text=edited)
+    assert r["word_source"] == "aligned" and "aligning the transcript to the audio" in said
+    assert [w[0] for w in r["words"]] == [w.text for w in ref]
+    again, said = generate(transcript_text=edited.replace(" ", "\n"), seed=9)  # re-wrapped: the same words
+    assert again["words"] == r["words"] and "aligning the transcript to the audio" not in said
+    tokens = np.load(again["npz"])["tokens"][0].tolist()
+    rr, said = generate("reroll", transcript_text=edited, tokens=tokens, slots=[3])
+    assert rr["words"] == r["words"] and not any(m.startswith(("aligning", "recognising")) for m in said)
+    r, said = generate()  # no transcript: the words recognised (kept from the transcription)
+    assert r["word_source"] == "recognised" and "recognising the words" not in said
+    assert generate(words=[])[0]["word_source"] == "none"
