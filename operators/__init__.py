@@ -22,6 +22,7 @@ from .properties import SpeechGesturesSceneSettings
 from .reroll import SPEECH_GESTURES_OT_reroll_slot
 from .takes.take_operators import (SPEECH_GESTURES_OT_delete_take, SPEECH_GESTURES_OT_jump_to_slot, SPEECH_GESTURES_OT_use_candidate)
 from .transcript_source import SPEECH_GESTURES_OT_pick_transcript_file
+from .transcribe import SPEECH_GESTURES_OT_transcribe
 
 classes = (
     SpeechGesturesPreferences,
@@ -38,6 +39,7 @@ classes = (
     SPEECH_GESTURES_OT_export,
     SPEECH_GESTURES_OT_bake_to_action,
     SPEECH_GESTURES_OT_pick_transcript_file,
+    SPEECH_GESTURES_OT_transcribe,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

@@ -44,8 +44,12 @@ from .transcript_source import resolve_transcript
 
 log = logging.getLogger(__name__)
 
+# How the report words where the takes' word times came from (the engine's word_source).
+_WORD_TIMING = {"aligned": ", words aligned to the audio", "estimated": ", word times estimated from the audio",
+                "recognised": ", words recognised from the audio", "none": ", no words"}
 
-def _setting(op: Any, context: bpy.types.Context, name: str) -> Any:
+
+def scene_setting(op: Any, context: bpy.types.Context, name: str) -> Any:
     """The operator's property when set by the caller, else the scene setting of the same name."""
     settings = getattr(context.scene, "speech_gestures", None)
     if op.properties.is_property_set(name) or settings is None:
@@ -182,7 +186,7 @@ def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
                 top_k=params["top_k"], temperature=params["temperature"],
                 guidance=float(result.get("guidance", 1.0)), beat_choices=params["beat_choices"],
                 speaker=str(result.get("speaker") or ""),
-                words=result.get("words", []), mask=state.mask,
+                words=result.get("words", []), word_source=str(result.get("word_source") or ""), mask=state.mask,
                 mask_joints=tuple(state.joints), weight_shift=state.weight_shift,
                 weight_shift_center=tuple(centers[c]) if state.weight_shift else ()).write(act)
         protect = (previous is not None and not tk.is_take(previous) and previous.users <= 1
@@ -217,8 +221,9 @@ def apply_generate(state: GenerateState, params: dict, result: dict) -> str:
         rotation_modes.restore(arm, {b: r for b, r in original.items() if b not in inherited})
         raise
     under = layers.base_action(arm) if state.layer else None
+    timing = _WORD_TIMING.get(str(result.get("word_source") or ""), "")
     return (f"Generated {k} take{'s' if k > 1 else ''} on {arm.name!r} for frames {strip_span.frame_start}-"
-            f"{strip_span.frame_end - 1} ({state.transcript}, {state.mask.lower()} body mask); playing "
+            f"{strip_span.frame_end - 1} ({state.transcript}{timing}, {state.mask.lower()} body mask); playing "
             f"{made[0].name!r}" + (f" over {under.name!r}" if under is not None else ""))
 
 
@@ -234,9 +239,10 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
                           default="")
     transcript: StringProperty(name="Transcript",
                                description=("Text data-block name or transcript file (TextGrid, text, SRT, WebVTT, "
-                                            "JSON). Empty: a Text named like the strip or a file beside the audio"),
+                                            "JSON). Empty: a Text named like the strip or a file beside the audio, "
+                                            "else the words recognised in the audio"),
                                default="")
-    # Unset, each falls back to the scene setting of the same name (``_setting``).
+    # Unset, each falls back to the scene setting of the same name (``scene_setting``).
     candidates: sampling_property("candidates")
     top_k: sampling_property("top_k")
     temperature: sampling_property("temperature")
@@ -259,13 +265,10 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        if context.scene is None:
-            cls.poll_message_set("No scene")
-            return False
         return cls.engine_poll(context)
 
     def prepare(self, context: bpy.types.Context) -> EngineJob:
-        values = {n: _setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
+        values = {n: scene_setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k", "temperature",
                                                           "seed", "guidance", "beat_choices", "mask", "influence",
                                                           "weight_shift")}
         settings = getattr(context.scene, "speech_gestures", None)

@@ -90,7 +90,8 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
         name="Transcript",
         description=(
             "Name of a Text datablock or path of a transcript file (plain text, TextGrid, SRT, "
-            "WebVTT or Whisper-style JSON). Plain text gets word times estimated from the audio"
+            "WebVTT or Whisper-style JSON). Plain text is aligned to the audio; empty and none found: "
+            "the words recognised in the audio"
         ),
         default="",
         options=set(),

@@ -1,7 +1,8 @@
 """Which transcript goes with a sound strip: a Text data-block or a file, and the file picker.
 
 The words travel to the engine as one of its request parameters (``transcript_text`` for a Text,
-``transcript`` for a file path, ``words`` for none); the engine parses them (core/speech/transcript.py).
+``transcript`` for a file path, none of them for no transcript: the engine then recognises the
+words in the audio); the engine parses them (core/speech/transcript.py) and aligns plain text.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def resolve_transcript(transcript: str, strip_name: str, audio: str) -> tuple[di
     ``transcript``: a Text datablock name (sent as ``transcript_text``) or a file path (``//``
     relative to the .blend allowed; sent as ``transcript``). Empty: a Text named like the strip
     (or its audio file, with or without extension), else a file beside the audio with the same
-    stem and one of :data:`TRANSCRIPT_SUFFIXES`, else no words (audio only).
+    stem and one of :data:`TRANSCRIPT_SUFFIXES`, else nothing (the engine recognises the words).
     """
     if transcript:
         text = _text_by_name([transcript])
@@ -67,7 +68,7 @@ def resolve_transcript(transcript: str, strip_name: str, audio: str) -> tuple[di
     path = _beside_audio(audio)
     if path is not None:
         return {"transcript": path}, f"file {os.path.basename(path)}"
-    return {"words": []}, "no transcript"
+    return {}, "no transcript"
 
 
 def _text_params(text: Any) -> dict:

@@ -345,7 +345,9 @@ class VIEW3D_PT_speech_gestures_source(_GesturesPanel, bpy.types.Panel):
             row.prop(settings, "transcript", icon="FILE_TEXT")
         row.operator("speech_gestures.pick_transcript_file", text="", icon="FILEBROWSER")
         if not settings.transcript:
-            layout.label(text="Empty: a Text or file named like the audio", icon="BLANK1")
+            layout.label(text="Empty: a Text or file named like the audio, else the words heard", icon="BLANK1")
+        # Recognised words into a Text to correct; Generate then aligns the corrected text.
+        layout.operator("speech_gestures.transcribe", text="Transcribe", icon="REC")
 
 
 class VIEW3D_PT_speech_gestures_sampling(_GesturesPanel, bpy.types.Panel):

@@ -37,7 +37,10 @@ class EngineJobOperator(ReportingOperator):
 
     @classmethod
     def engine_poll(cls, context: bpy.types.Context) -> bool:
-        """Shared poll: Object or Pose mode, and no other job running (poll message says which)."""
+        """Shared poll: a scene, Object or Pose mode, and no other job running (poll message says which)."""
+        if context.scene is None:
+            cls.poll_message_set("No scene")
+            return False
         if context.mode not in {"OBJECT", "POSE"}:
             cls.poll_message_set("Switch to Object or Pose mode first")
             return False

@@ -74,6 +74,9 @@ class TakeTags:
     # the original modes; deleting the rig's last take puts them back (operators/takes/rotation_modes.py).
     # Takes made before it existed: () (nothing recorded, nothing put back).
     bone_rotations: tuple[tuple[str, str, tuple[float, ...], tuple[float, ...], tuple[float, ...]], ...] = ()
+    # Where the word times came from (core/speech/words.py WORD_SOURCES: textgrid, aligned, recognised,
+    # estimated, none), as the engine said. Takes made before it existed: "" (not recorded).
+    word_source: str = ""
 
     @classmethod
     def build(cls, *, tokens: np.ndarray, words: Iterable[Sequence[Any]], created: float | None = None,

@@ -255,6 +255,25 @@ class FakeEvent:
         self.type, self.value = type_, value
 
 
+def modal_op(ext, job):
+    """An object running the operators' real invoke-side state and modal() on a started job (feed it
+    events: background mode delivers none); its reports are collected in ``op.reports``."""
+
+    class ModalDriver(ext.job_operator.EngineJobOperator):
+        bl_idname = "speech_gestures.generate"
+
+        def __init__(self) -> None:
+            self.reports: list = []
+
+        def report(self, kind, message) -> None:
+            self.reports.append((sorted(kind), message))
+
+    op = ModalDriver()
+    op._runner = ext.engine_jobs.JobRunner(job, ext.engine_session.client())
+    op._runner.start()
+    return op
+
+
 class SilentEngine:
     """Stands in for the engine client: takes the request, never answers, accepts the cancel."""
 

@@ -24,7 +24,8 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_support import PER_SOURCE, TEXTGRID, FakeEvent, StripSource, artist_keys, artist_object, run_op
+from blender_support import (PER_SOURCE, TEXTGRID, FakeEvent, StripSource, artist_keys, artist_object, modal_op,
+                             run_op)
 
 FK_TOL = 1e-3  # metres
 # The fixture's strips end at frames 470 (24 fps) and 490 (25 fps), exclusive (checked when it was made).
@@ -99,24 +100,6 @@ def generate_scene(src: StripSource, fps: int, folder: Path, use_text: bool):
     ret = bpy.ops.speech_gestures.add_armature(name="SMPLX")
     assert ret == {"FINISHED"}, ret
     return scene, strip, bpy.context.active_object, cube, cube_action
-
-
-def modal_op(ext, job):
-    """An object running the operators' real invoke-side state and modal() on a started job."""
-
-    class ModalDriver(ext.job_operator.EngineJobOperator):
-        bl_idname = "speech_gestures.generate"
-
-        def __init__(self) -> None:
-            self.reports: list = []
-
-        def report(self, kind, message) -> None:
-            self.reports.append((sorted(kind), message))
-
-    op = ModalDriver()
-    op._runner = ext.engine_jobs.JobRunner(job, ext.engine_session.client())
-    op._runner.start()
-    return op
 
 
 # ---------------------------------------------------------------- tests

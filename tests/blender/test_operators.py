@@ -18,7 +18,7 @@ from blender_support import SilentEngine, artist_object, run_op
 
 OPERATORS = ["add_armature", "apply_bone_map_preset", "bake_to_action", "delete_take", "export", "generate",
              "jump_to_slot", "load_bone_map", "load_model", "map_bones", "pick_transcript_file", "reroll_slot",
-             "save_bone_map",
+             "save_bone_map", "transcribe",
              "use_candidate"]
 # Every edit is one undo step; moving the playhead (navigation), writing a file and loading the model
 # push none; the file picker is internal (only the sidebar calls it).

@@ -179,6 +179,7 @@ def test_panel_draw(ext) -> None:
     scene.speech_gestures.transcript = "/some/file.TextGrid"
     drawn = _draw_all([sb.VIEW3D_PT_speech_gestures_source])
     assert ("prop", "transcript") in drawn and ("prop_search", "transcript") not in drawn, drawn
+    assert ("operator", "Transcribe") in drawn, drawn  # the words heard, into a Text to correct
     # A playing take whose tags lost keys (edited by hand, or another version's): every panel and
     # list still draws and says so, the highlight is off, Jump refuses with a report, Delete works.
     tk = ext.takes
