@@ -3,7 +3,7 @@
 The engine recognises the words (core/speech/recognition.py; never Blender's UI thread: the job
 runs as Generate's does, modal with progress and Esc, or blocking in background mode). The text is
 written to a new Text data-block named like the strip and chosen as the scene's transcript, so the
-next Generate aligns it as the artist corrected it (docs/blender.md, "Transcribe"). The engine
+next Generate aligns it as the artist corrected it (docs/blender.md, "Use"). The engine
 keeps what it recognised per recording, so a Generate with the text as it is aligns nothing. An
 existing Text of that name is never overwritten: Blender names the new one ``<strip>.001``.
 """

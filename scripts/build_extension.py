@@ -59,6 +59,9 @@ ENGINE_WHEELS = (
     "cffi==2.1.1",
     "pycparser==3.12",
     "soxr==1.2.0",
+    # Forced alignment and speech recognition; the wheel carries its en-us model and dictionary.
+    # Its one dependency, sounddevice, is left out: only its live-microphone helper imports it.
+    "pocketsphinx==5.1.1",
 )
 
 # Blender's own Python is CPython 3.11 on Linux x86_64 with glibc >= 2.28 (Blender 4.2 .. 5.0).

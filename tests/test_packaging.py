@@ -144,6 +144,7 @@ def test_install_full_zip_with_wheels(python: Path, extension_build_full: dict, 
     pass, the wheel tests included (they skip only for a zip without wheels).
     """
     assert any(w.startswith("torch-") for w in extension_build_full["wheels"])
+    assert any(w.startswith("pocketsphinx-5.1.1-") for w in extension_build_full["wheels"])  # alignment, recognition
     with zipfile.ZipFile(extension_build_full["zip"]) as zf:
         assert _zip_problems(zf.namelist(), wheels_allowed=True) == []
     tests = run_blender_tests(python, str(BLENDER_TESTS / "test_install.py"), report=tmp_path / "junit.xml",

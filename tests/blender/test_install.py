@@ -22,7 +22,7 @@ from blender_support import MODULE, USER, our_classes, raise_error, registered_c
 
 # Loose bound for a shared CI machine; the real number is recorded (target: well under 1 s).
 ENABLE_LIMIT_S = 5.0
-HEAVY = ("torch", "safetensors", "soundfile", "soxr", "librosa", "gensim", "smplx")
+HEAVY = ("torch", "safetensors", "soundfile", "soxr", "librosa", "gensim", "smplx", "pocketsphinx")
 
 
 def _needs_wheels(installed) -> None:
@@ -103,16 +103,17 @@ def test_engine_imports_from_bundled_wheels(installed, record_property) -> None:
     site = installed.site_packages
     code = (
         "import sys, json; sys.path.insert(0, sys.argv[1]);"
-        "import torch, safetensors.torch, soundfile, soxr, numpy;"
+        "import torch, safetensors.torch, soundfile, soxr, numpy, pocketsphinx;"
         "torch.zeros(2, 3).sum().item();"
-        "print(json.dumps({m.__name__: m.__file__ for m in (torch, safetensors, soundfile, soxr, numpy)}))"
+        "pocketsphinx.Decoder(loglevel='FATAL', lm=None);"  # its model and dictionary came with the wheel
+        "print(json.dumps({m.__name__: m.__file__ for m in (torch, safetensors, soundfile, soxr, numpy, pocketsphinx)}))"
     )
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code, str(site)], capture_output=True, text=True)
     record_property("engine_import_s", round(time.perf_counter() - t, 3))
     assert proc.returncode == 0, f"engine imports from the bundled wheels failed: {proc.stderr[-2000:]}"
     files = json.loads(proc.stdout.strip().splitlines()[-1])
-    for name in ("torch", "safetensors", "soundfile", "soxr"):
+    for name in ("torch", "safetensors", "soundfile", "soxr", "pocketsphinx"):
         assert files[name].startswith(str(site)), f"{name} came from {files[name]}, not the bundled wheels"
     assert "/extensions/.local/" in files["torch"]
 
