@@ -40,7 +40,7 @@ def test_default_model_is_bundled_and_small():
 
 @pytest.mark.parametrize("clip,transcript", [
     ("beat2/2_scott_0_3_3.wav", "beat2/2_scott_0_3_3.TextGrid"),
-    ("speech/acoustic_corpus.wav", "speech/acoustic_corpus.lab"),  # plain text: estimated timings
+    ("speech/acoustic_corpus.wav", "speech/acoustic_corpus.lab"),  # plain text: aligned timings
 ])
 def test_held_out_speech_gives_distinct_seeded_lively_takes(gen, shared_data, real_wrist_speed, clip, transcript):
     wav = load_audio(shared_data / clip)[: 30 * 16000]
