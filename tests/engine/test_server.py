@@ -242,3 +242,21 @@ def test_words_are_aligned_once_per_recording_and_text(client, request_args, spe
     r, said = generate()  # no transcript: the words recognised (kept from the transcription)
     assert r["word_source"] == "recognised" and "recognising the words" not in said
     assert generate(words=[])[0]["word_source"] == "none"
+
+
+def test_a_cancel_stops_recognition_between_chunks(client, shared_data):
+    """Recognising a minute takes seconds: a cancel is seen at the next chunk, not at the end."""
+    rid = client.submit("transcribe", audio=str(shared_data / "beat2" / "2_scott_0_3_3.wav"))  # 68 s
+    events: list = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(e.get("message") == "recognising the words" for e in events):
+        time.sleep(0.02)
+        events += client.poll(rid)
+    t = time.monotonic()
+    client.cancel(rid)
+    while time.monotonic() < deadline and not any(e["event"] in ("result", "error") for e in events):
+        time.sleep(0.02)
+        events += client.poll(rid)
+    assert events[-1]["event"] == "error" and events[-1]["error"]["type"] == "CancelledError", events[-1]
+    assert time.monotonic() - t < 5.0  # one chunk of at most 15 s decodes in about 2 s
+    assert client.request("ping", timeout=60)["pid"]
