@@ -133,62 +133,41 @@ def _words_out(out: str, audio: str) -> Path:
     return path
 
 
-def _write_words(path: Path, words, wav_seconds: float, quiet: bool) -> None:
-    """Write timed words to ``path`` in its suffix's format, whole or not at all; say what was written."""
+def _timed_words_file(a: argparse.Namespace, label: str, **source) -> int:
+    """align / transcribe: the words ``timed_words(**source)`` gives on ``--audio`` (what Generate
+    uses), written to ``--out`` in its suffix's format, whole or not at all."""
+    from .generation.take_request import timed_words
     from .output_files import write_file_atomic
+    from .progress import ProgressBar
+    from .speech.audio import SAMPLE_RATE, load_audio
     from .speech.transcript import format_words
 
-    body = format_words(words, path.suffix, wav_seconds, words.source).encode("utf-8")
-    write_file_atomic(path, lambda f: f.write(body), "the transcript")
-    if not quiet:
-        print(f"wrote {len(words)} words ({words.source}) of {wav_seconds:.1f} s to {path}")
-
-
-def _words_progress(quiet: bool, label: str):
-    """(progress callback for timed_words, the bar to close) — (None, None) when quiet."""
-    from .progress import ProgressBar
-
-    if quiet:
-        return None, None
-    bar = ProgressBar(100, label)
-    return (lambda f, msg: bar.show(f)), bar
+    out = _words_out(a.out, a.audio)
+    wav = load_audio(a.audio)
+    notes: list[str] = []
+    bar = None if a.quiet else ProgressBar(100, label)
+    words = timed_words(wav, notes=notes, progress=bar and (lambda f, msg: bar.show(f)), **source)
+    if bar:
+        bar.close()
+    for msg in notes:
+        log.warning("%s", msg)
+    if source.get("recognise") and words.source != "recognised":
+        raise InputError("Speech recognition is not available here: " + " ".join(notes),
+                         "pip install pocketsphinx==5.1.1 into this Python.")
+    seconds = len(wav) / SAMPLE_RATE
+    body = format_words(words, out.suffix, seconds, words.source).encode("utf-8")
+    write_file_atomic(out, lambda f: f.write(body), "the transcript")
+    if not a.quiet:
+        print(f"wrote {len(words)} words ({words.source}) of {seconds:.1f} s to {out}")
+    return 0
 
 
 def cmd_align(a: argparse.Namespace) -> int:
-    from .generation.take_request import timed_words
-    from .speech.audio import SAMPLE_RATE, load_audio
-
-    out = _words_out(a.out, a.audio)
-    wav = load_audio(a.audio)
-    notes: list[str] = []
-    progress, bar = _words_progress(a.quiet, "aligning")
-    words = timed_words(wav, transcript=a.transcript, notes=notes, progress=progress)  # exactly Generate's times
-    if bar:
-        bar.close()
-    for msg in notes:
-        log.warning("%s", msg)
-    _write_words(out, words, len(wav) / SAMPLE_RATE, a.quiet)
-    return 0
+    return _timed_words_file(a, "aligning", transcript=a.transcript)
 
 
 def cmd_transcribe(a: argparse.Namespace) -> int:
-    from .generation.take_request import timed_words
-    from .speech.audio import SAMPLE_RATE, load_audio
-
-    out = _words_out(a.out, a.audio)
-    wav = load_audio(a.audio)
-    notes: list[str] = []
-    progress, bar = _words_progress(a.quiet, "recognising")
-    words = timed_words(wav, recognise=True, notes=notes, progress=progress)  # what Generate hears without a transcript
-    if bar:
-        bar.close()
-    for msg in notes:
-        log.warning("%s", msg)
-    if words.source != "recognised":
-        raise InputError("Speech recognition is not available here: " + " ".join(notes),
-                         "pip install pocketsphinx==5.1.1 into this Python.")
-    _write_words(out, words, len(wav) / SAMPLE_RATE, a.quiet)
-    return 0
+    return _timed_words_file(a, "recognising", recognise=True)
 
 
 def cmd_train_vae(a: argparse.Namespace) -> int:

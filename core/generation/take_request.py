@@ -32,6 +32,9 @@ from ..speech.input_checks import check_words
 from ..speech.recognition import recognise as recognise_words
 from ..speech.transcript import guess_kind, load_transcript, parse_transcript_text
 from ..speech.words import TimedWords, Word
+from .callbacks import Cancelled, Progress
+from .generator import GeneratedMotion, Generator
+from .take_size import check_take_size
 
 log = logging.getLogger(__name__)
 
@@ -55,9 +58,6 @@ class _Kept:
 
     words: TimedWords
     notes: tuple[str, ...]
-from .callbacks import Cancelled, Progress
-from .generator import GeneratedMotion, Generator
-from .take_size import check_take_size
 
 
 @dataclass(frozen=True)
