@@ -59,8 +59,8 @@ class PriorConfig:
     dropout: float = 0.1          # attention / residual / TCN dropout
     cond_dropout: float = 0.0     # training: share of windows whose condition is replaced by a learned
                                   # "no speech" one, so sampling can use classifier-free guidance (> 0)
-    word_dropout: float = 0.0     # training: share of windows whose words are all hidden (silence ids), so
-                                  # the prior learns to time motion from the audio, not only from words
+    word_dropout: float = 0.0     # training: share of words heard as <unk> (each word whole), so the prior
+                                  # learns to gesture on a word it does not know, as on most new speech
     tempo_augment: float = 1.0    # training: each window is read at a random tempo in [1/x, x] (log-uniform),
                                   # audio, words and motion stretched together; 1 = off
     aligned_condition: bool = False  # add to each slot's temporal input the condition of its own frames: a direct

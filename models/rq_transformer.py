@@ -100,9 +100,7 @@ class RQTransformer(nn.Module):
         (B, F, cfg.condition_features). The speaker embedding is part of the condition, so condition
         dropout and guidance's "no speech" branch leave out the speaker too."""
         if self.training and self.cfg.word_dropout > 0:
-            # Word dropout: whole windows heard without their words (PAD = silence id 0).
-            hide = torch.rand(word_ids.shape[0], 1, device=word_ids.device) < self.cfg.word_dropout  # (B, 1)
-            word_ids = torch.where(hide, torch.zeros_like(word_ids), word_ids)
+            word_ids = self._unknown_words(word_ids)
         parts = [self.audio_encoder(wav)]
         if self.prosody is not None:
             parts.append(self.prosody(wav))
@@ -113,6 +111,18 @@ class RQTransformer(nn.Module):
                 speaker = torch.zeros(cond.shape[0], dtype=torch.long, device=cond.device)
             cond = cond + self.speaker_emb(speaker).unsqueeze(1)  # (B, 1, C) over every frame
         return cond
+
+    def _unknown_words(self, word_ids: Tensor) -> Tensor:
+        """Word dropout (training): each word (a run of frames with one id) becomes <unk> (id 1) with
+        p = cfg.word_dropout; silence (PAD, id 0) stays silence. Trained on one speaker's words only,
+        the prior never saw <unk>, which is most of what new speech is made of; hiding words as
+        silence instead taught it to move in pauses (issue 18's notes)."""
+        change = torch.ones_like(word_ids, dtype=torch.bool)
+        change[:, 1:] = word_ids[:, 1:] != word_ids[:, :-1]
+        run = change.long().cumsum(dim=1) - 1                                        # (B, F) run of each frame
+        draw = torch.rand(word_ids.shape, device=word_ids.device)                   # (B, F) one draw per run start
+        hide = draw.gather(1, run) < self.cfg.word_dropout
+        return torch.where(hide & (word_ids != 0), torch.ones_like(word_ids), word_ids)
 
     def speaker_index(self, name: str | None) -> int:
         """Row of speaker ``name`` (None: the first); InputError naming the known ones."""

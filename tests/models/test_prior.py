@@ -486,3 +486,20 @@ def test_aligned_condition_cached_sampling_equals_uncached(aligned_model_cond, s
                                guidance=guidance)
         saved.weight.copy_(w)
     assert not torch.equal(out[0], without)
+
+
+def test_word_dropout_hears_whole_words_as_unknown_and_keeps_silence():
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = RQTransformer(dataclasses.replace(TINY, word_dropout=0.5, frames=16)).train()
+    # 400 windows of 16 frames: silence, word 5 (4 frames), word 6 (5), silence, word 6 again (4)
+    row = torch.tensor([0, 5, 5, 5, 5, 6, 6, 6, 6, 6, 0, 0, 6, 6, 6, 6])
+    ids = row.repeat(400, 1)
+    out = model._unknown_words(ids)
+    assert torch.equal(out[:, [0, 10, 11]], ids[:, [0, 10, 11]])             # silence stays silence
+    for span in (slice(1, 5), slice(5, 10), slice(12, 16)):                    # a word is hidden whole or kept whole
+        part = out[:, span]
+        assert bool(((part == 1).all(1) | (part == ids[:, span]).all(1)).all())
+    hidden = (out[:, [1, 5, 12]] == 1).float().mean().item()
+    assert 0.4 < hidden < 0.6, hidden
