@@ -118,6 +118,20 @@ class EngineJob:
         return f"{message}. {warning}" if warning else message
 
 
+MAX_NOTES = 3  # engine notes shown in the report (the rest are counted): the status bar is one line
+
+
+def _add_engine_notes(info: dict, notes: Any) -> None:
+    """Put what the engine noticed about the inputs (``warnings``: words past the audio's end, words
+    the aligner skipped, a stretch timed by the estimate) into the job's warning, so the artist sees
+    it in the status bar and the Info editor as a command line user sees it in the log."""
+    notes = [str(n) for n in notes or [] if str(n).strip()] if isinstance(notes, list) else []
+    if not notes:
+        return
+    text = " ".join(notes[:MAX_NOTES]) + (f" (and {len(notes) - MAX_NOTES} more)" if len(notes) > MAX_NOTES else "")
+    info["warning"] = f"{info['warning']} {text}" if info.get("warning") else text
+
+
 class JobRunner:
     """Runs an :class:`EngineJob` on the session's engine; the result's npz lives in a temp folder."""
 
@@ -195,6 +209,7 @@ class JobRunner:
         t = time.perf_counter()
         self.report = self.job.apply(result)
         self.job.info["apply_s"] = round(time.perf_counter() - t, 3)
+        _add_engine_notes(self.job.info, result.get("warnings"))
         return self.report
 
     def _done(self) -> None:
