@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sound strip to animate to (default: the scene's setting, else the selected or only one)")
     p.add_argument("--transcript", default=None,
                    help="transcript file, name of a Text datablock, or the spoken text itself")
+    p.add_argument("--no-asr", action="store_true",
+                   help="with no transcript, generate from the audio alone instead of recognising the words")
     p.add_argument("--armature", default=None,
                    help="armature object to animate: SMPL-X or any humanoid rig, mapped with Map Bones or "
                         "detected now (default: the only SMPL-X or mapped armature; an SMPL-X one is added if none)")
@@ -191,6 +193,8 @@ def _apply_settings(scene: Any, a: argparse.Namespace) -> None:
         settings.strip = a.strip
     if a.transcript is not None:
         settings.transcript = _transcript_setting(a.transcript)
+    if a.no_asr:
+        settings.recognise_words = False
     given = sampling_arguments(a)  # the sampling flags given, by property name
     # The scene's speaker is the Speaker menu's choice, which only a model loaded in this session
     # shows; --speaker goes to the Generate operator itself (_generate), which sends it as it is.

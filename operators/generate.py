@@ -38,7 +38,8 @@ from .rig.pelvis import pelvis_bone, pelvis_keys
 from .rig.armature import active_armature_or_error
 from .takes import layers, rotation_modes
 from .engine import model_info
-from .properties import (custom_joint_names, influence_property, mask_property, sampling_properties,
+from .properties import (custom_joint_names, influence_property, mask_property, recognise_words_property,
+                         sampling_properties,
                          weight_shift_property)
 from .sequencer import StripRange, find_sound_strip, strip_range
 from .transcript_source import resolve_transcript
@@ -80,7 +81,8 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
                      top_k: int = 10, temperature: float = 1.0, seed: int = 0,
                      guidance: float = SamplingSettings.guidance, beat_choices: int = SamplingSettings.beat_choices,
                      speech_gain: float = SamplingSettings.speech_gain, speaker: str | None = None,
-                     mask: str = DEFAULT_MASK, mask_joints: str = "", influence: float = 1.0,
+                     recognise_words: bool = True, mask: str = DEFAULT_MASK, mask_joints: str = "",
+                     influence: float = 1.0,
                      layer: bool = True, weight_shift: bool = False) -> EngineJob:
     """Validate the inputs and build the generate job; changes nothing in the scene.
 
@@ -89,7 +91,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
     (operators/takes/layers.py) with the take on top at ``influence``; ``weight_shift`` also keys the pelvis
     rotation with small weight shifts from the model (operators/rig/pelvis.py). ``speaker``: a speaker
     (style) of the model, None its first (the engine refuses a name the model does not know, listing
-    its speakers)."""
+    its speakers). ``recognise_words`` off: with no transcript found, the audio alone (no recognition)."""
     scene = context.scene
     settings = SamplingSettings(candidates=candidates, top_k=top_k, temperature=temperature, seed=seed,
                                 guidance=guidance, beat_choices=beat_choices, speech_gain=speech_gain,
@@ -104,7 +106,7 @@ def prepare_generate(context: bpy.types.Context, *, strip: str = "", transcript:
         pelvis_bone(target)  # InputError now, before any work, when the rig has no pelvis bone
     strip_span = strip_range(scene, find_sound_strip(scene, strip))  # the file exists (AudioError otherwise)
     # A negative sound_start (a delayed sound) is fine: the engine pads the range with silence.
-    words, source = resolve_transcript(transcript, strip_span.name, strip_span.filepath)
+    words, source = resolve_transcript(transcript, strip_span.name, strip_span.filepath, recognise_words)
     params = request_params(context, audio=strip_span.filepath, start=strip_span.sound_start,
                             end=strip_span.sound_end, words=words, settings=settings, fps=strip_span.fps,
                             num_frames=strip_span.num_frames)
@@ -256,6 +258,7 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
                                 default="", options=set())
     influence: influence_property()
     weight_shift: weight_shift_property()
+    recognise_words: recognise_words_property()
     layer: BoolProperty(name="Layer Over Animation",
                         description="Keep the rig's playing action underneath (NLA) and put the take on top",
                         default=True, options=set())
@@ -267,7 +270,8 @@ class SPEECH_GESTURES_OT_generate(EngineJobOperator, bpy.types.Operator):
     def prepare(self, context: bpy.types.Context) -> EngineJob:
         values = {n: scene_setting(self, context, n) for n in ("strip", "transcript", "candidates", "top_k",
                                                                "temperature", "seed", "guidance", "beat_choices",
-                                                               "speech_gain", "mask", "influence", "weight_shift")}
+                                                               "speech_gain", "mask", "influence", "weight_shift",
+                                                               "recognise_words")}
         settings = getattr(context.scene, "speech_gestures", None)
         if self.properties.is_property_set("speaker") or settings is None:
             values["speaker"] = self.speaker or None

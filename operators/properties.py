@@ -65,6 +65,13 @@ MASK_ITEMS = [
 ]
 
 
+def recognise_words_property() -> Any:
+    return BoolProperty(name="Recognise Words",
+                        description="With no transcript, recognise the spoken words in the audio (the takes follow "
+                                    "them); off: the takes follow the audio alone",
+                        default=True, options=set())
+
+
 def mask_property() -> Any:
     return EnumProperty(name="Body Mask", description="Which joints the takes key; the others keep the rig's own "
                                                       "animation (or rest pose)",
@@ -127,3 +134,4 @@ class SpeechGesturesSceneSettings(bpy.types.PropertyGroup):
         options=set())
     influence: influence_property()
     weight_shift: weight_shift_property()
+    recognise_words: recognise_words_property()

@@ -41,13 +41,14 @@ def _beside_audio(audio: str) -> str | None:
     return None
 
 
-def resolve_transcript(transcript: str, strip_name: str, audio: str) -> tuple[dict, str]:
+def resolve_transcript(transcript: str, strip_name: str, audio: str, recognise: bool = True) -> tuple[dict, str]:
     """(engine parameters for the words, description for the report).
 
     ``transcript``: a Text datablock name (sent as ``transcript_text``) or a file path (``//``
     relative to the .blend allowed; sent as ``transcript``). Empty: a Text named like the strip
     (or its audio file, with or without extension), else a file beside the audio with the same
-    stem and one of :data:`TRANSCRIPT_SUFFIXES`, else nothing (the engine recognises the words).
+    stem and one of :data:`TRANSCRIPT_SUFFIXES`, else nothing: the engine recognises the words, or
+    with ``recognise`` off the request says "no words" (the motion follows the audio alone).
     """
     if transcript:
         text = _text_by_name([transcript])
@@ -68,6 +69,8 @@ def resolve_transcript(transcript: str, strip_name: str, audio: str) -> tuple[di
     path = _beside_audio(audio)
     if path is not None:
         return {"transcript": path}, f"file {os.path.basename(path)}"
+    if not recognise:
+        return {"words": []}, "no transcript, no recognition"
     return {}, "no transcript"
 
 

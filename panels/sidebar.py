@@ -346,6 +346,7 @@ class VIEW3D_PT_speech_gestures_source(_GesturesPanel, bpy.types.Panel):
         row.operator("speech_gestures.pick_transcript_file", text="", icon="FILEBROWSER")
         if not settings.transcript:
             layout.label(text="Empty: a Text or file named like the audio, else the words heard", icon="BLANK1")
+            layout.prop(settings, "recognise_words")
         # Recognised words into a Text to correct; Generate then aligns the corrected text.
         layout.operator("speech_gestures.transcribe", text="Transcribe", icon="REC")
 

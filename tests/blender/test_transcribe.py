@@ -92,3 +92,17 @@ def test_transcribe_runs_modal_and_esc_changes_nothing(ext, src: StripSource, tm
     scene.sequence_editor_clear()
     ret, out = run_op(bpy.ops.speech_gestures.transcribe)
     assert ret == {"CANCELLED"} and "sound strip" in out, out
+
+
+@per_source
+def test_generate_without_a_transcript_recognises_the_words_unless_told_not_to(ext, src: StripSource,
+                                                                               tmp_path: Path) -> None:
+    scene, strip = src.open(25, tmp_path)
+    assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
+    assert not scene.speech_gestures.transcript and scene.speech_gestures.recognise_words
+    tags, out = _generate(ext)
+    assert tags.word_source == "recognised" and len(tags.words) >= 10, (tags.word_source, out)
+    scene.speech_gestures.recognise_words = False  # "Recognise Words" off: the audio alone
+    tags, out = _generate(ext)
+    assert not tags.words and tags.word_source in ("none", ""), (tags.word_source, out)
+    assert "no recognition" in out, out
