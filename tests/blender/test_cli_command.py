@@ -57,7 +57,7 @@ def test_bad_arguments(ext, tmp_path: Path) -> None:
     rc, _out, err = run_cli(ext, ["--blend", "x.blend", "--out", "o", "--format", "obj"])
     assert rc == 2 and "invalid choice" in err, err
     rc, out, _err = run_cli(ext, ["--help"])
-    assert rc == 0 and "--candidates" in out
+    assert rc == 0 and all(flag in out for flag in ("--candidates", "--speech-gain", "--beat-choices", "--no-asr"))
 
 
 def test_errors_from_the_file(ext, tmp_path: Path) -> None:
@@ -70,6 +70,8 @@ def test_errors_from_the_file(ext, tmp_path: Path) -> None:
     assert rc == 1 and "No object named 'Nobody'" in err, err
     rc, _out, err = run_cli(ext, ["--blend", str(blend), "--out", out, "--candidates", "99"])
     assert rc == 1 and "--candidates 99 is out of range" in err, err
+    rc, _out, err = run_cli(ext, ["--blend", str(blend), "--out", out, "--speech-gain", "2"])
+    assert rc == 1 and "--speech-gain 2.0 is out of range [0, 1]" in err, err
     rc, _out, err = run_cli(ext, ["--blend", str(blend), "--out", out, "--transcript", "missing.TextGrid"])
     assert rc == 1 and "Transcript file not found" in err, err
     assert not (tmp_path / "o1").exists() or not any((tmp_path / "o1").iterdir())
