@@ -63,6 +63,8 @@ class PriorConfig:
                                   # learns to gesture on a word it does not know, as on most new speech
     tempo_augment: float = 1.0    # training: each window is read at a random tempo in [1/x, x] (log-uniform),
                                   # audio, words and motion stretched together; 1 = off
+    word_starts: bool = False     # the text encoder also hears where each word starts (a 0/1 channel): new
+                                  # speech is half unknown words, and between two <unk> the ids show no start
     aligned_condition: bool = False  # add to each slot's temporal input the condition of its own frames: a direct
                                   # "speech here -> motion here" path beside the prefix; False = the paper
     speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition

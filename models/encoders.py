@@ -103,8 +103,9 @@ class TextEncoder(nn.Module):
         # Index 0 is the padding word (silence); it stays a zero vector and gets no gradient.
         self.embedding = nn.Embedding(cfg.vocab_size, cfg.word_dim, padding_idx=0)
         blocks = []
+        self.word_starts = cfg.word_starts
         for i in range(cfg.tcn_blocks):
-            n_in = cfg.word_dim if i == 0 else cfg.tcn_channels
+            n_in = (cfg.word_dim + int(cfg.word_starts)) if i == 0 else cfg.tcn_channels
             blocks.append(TemporalBlock(n_in, cfg.tcn_channels, cfg.tcn_kernel, 2 ** i, cfg.dropout))
         self.tcn = nn.Sequential(*blocks)
         self.decoder = nn.Linear(cfg.tcn_channels, cfg.text_features)
@@ -122,8 +123,11 @@ class TextEncoder(nn.Module):
         self.embedding.weight.copy_(m)
         self.embedding.weight[0].zero_()  # keep silence a zero vector whatever row 0 held
 
-    def forward(self, word_ids: Tensor) -> Tensor:
-        """word_ids (B, F) long -> (B, F, text_features)."""
+    def forward(self, word_ids: Tensor, starts: Tensor | None = None) -> Tensor:
+        """word_ids (B, F) long, starts (B, F) 0/1 where a word starts (with ``cfg.word_starts``,
+        else None) -> (B, F, text_features)."""
         x = self.embedding(word_ids).transpose(1, 2)  # (B, word_dim, F)
+        if self.word_starts:
+            x = torch.cat((x, starts.to(x.dtype).unsqueeze(1)), dim=1)  # (B, word_dim + 1, F)
         x = self.tcn(x).transpose(1, 2)  # (B, F, tcn_channels)
         return self.drop(self.decoder(x))  # (B, F, text_features)

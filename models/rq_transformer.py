@@ -30,6 +30,16 @@ from .encoders import AudioEncoder, TextEncoder
 from .prosody import ProsodyFeatures
 
 
+def starts_from_ids(word_ids: Tensor) -> Tensor:
+    """word_ids (B, F) -> (B, F) bool: a word (not silence, id 0) whose id differs from the frame
+    before (a window's first spoken frame counts as a start). Exact for training transcripts, whose
+    words all have their own ids except a word said twice in a row; inference passes the starts it
+    knows from the word times instead (Generator.condition)."""
+    change = torch.ones_like(word_ids, dtype=torch.bool)
+    change[:, 1:] = word_ids[:, 1:] != word_ids[:, :-1]
+    return change & (word_ids != 0)
+
+
 class RQTransformer(nn.Module):
     def __init__(self, cfg: PriorConfig) -> None:
         super().__init__()
@@ -95,16 +105,20 @@ class RQTransformer(nn.Module):
     # ----------------------------------------------------------------------------------------------
     # Condition and the pieces of one pass
 
-    def condition(self, wav: Tensor, word_ids: Tensor, speaker: Tensor | None = None) -> Tensor:
+    def condition(self, wav: Tensor, word_ids: Tensor, speaker: Tensor | None = None,
+                  word_starts: Tensor | None = None) -> Tensor:
         """wav (B, S), word_ids (B, F) long, speaker (B,) long (None: speaker 0) -> condition
         (B, F, cfg.condition_features). The speaker embedding is part of the condition, so condition
-        dropout and guidance's "no speech" branch leave out the speaker too."""
+        dropout and guidance's "no speech" branch leave out the speaker too. ``word_starts`` (B, F)
+        0/1 (``cfg.word_starts`` only; None: :func:`starts_from_ids`)."""
+        if self.cfg.word_starts and word_starts is None:
+            word_starts = starts_from_ids(word_ids)  # before word dropout hides which word is which
         if self.training and self.cfg.word_dropout > 0:
             word_ids = self._unknown_words(word_ids)
         parts = [self.audio_encoder(wav)]
         if self.prosody is not None:
             parts.append(self.prosody(wav))
-        parts.append(self.text_encoder(word_ids))
+        parts.append(self.text_encoder(word_ids, word_starts if self.cfg.word_starts else None))
         cond = torch.cat(parts, dim=-1)  # (B, F, C)
         if self.speaker_emb is not None:
             if speaker is None:

@@ -37,7 +37,7 @@ from ...sampling_settings import SamplingSettings
 from ..motion.clip import Motion
 from ..motion.windows import MODEL_FPS, SLOT_FRAMES, SLOT_SECONDS, WindowPlan, num_slots_for, plan_windows
 from ..speech.audio import SAMPLE_RATE, slice_audio
-from ..speech.words import Word, words_to_frames
+from ..speech.words import Word, word_start_frames, words_to_frames
 from . import finger_model
 from .beat_search import BeatSearch
 from .callbacks import Cancelled, Progress, report
@@ -130,15 +130,19 @@ class Generator:
         t_a = plan.starts[windows[0]] * SLOT_SECONDS
         t_b = plan.starts[windows[-1]] * SLOT_SECONDS + self.window_samples / SAMPLE_RATE
         words = [w for w in words if w.end > t_a and w.start < t_b]
-        wins, ids = [], []
+        wins, ids, starts = [], [], []
         for w in windows:
             t0 = plan.starts[w] * SLOT_SECONDS
             wins.append(slice_audio(wav, t0, t0 + self.window_samples / SAMPLE_RATE)[: self.window_samples])
             ids.append(self.vocab.encode(words_to_frames(words, frames, MODEL_FPS, start=t0)))
+            if self.prior.cfg.word_starts:
+                starts.append(word_start_frames(words, frames, MODEL_FPS, start=t0))
         wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W', S)
         ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
         speakers = torch.full((len(windows),), speaker, dtype=torch.long, device=self.device)  # (W',)
-        return self.prior.condition(wav_t, ids_t, speakers)
+        # (W', F) where each word starts, from the word times: unknown words in a row stay apart
+        starts_t = torch.from_numpy(np.stack(starts)).to(self.device) if starts else None
+        return self.prior.condition(wav_t, ids_t, speakers, starts_t)
 
     def speaker_index(self, name: str | None) -> int:
         """Embedding row of speaker ``name`` (None: the first); InputError naming the known ones."""

@@ -106,6 +106,22 @@ def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
     return out
 
 
+def word_start_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0, start: float = 0.0) -> np.ndarray:
+    """(num_frames,) bool: True at the first frame of each word (the first frame time
+    ``start + i / fps`` inside ``[word.start, word.end)``, as :func:`words_to_frames` assigns them),
+    so two words in a row are two starts even when the model knows neither of them."""
+    out = np.zeros(max(int(num_frames), 0), dtype=bool)
+    for w in words:
+        if not normalize_word(w.text) or not valid_time(w):
+            continue
+        i = int(np.ceil((w.start - start) * fps - 1e-6))  # first frame at or after the word's start
+        if 0 <= i < len(out) and start + i / fps < w.end:
+            out[i] = True
+        elif i < 0 and start < w.end and len(out):        # a word already under way at the window's start
+            out[0] = True
+    return out
+
+
 def spread_words(tokens: list[str], start: float, end: float) -> list[Word]:
     """Share ``[start, end]`` among ``tokens`` in proportion to (characters + 1)."""
     if not tokens:

@@ -503,3 +503,30 @@ def test_word_dropout_hears_whole_words_as_unknown_and_keeps_silence():
         assert bool(((part == 1).all(1) | (part == ids[:, span]).all(1)).all())
     hidden = (out[:, [1, 5, 12]] == 1).float().mean().item()
     assert 0.4 < hidden < 0.6, hidden
+
+
+def test_word_starts_reach_the_text_encoder_and_default_to_id_changes():
+    """With word_starts the text features depend on where words start, not only on their ids: two
+    unknown words in a row (one id) differ from one long unknown word. Without explicit starts the
+    model takes them from id changes (training: every word has its own id)."""
+    import dataclasses
+
+    from speech_gestures.models.rq_transformer import starts_from_ids
+
+    torch.manual_seed(0)
+    model = RQTransformer(dataclasses.replace(TINY, word_starts=True, dropout=0.0)).eval()
+    ids = torch.tensor([[0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 5, 5, 6, 6, 0, 0]])
+    derived = starts_from_ids(ids)
+    assert derived.int().tolist() == [[0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 1, 0, 1, 0, 0, 0]]
+    wav = torch.randn(1, SAMPLES) * 0.1
+    two = derived.clone()
+    two[0, 5] = True  # the same <unk> frames said as two words
+    with torch.no_grad():
+        a, b, c = model.condition(wav, ids), model.condition(wav, ids, word_starts=derived), \
+            model.condition(wav, ids, word_starts=two)
+    assert torch.equal(a, b) and not torch.equal(b, c)
+    assert torch.equal(c[:, :5], b[:, :5])  # the causal TCN: frames before the new start are unchanged
+    torch.manual_seed(0)
+    plain = RQTransformer(dataclasses.replace(TINY, dropout=0.0)).eval()  # a model without the channel ignores it
+    with torch.no_grad():
+        assert torch.equal(plain.condition(wav, ids), plain.condition(wav, ids, word_starts=two))
