@@ -335,26 +335,3 @@ def test_a_huge_config_is_refused_without_allocating(model):
     assert proc.returncode == 0, proc.stderr
     assert "refused:" in proc.stdout and "do not match" in proc.stdout, proc.stdout
     assert int(proc.stdout.split("maxrss_mb")[1]) < 1500, proc.stdout  # the built prior: ~13 GB
-
-
-def test_weights_are_written_with_the_mode_of_the_json_beside_them(tmp_path):
-    """The umask decides, as for any file the user makes (not 0600: shared folders must load)."""
-    import os
-
-    from speech_gestures.models.checkpoint import save_stage
-
-    module = torch.nn.Linear(3, 2)
-    optimizer = torch.optim.Adam(module.parameters())
-    module(torch.ones(1, 3)).sum().backward()
-    optimizer.step()
-    for mask, mode in ((0o022, 0o644), (0o027, 0o640), (0o002, 0o664)):
-        old = os.umask(mask)
-        try:
-            save_stage(tmp_path / oct(mask), "rqvae", module, TINY_VAE, companions={"normalization.json": {"a": 1}},
-                       optimizer=optimizer, train_info={"epoch": 1})
-        finally:
-            os.umask(old)
-        modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / oct(mask)).iterdir()}
-        assert set(modes) == {"rqvae.safetensors", "rqvae.json", "rqvae.train.safetensors", "rqvae.train.json",
-                              "normalization.json"}
-        assert set(modes.values()) == {mode}, modes

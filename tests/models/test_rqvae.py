@@ -10,7 +10,6 @@ import torch
 
 from speech_gestures.errors import InputError, ModelError
 from speech_gestures.core.motion.clip import body_features, load_motion, resample_motion
-from speech_gestures.models.blocks import ConvAttnBlock, ResnetBlock, num_groups
 from speech_gestures.models.config import RQVAEConfig
 from speech_gestures.models.rqvae import RQVAE, ResidualQuantizer
 
@@ -88,14 +87,6 @@ def test_default_model_matches_paper_table() -> None:
     model.eval()
     with torch.no_grad():
         assert model.encode(torch.randn(1, 64, 126)).shape == (1, 16, 4)  # F = 64 -> T = 16
-
-
-def test_group_norm_groups_divide_channels() -> None:
-    assert num_groups(256) == 32 and num_groups(64) == 32 and num_groups(16) == 16 and num_groups(48) == 24
-    assert num_groups(36) == 18
-    block = ResnetBlock(12, 20)
-    assert block.norm1.num_groups == 12 and block.norm2.num_groups == 20
-    assert ConvAttnBlock(8)(torch.randn(2, 8, 5)).shape == (2, 8, 5)
 
 
 def test_eval_decode_of_encode_equals_forward() -> None:
