@@ -1,4 +1,4 @@
-"""core/speech/alignment.py (+ pauses.py, pronounce.py): plain text aligned to real speech vs forced-aligned TextGrids."""
+"""core/speech/alignment.py: plain text aligned to real speech vs forced-aligned TextGrids."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import pytest
 from speech_gestures.core.evaluation.word_accuracy import start_errors, summary
 from speech_gestures.core.speech.alignment import align_words
 from speech_gestures.core.speech.audio import load_audio
-from speech_gestures.core.speech.pauses import speech_chunks
-from speech_gestures.core.speech.pronounce import letter_to_sound, number_words, pronounce
 from speech_gestures.core.speech.transcript import load_transcript
 from speech_gestures.core.speech.word_timing import estimate_word_times
 from speech_gestures.core.speech.words import split_words
@@ -84,31 +82,6 @@ def test_unsayable_words_are_timed_between_neighbours(shared_data: Path) -> None
     assert [w.text for w in words] == ["montreal", "強制", "forced", "aligner"]
     assert words[0].start <= words[1].start <= words[1].end <= words[2].start + 1e-9
     assert "1 timed between their neighbours" in warnings[0]
-
-
-def test_speech_chunks_cut_in_pauses(shared_data: Path) -> None:
-    wav = load_audio(shared_data / "beat2/2_scott_0_1_1.wav")
-    ref = load_transcript(shared_data / "beat2/2_scott_0_1_1.TextGrid")
-    chunks = speech_chunks(wav, 16000, max_s=15.0)
-    assert chunks[0][0] == 0.0 and chunks[-1][1] == pytest.approx(len(wav) / 16000)
-    assert all(a[1] == b[0] for a, b in zip(chunks, chunks[1:]))  # they tile the recording
-    assert all(b - a <= 15.0 for a, b, _ in chunks) and len(chunks) >= 5
-    for _, cut, _ in chunks[:-1]:  # no reference word is cut in two
-        assert not any(w.start + 0.02 < cut < w.end - 0.02 for w in ref), cut
-
-
-def test_pronunciations_for_words_the_dictionary_lacks() -> None:
-    cmu = {"forty": "F AO R T IY", "two": "T UW", "gesture": "JH EH S CH ER", "bot": "B AA T",
-           "y": "W AY", "know": "N OW", "th": "T IY EY CH"}.get
-    assert number_words(42) == ["forty", "two"]
-    assert number_words(1905) == ["one", "thousand", "nine", "hundred", "five"]
-    assert number_words(2_000_013) == ["two", "million", "thirteen"]
-    assert pronounce("42", cmu) == "F AO R T IY T UW"
-    assert pronounce("gesturebot", cmu) == "JH EH S CH ER B AA T"
-    assert pronounce("y'know", cmu) == "W AY N OW"
-    assert letter_to_sound("blake") == "B L AE K"  # silent final e
-    assert letter_to_sound("shelley") == "SH EH L IY"  # one L for "ll"
-    assert pronounce("日本", cmu) == ""
 
 
 @pytest.mark.slow

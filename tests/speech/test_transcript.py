@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 import json
 import logging
 from pathlib import Path
@@ -17,6 +16,7 @@ from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format
                                                     format_words, guess_kind, load_transcript, parse_transcript_text)
 from speech_gestures.core.speech.word_timing import estimate_word_times
 from speech_gestures.core.speech.words import Word, normalize_word, split_words, words_to_frames
+from word_errors import midpoint_errors
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "example_speech"
@@ -196,17 +196,6 @@ def test_normalize_and_split() -> None:
     assert split_words("well-known -- fact, isn't it?") == ["well", "known", "fact,", "isn't", "it?"]
 
 
-def _midpoint_errors(est: list[Word], ref: list[Word]) -> np.ndarray:
-    a = [normalize_word(w.text) for w in est]
-    b = [normalize_word(w.text) for w in ref]
-    errs = []
-    for blk in difflib.SequenceMatcher(a=a, b=b, autojunk=False).get_matching_blocks():
-        for k in range(blk.size):
-            e, r = est[blk.a + k], ref[blk.b + k]
-            errs.append(abs((e.start + e.end) / 2 - (r.start + r.end) / 2))
-    return np.array(errs)
-
-
 def test_plain_text_is_aligned_to_real_speech(shared_data: Path) -> None:
     """A .lab file (plain text) gets its word times from the aligner (core/speech/alignment.py), and
     says so; today's estimate stays its fallback."""
@@ -224,28 +213,6 @@ def test_plain_text_is_aligned_to_real_speech(shared_data: Path) -> None:
     assert not any(w.start < 17.4 and w.end > 18.2 for w in words)
 
 
-def test_plain_text_estimation_real_speech(shared_data: Path, caplog) -> None:
-    """The estimate (the aligner's fallback) on its own."""
-    base = shared_data / "speech" / "acoustic_corpus"
-    wav = load_audio(base.with_suffix(".wav"))
-    lab = base.with_suffix(".lab").read_text().split()
-    with caplog.at_level(logging.INFO):
-        est = estimate_word_times(lab, wav)
-    assert any("ESTIMATED" in r.message for r in caplog.records)
-    ref = load_transcript(base.with_suffix(".TextGrid"))
-    assert [w.text for w in est] == lab
-    starts = np.array([w.start for w in est])
-    assert np.all(np.diff(starts) > 0) and est[-1].end <= len(wav) / 16000
-    errs = _midpoint_errors(est, ref)
-    assert len(errs) >= 55  # the .lab has one extra "uh" and "words" for "word"
-    # Measured 2025: mean 0.55 s, median 0.55 s, 84 % within 1 s, max 1.9 s. A uniform spread
-    # over the whole clip gives mean 2.2 s; over voiced time only, 1.6 s.
-    assert errs.mean() < 0.8
-    assert np.mean(errs < 1.0) > 0.75
-    # No word straddles the long pause 17.2-18.35 s (silence in the reference).
-    assert not any(w.start < 17.4 and w.end > 18.2 for w in est)
-
-
 def test_plain_text_example_is_aligned() -> None:
     """The synthetic example (espeak-ng, exact times): its .txt aligned is far closer than the
     estimate. espeak's voice is unlike the acoustic model's speakers, so a few words are not found
@@ -255,7 +222,7 @@ def test_plain_text_example_is_aligned() -> None:
     est = estimate_word_times(split_words(EXAMPLE.with_suffix(".txt").read_text()), wav)
     ref = load_transcript(EXAMPLE.with_suffix(".TextGrid"))
     assert len(words) == len(ref) and words.source == "aligned"
-    assert _midpoint_errors(est, ref).mean() < 0.5
+    assert midpoint_errors(est, ref).mean() < 0.5
     got, was = summary(start_errors(words, ref)), summary(start_errors(est, ref))
     assert got["median_ms"] <= 40 and got["median_ms"] < was["median_ms"], (got, was)
 
@@ -312,16 +279,6 @@ def test_words_to_frames_on_example() -> None:
 def test_words_to_frames_boundaries() -> None:
     words = [Word("A", 0.0, 0.1), Word("b.", 0.1, 0.3), Word("?", 0.3, 0.5)]
     assert words_to_frames(words, 8, fps=20.0) == ["a", "a", "b", "b", "b", "b", None, None]
-
-
-def test_word_times_from_audio_are_analysed_in_blocks_exactly_as_in_one_pass(shared_data: Path, monkeypatch) -> None:
-    import speech_gestures.core.speech.word_timing as word_timing
-
-    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")
-    words = (shared_data / "speech" / "acoustic_corpus.lab").read_text().split()
-    whole = estimate_word_times(words, wav, 16000)
-    monkeypatch.setattr(word_timing, "_BLOCK_ROWS", 100)  # 27 s: hundreds of blocks of frames
-    assert [(w.start, w.end) for w in estimate_word_times(words, wav, 16000)] == [(w.start, w.end) for w in whole]
 
 
 # ---- issue 19: words that are not text, non-finite times blamed right, transcripts far too big ----
