@@ -8,7 +8,6 @@ stdin thread runs), with a real tiny model and real recordings behind generate a
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import queue
@@ -20,9 +19,8 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from speech_gestures.core.engine.client import EngineClient
-from speech_gestures.core.engine.server import _Server
 from speech_gestures.errors import ERROR_TYPES, InputError
+from engine_harness import Harness
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -87,13 +85,6 @@ def test_lines_that_are_not_requests_get_an_error_and_the_engine_keeps_serving()
         engine.close()
 
 
-@pytest.fixture(scope="module")
-def client():
-    c = EngineClient(env={"OMP_NUM_THREADS": "1"})
-    yield c
-    c.stop()
-
-
 def test_bad_parameter_types_are_input_errors_naming_the_field(client, tiny_model, shared_data, tmp_path):
     base = dict(model=str(tiny_model), audio=str(shared_data / "speech" / "61-70968-0000.flac"),
                 out=str(tmp_path / "r.npz"))
@@ -117,24 +108,6 @@ def test_bad_parameter_types_are_input_errors_naming_the_field(client, tiny_mode
 
 
 # -- property-based: the line handler the stdin thread runs, in this process ----------------------
-
-class Harness:
-    """A real ``_Server`` whose events go to a buffer; ``feed`` handles one line like the engine."""
-
-    def __init__(self) -> None:
-        self.out = io.StringIO()
-        self.server = _Server(self.out)
-
-    def feed(self, line: bytes) -> list[dict]:
-        """Events answering ``line`` (the queued request, if any, is served right away)."""
-        self.out.seek(0)
-        self.out.truncate()
-        self.server.accept(line)
-        while not self.server.requests.empty():
-            req = self.server.requests.get_nowait()
-            if req is not None:
-                self.server.serve(req)
-        return [json.loads(x) for x in self.out.getvalue().splitlines()]
 
 
 def check_answer(line: bytes, events: list[dict]) -> None:

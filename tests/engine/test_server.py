@@ -1,4 +1,5 @@
-"""The engine as a real child process: JSON lines, results through .npz, errors, cancel, crash restart."""
+"""core/engine/server.py: the engine as a real child process: JSON lines, results through .npz, typed errors,
+cancel, the requests it refuses before the work."""
 
 import os
 import time
@@ -6,23 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from speech_gestures.core.engine.client import EngineClient
 from speech_gestures.core.speech.audio import file_hash
 from speech_gestures.errors import AudioError, EngineError, InputError
-
-
-@pytest.fixture(scope="module")
-def client():
-    c = EngineClient(env={"OMP_NUM_THREADS": "1"})
-    yield c
-    c.stop()
-
-
-@pytest.fixture()
-def request_args(tiny_model, shared_data, tmp_path):
-    return dict(model=str(tiny_model), audio=str(shared_data / "speech" / "acoustic_corpus.wav"),
-                transcript=str(shared_data / "speech" / "acoustic_corpus.TextGrid"),
-                candidates=2, top_k=10, temperature=1.0, seed=4, fps=25.0, out=str(tmp_path / "r.npz"))
 
 
 def test_ping_reports_the_engine_python(client):
@@ -98,30 +84,6 @@ def test_cancel_stops_a_running_request(client, request_args):
     assert last["event"] == "error" and last["error"]["type"] == "CancelledError"
 
 
-def test_crash_is_reported_and_the_next_request_restarts(request_args):
-    c = EngineClient(env={"OMP_NUM_THREADS": "1"})
-    try:
-        pid = c.request("ping", timeout=120)["pid"]
-        rid = c.submit("generate", **request_args)
-        os.kill(pid, 9)
-        deadline = time.monotonic() + 60
-        events = []
-        while time.monotonic() < deadline and not events:
-            time.sleep(0.05)
-            events = [e for e in c.poll(rid) if e["event"] == "error"]
-        assert events and events[0]["error"]["type"] == "EngineError"
-        assert "exited unexpectedly" in events[0]["error"]["message"]
-        assert c.request("ping", timeout=120)["pid"] != pid
-        assert c.restarts == 1
-    finally:
-        c.stop()
-
-
-def test_a_missing_engine_python_is_a_clear_error():
-    with pytest.raises(EngineError, match="does not exist"):
-        EngineClient(python="/no/such/python").request("ping", timeout=10)
-
-
 def test_a_range_starting_before_the_file_is_padded_with_silence(client, request_args):
     # Blender's sound offset delays a sound: the strip's range then starts before the file.
     r = client.request("generate", timeout=300, **dict(request_args, start=-1.0, end=4.0, num_frames=125))
@@ -145,15 +107,6 @@ def test_audio_too_long_or_unusable_is_refused_and_the_engine_keeps_serving(clie
     sf.write(loud, x, 16000, subtype="FLOAT")
     with pytest.raises(AudioError, match="unusable samples"):
         client.request("generate", timeout=120, **dict(request_args, audio=str(loud), transcript=None))
-    assert client.request("ping", timeout=60)["pid"]
-
-
-def test_a_request_longer_than_the_engine_reads_is_refused_by_the_client_at_once(client, request_args):
-    """Issue 19: a 72 MB transcript_text blocked forever (the engine answers such a line with id 0)."""
-    t = time.monotonic()
-    with pytest.raises(InputError, match="transcript_text") as info:
-        client.request("generate", timeout=120, **dict(request_args, transcript_text="word " * 15_000_000))
-    assert time.monotonic() - t < 20 and "64 MB" in info.value.message and "file" in info.value.hint
     assert client.request("ping", timeout=60)["pid"]
 
 
