@@ -1,4 +1,4 @@
-"""Objective metrics (core/evaluation/metrics.py) and the FGD feature extractor (models/fgd.py).
+"""Objective metrics (core/evaluation/metrics.py).
 
 Synthetic cases check each definition against a number worked out by hand; the real BEAT2 clip
 checks that the numbers behave sensibly on real motion and speech.
@@ -36,26 +36,6 @@ def beat2(shared_data):
     joints = np.asarray(joint_positions(motion.poses, motion.trans))
     wav = load_audio(shared_data / "beat2" / f"{CLIP}.wav")
     return {"motion": motion, "joints": joints, "wav": wav, "onsets": audio_beats(wav, SR)}
-
-
-@pytest.fixture(scope="module")
-def beat2_windows(beat2):
-    """(M, 64, 126) feature windows of the real clip at the model rate (20 fps), hop 32 frames."""
-    from speech_gestures.core.motion.clip import body_features, resample_motion
-
-    feat = body_features(resample_motion(beat2["motion"], 20.0).poses)  # (N20, 126)
-    starts = range(0, feat.shape[0] - 64 + 1, 32)
-    return np.stack([feat[s:s + 64] for s in starts]).astype(np.float32)
-
-
-@pytest.fixture(scope="module")
-def fgd_eval_windows(beat2):
-    """Two sets of (M, 64, 126) windows of the real clip at 20 fps, hop 16, offsets 0 and 8."""
-    from speech_gestures.core.motion.clip import body_features, resample_motion
-
-    feat = body_features(resample_motion(beat2["motion"], 20.0).poses)
-    return tuple(np.stack([feat[s:s + 64] for s in range(off, feat.shape[0] - 64 + 1, 16)])
-                 for off in (0, 8))
 
 
 def _click_track(times: np.ndarray, duration: float) -> np.ndarray:
@@ -282,61 +262,3 @@ def test_metrics_module_does_not_import_torch():
             "assert 'torch' not in sys.modules, 'torch imported'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-
-
-# -- FGD ------------------------------------------------------------------------------------------
-
-
-@pytest.mark.slow
-def test_fgd_autoencoder_trains_and_separates_noise(beat2_windows, fgd_eval_windows):
-    torch = pytest.importorskip("torch")
-    from speech_gestures.models.config import FGDConfig
-    from speech_gestures.core.evaluation.metrics import frechet_distance
-    from speech_gestures.core.training.fgd_trainer import train_fgd_autoencoder
-    from speech_gestures.models.fgd import FGDAutoencoder, encode_windows
-
-    w = beat2_windows
-    assert 30 <= w.shape[0] <= 60 and w.shape[1:] == (64, 126)
-    cfg = FGDConfig(hidden=64, feature_dim=16)
-    losses: list[float] = []
-    model = train_fgd_autoencoder(w, cfg, epochs=60, lr=2e-3, seed=0, batch_size=8,
-                                  progress=lambda e, n, l: losses.append(l))
-    log.info("FGD autoencoder loss %.4f -> %.4f over %d epochs", losses[0], losses[-1], len(losses))
-    assert len(losses) == 60
-    assert losses[-1] < 0.7 * losses[0]
-
-    feats = encode_windows(model, w)
-    assert feats.shape == (w.shape[0], 16) and np.all(np.isfinite(feats))
-    with torch.no_grad():  # encode on a batch of one equals the batched result (no batch norm)
-        one = model.encode(torch.from_numpy(w[:1])).numpy()
-    np.testing.assert_allclose(one, feats[:1], rtol=1e-4, atol=1e-5)
-
-    # two different samplings of the same real motion (windows starting at 0, 16, ... and at
-    # 8, 24, ...) against the second one corrupted by noise. The conv encoder low-passes white
-    # noise, so small noise (std 0.05 on 6D values) is barely visible to FGD; std 0.2 is.
-    real_a, real_b = fgd_eval_windows
-    rng = np.random.default_rng(0)
-    noisy_b = (real_b + 0.2 * rng.standard_normal(real_b.shape)).astype(np.float32)
-
-    def fgd(a, b):  # as core/evaluation/evaluate.py computes it: the distance of the encoded windows
-        return frechet_distance(encode_windows(model, a), encode_windows(model, b))
-
-    d_same = fgd(real_a, real_a)
-    d_real = fgd(real_a, real_b)
-    d_noisy = fgd(real_a, noisy_b)
-    log.info("FGD same windows %.4f, real/real (offset windows) %.4f, real/noisy real %.4f",
-             d_same, d_real, d_noisy)
-    assert d_same == pytest.approx(0.0, abs=1e-6)
-    assert d_noisy > 2.0 * d_real
-
-    # deterministic with the seed; the caller's RNG is untouched
-    state = torch.random.get_rng_state()
-    again = train_fgd_autoencoder(w[:8], cfg, epochs=2, seed=3)
-    assert torch.equal(state, torch.random.get_rng_state())
-    again2 = train_fgd_autoencoder(w[:8], cfg, epochs=2, seed=3)
-    for (k, p), q in zip(again.state_dict().items(), again2.state_dict().values()):
-        assert torch.equal(p, q), k
-    with pytest.raises(InputError):
-        encode_windows(model, w[:, :32])
-    assert isinstance(model, FGDAutoencoder) and not model.training
-

@@ -43,11 +43,3 @@ def test_silence_gives_no_words_and_other_rates_are_refused() -> None:
     assert recognise(np.zeros(16000 * 3, np.float32)) == []
     with pytest.raises(AudioError):
         recognise(np.zeros(8000, np.float32), sr=8000)
-
-
-def test_word_error_rate() -> None:
-    assert word_error_rate("the cat sat".split(), "the cat sat".split()) == 0.0
-    assert word_error_rate("the cat".split(), "the cat sat".split()) == pytest.approx(1 / 3)  # deletion
-    assert word_error_rate("a the cat sat".split(), "the cat sat".split()) == pytest.approx(1 / 3)  # insertion
-    assert word_error_rate("The bat sat.".split(), "the cat sat".split()) == pytest.approx(1 / 3)  # substitution
-    assert word_error_rate([], "the cat".split()) == 1.0

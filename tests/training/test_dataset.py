@@ -46,7 +46,7 @@ def test_split_in_time_mirror_and_windows(shared_data):
     assert train[0].num_frames == 1080 and val[0].num_frames == 191  # 1271 frames at 20 fps
     # Validation words are re-timed to the validation part.
     assert val[0].words and val[0].words[0].start >= -0.5 and val[0].words[-1].end <= 191 / 20 + 0.5
-    # The mirrored copy is a different motion (mirror_poses itself is checked in test_motion.py).
+    # The mirrored copy is a different motion (mirror_poses itself is checked in tests/motion/test_clip.py).
     assert not np.allclose(train[0].features, train[1].features)
     norm = Normalizer.fit(train)
     np.testing.assert_allclose(norm.denormalize(norm.normalize(train[0].features)), train[0].features, atol=1e-5)
