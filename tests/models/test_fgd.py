@@ -1,5 +1,6 @@
 """models/fgd.py: the FGD feature autoencoder on real BEAT2 windows: shapes, the window checks, and
-encode_windows (batched, eval mode) equal to encoding each window alone."""
+encode_windows (batched, eval mode) equal to encoding each window alone. Its training:
+tests/training/test_fgd_trainer.py."""
 
 from __future__ import annotations
 
