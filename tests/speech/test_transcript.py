@@ -15,7 +15,7 @@ from speech_gestures.core.evaluation.word_accuracy import start_errors, summary
 from speech_gestures.core.speech.transcript import (_read_textgrid_tiers, format_json, format_text, format_textgrid,
                                                     format_words, guess_kind, load_transcript, parse_transcript_text)
 from speech_gestures.core.speech.word_timing import estimate_word_times
-from speech_gestures.core.speech.words import Word, normalize_word
+from speech_gestures.core.speech.words import Word, normalize_word, split_words
 from word_errors import midpoint_errors
 
 REPO = Path(__file__).resolve().parents[2]
