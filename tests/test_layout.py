@@ -252,3 +252,20 @@ def test_core_groups_import_what_they_may():
                 if other != group and (forbidden is None or other in forbidden):
                     offenders.append(f"{name} imports {target}")
     assert offenders == []
+
+
+def test_every_core_and_models_module_has_its_own_test_file():
+    """Tests mirror the layout (docs/development.md): core/<group>/x.py is tested in
+    tests/<group>/test_x.py, core/x.py in tests/test_x.py, models/x.py in tests/models/test_x.py
+    (operators/ and panels/ are tested in real Blender, tests/blender/)."""
+    missing = []
+    for folder in ("core", "models"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            if path.name == "__init__.py":
+                continue
+            rel = path.relative_to(ROOT)
+            group = rel.parent.parts[1:] if folder == "core" else rel.parent.parts
+            test = ROOT.joinpath("tests", *group, f"test_{path.stem}.py")
+            if not test.is_file():
+                missing.append(f"{rel} (no {test.relative_to(ROOT)})")
+    assert missing == []
