@@ -67,6 +67,8 @@ class PriorConfig:
                                   # speech is half unknown words, and between two <unk> the ids show no start
     aligned_condition: bool = False  # add to each slot's temporal input the condition of its own frames: a direct
                                   # "speech here -> motion here" path beside the prefix; False = the paper
+    energy_coupling: float = 0.0  # training: weight of the auxiliary objective that the expected motion energy
+                                  # follows the speech's loudness (core/training/energy_coupling.py); 0 = off
     speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition
                                   # (set from the corpus at training); () = none (models before speakers)
 

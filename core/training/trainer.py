@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -25,6 +26,7 @@ from ...models.config import PriorConfig, RQVAEConfig
 from ...models.rq_transformer import RQTransformer
 from ...models.rqvae import RQVAE
 from .corpus import Corpus, WindowSource, open_corpus
+from .energy_coupling import code_energy, coupling, slot_activity
 from .distributed import (World, all_reduce_sum, barrier, global_batches, no_sync, process_group, rank_chunks, world_from_env, wrap)
 from ..generation.model_folder import load_normalizer, load_vae, load_vocab, vae_fingerprint
 from ...errors import DataError, InputError, ModelError
@@ -416,8 +418,14 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
 
 
 def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor,
-                speaker: torch.Tensor) -> torch.Tensor:
-    return model.loss(model.condition(wav, ids, speaker), codes)
+                speaker: torch.Tensor, energy: torch.Tensor | None = None) -> torch.Tensor:
+    """Token NLL; with ``energy`` (N,) (cfg.energy_coupling > 0) minus the weighted correlation of
+    the expected motion energy with the speech's loudness (core/training/energy_coupling.py)."""
+    if energy is None:
+        return model.loss(model.condition(wav, ids, speaker), codes)
+    logits = model(model.condition(wav, ids, speaker), codes)                      # (B, T, D, N)
+    nll = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))
+    return nll - model.cfg.energy_coupling * coupling(logits, energy, slot_activity(wav, codes.shape[1]))
 
 
 def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World,
@@ -478,11 +486,14 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
         # (B, S), (B, F), (B, T, D), (B,)
         return _to(b["wav"], device), _to(b["ids"], device), codes, _to(b["speaker"], device)
 
+    energy = None
+    if cfg.energy_coupling > 0:  # the training windows' code energies, once (every rank the same)
+        energy = code_energy(vae, source.batch(train[train[:, 2] == 0])["features"], norm.mean, norm.std, device)
     if main:
         log.info("RQ-Transformer: %d training windows, vocabulary %d words, %d speakers, world size %d",
                  len(train), len(vocab), len(cfg.speakers), world.world_size)
     stage = _Stage(
-        "prior", model_dir, model, cfg, _prior_loss, inputs=tensors, backward=lambda loss: loss,
+        "prior", model_dir, model, cfg, functools.partial(_prior_loss, energy=energy), inputs=tensors, backward=lambda loss: loss,
         logged=lambda loss: loss.item(), columns=("train_loss",),
         validate=lambda rows: _prior_validation(model, tensors, rows),
         summary=lambda row: f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}",
