@@ -255,9 +255,9 @@ def test_core_groups_import_what_they_may():
 
 
 def test_every_core_and_models_module_has_its_own_test_file():
-    """Tests mirror the layout (docs/development.md): core/<group>/x.py is tested in
-    tests/<group>/test_x.py, core/x.py in tests/test_x.py, models/x.py in tests/models/test_x.py
-    (operators/ and panels/ are tested in real Blender, tests/blender/)."""
+    """Tests mirror the layout (docs/development.md): core/<group>/<name>.py is tested in
+    tests/<group>/test_<name>.py, a module at core/'s top level in tests/, one of models/ in
+    tests/models/ (operators/ and panels/ are tested in real Blender, tests/blender/)."""
     missing = []
     for folder in ("core", "models"):
         for path in sorted((ROOT / folder).rglob("*.py")):
