@@ -48,12 +48,20 @@ def code_energy(vae, features: np.ndarray, mean: np.ndarray, std: np.ndarray, de
     return energy.float().to(device)
 
 
-def slot_activity(wav: torch.Tensor, slots: int) -> torch.Tensor:
-    """wav (B, S) -> (B, T) log RMS of each slot's samples."""
+def slot_activity(wav: torch.Tensor, slots: int, smooth: int = 1) -> torch.Tensor:
+    """wav (B, S) -> (B, T) log RMS of each slot's samples, averaged over ``smooth`` slots centred
+    on it (odd; edges repeated). Loudness moves at the syllable rate (4-5 per second); a motion
+    energy made to follow it slot by slot jitters, while against a smoothed target the correlation
+    itself penalises jitter (it adds variance the target does not explain)."""
     b, s = wav.shape
     per = s // slots
     chunks = wav[:, : per * slots].reshape(b, slots, per)
-    return torch.log(chunks.pow(2).mean(-1) + 1e-8)
+    level = torch.log(chunks.pow(2).mean(-1) + 1e-8)                                     # (B, T)
+    if smooth > 1:
+        pad = smooth // 2
+        level = torch.nn.functional.avg_pool1d(
+            torch.nn.functional.pad(level.unsqueeze(1), (pad, pad), mode="replicate"), smooth, stride=1).squeeze(1)
+    return level
 
 
 def coupling(logits: torch.Tensor, energy: torch.Tensor, activity: torch.Tensor) -> torch.Tensor:

@@ -425,7 +425,8 @@ def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, code
         return model.loss(model.condition(wav, ids, speaker), codes)
     logits = model(model.condition(wav, ids, speaker), codes)                      # (B, T, D, N)
     nll = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))
-    return nll - model.cfg.energy_coupling * coupling(logits, energy, slot_activity(wav, codes.shape[1]))
+    loudness = slot_activity(wav, codes.shape[1], model.cfg.energy_smoothing)          # (B, T)
+    return nll - model.cfg.energy_coupling * coupling(logits, energy, loudness)
 
 
 def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World,

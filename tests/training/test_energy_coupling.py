@@ -53,3 +53,23 @@ def test_coupling_is_plus_one_when_energy_follows_loudness_and_has_a_gradient():
     assert raw.grad[:, :, 1].abs().sum() == 0 and raw.grad[:, :, 0].abs().sum() > 0
     with torch.no_grad():
         assert coupling(raw + 0.5 * raw.grad / raw.grad.norm(), energy, activity) > before
+
+
+def test_a_smoothed_loudness_target_is_the_moving_average_and_penalises_jitter():
+    t = 16
+    rng = np.random.default_rng(0)
+    wav = torch.from_numpy((rng.standard_normal(t * 100) * np.repeat(rng.uniform(0.01, 1.0, t), 100))[None])
+    raw, smooth = slot_activity(wav, t), slot_activity(wav, t, smooth=5)
+    padded = torch.nn.functional.pad(raw[:, None], (2, 2), mode="replicate")[:, 0]
+    torch.testing.assert_close(smooth[0, 5], padded[0, 5:10].mean())
+    assert smooth.std() < raw.std()
+    # Against the smooth target, an energy that jitters on top of it correlates less than one that does not.
+    energy = torch.linspace(-2.0, 2.0, 64)
+    def logits_for(levels):  # each slot's distribution peaked on the code whose energy is levels[t]
+        idx = torch.bucketize(levels.clamp(-2, 2), energy).clamp(max=63)
+        out = torch.full((1, t, 1, 64), -10.0)
+        out[0, torch.arange(t), 0, idx[0]] = 10.0
+        return out
+    target = (smooth - smooth.mean()) / smooth.std()
+    jitter = target + torch.tensor([1.5, -1.5] * (t // 2))[None]
+    assert coupling(logits_for(target), energy, smooth) > coupling(logits_for(jitter), energy, smooth) + 0.1
