@@ -6,21 +6,25 @@
 # models/pretrained/default/MODEL_CARD.md). A stage whose checkpoint already reached its epoch count
 # is skipped, so the script can be re-run after an interruption (add --resume by hand to continue one).
 # Epoch counts: the RQ-VAE ran 307 epochs (a 500-epoch run stopped for time; with no learning-rate
-# schedule, the weights at epoch 307 are those of a 307-epoch run). The prior stops at epoch 57: it
-# memorises the 54 s of training motion soon after (train NLL 0.08, validation NLL 10.6 at epoch 200),
-# and epoch 57 gave lower validation FGD and more diverse takes than epochs 33, 82 and 200 (evaluate
-# on the validation part, top-k 10, 5 takes; see the model card).
+# schedule, the weights at epoch 307 are those of a 307-epoch run). The prior stops at epoch 57 (for
+# the earlier, larger prior, epoch 57 gave lower validation FGD and more diverse takes than epochs 33,
+# 82 and 200; see the model card).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:?set DATA to a folder holding the BEAT2 take 2_scott_0_1_1 (.npz, .wav, .TextGrid)}
 RUNS=${RUNS:-runs}
 SG=".venv/bin/speech-gestures"
+# One thread: the bundled weights were trained so, and a thread count changes the float sums.
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 VAE_EPOCHS=307
 PRIOR_EPOCHS=57
 VAE_SIZES="--set hidden=64,96,128"
-PRIOR_SIZES="--set width=192 --set heads=4 --set temporal_layers=4 --set depth_layers=2 --set tcn_blocks=4 --set tcn_channels=128"
-# Listening (issue 6): prosody tracks beside the waveform encoder, condition dropout for guidance.
-PRIOR_LISTENING="--set prosody=rms,onset --set cond_dropout=0.1"
+# A small, strongly regularised prior (issue 18): one minute cannot feed a larger one without it
+# remembering the clip, and only this size learns to follow the speech by itself (model card).
+PRIOR_SIZES="--set width=96 --set heads=4 --set temporal_layers=2 --set depth_layers=1 --set tcn_blocks=2 --set tcn_channels=64 --set dropout=0.3"
+# Listening: prosody tracks beside the waveform encoder, condition dropout for guidance (issue 6);
+# tempo augmentation, words hidden as <unk>, and the energy objective against a 5-slot loudness (issue 18).
+PRIOR_LISTENING="--set prosody=rms,onset --set cond_dropout=0.1 --set tempo_augment=1.25 --set word_dropout=0.5 --set energy_coupling=2.0 --set energy_smoothing=5"
 
 done_epochs() { python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('epoch', 0))" "$1" 2>/dev/null || echo 0; }
 

@@ -30,8 +30,11 @@ if TYPE_CHECKING:
 # activations) and the time between cancel checks. Both are constants (not a function of free
 # memory or device) so a seed gives the same takes everywhere.
 CHUNK_ROWS = 64
-SMOOTH_SIGMA = 1.0   # frames at 20 fps: the decoder's frame-to-frame noise, not gestures (0.05 s)
-SMOOTH_FRAMES = 3    # the smoothing kernel's half width
+# Gaussian smoothing of the decoded features along time: sigma 1.5 frames at 20 fps (0.075 s),
+# chosen by wrist jerk against real mocap on held-out speech and confirmed on other recordings by
+# arm speed and the listening measures, which it keeps (docs/performance.md, "Wrist jerk").
+SMOOTH_SIGMA = 1.5
+SMOOTH_FRAMES = 5    # the kernel's half width (3.3 sigma)
 
 
 def chunk_windows(rows_per_window: int, rows: int = CHUNK_ROWS) -> int:
@@ -117,7 +120,7 @@ class Decoder:
         x = self.norm.denormalize(x.cpu().numpy())[back.reshape(-1)].reshape(k, len(windows), t * SLOT_FRAMES, -1)
         span0 = dplan.starts[windows[0]] * SLOT_FRAMES
         feats = np.stack([blend_windows(x[i], dplan, windows=windows) for i in range(k)])[:, e0 - span0: e1 - span0]
-        feats = smooth_frames(feats, SMOOTH_SIGMA)[:, m0 - e0: m1 - e0]  # (K, m1 - m0, 126)
+        feats = smooth_frames(feats, SMOOTH_SIGMA, SMOOTH_FRAMES)[:, m0 - e0: m1 - e0]  # (K, m1 - m0, 126)
         mats = sixd_to_matrix(feats.reshape(k, m1 - m0, 21, 6).astype(np.float64))   # (K, M, 21, 3, 3)
         return matrix_to_quat(mats).astype(np.float32)
 

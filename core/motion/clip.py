@@ -376,9 +376,9 @@ def mirror_trans(trans: np.ndarray) -> np.ndarray:
 def smooth_frames(x: np.ndarray, sigma: float, half: int = 3) -> np.ndarray:
     """Gaussian smoothing along time of (K, M, C) features (edges held); sigma 0 returns x.
 
-    Used on decoded 6D features (core/generation/decoding.py: a one-frame Gaussian removes the decoder's frame
-    noise) and on slow motion signals (core/motion/weight_shift.py); here, torch-free, so the Blender side
-    can use it too. ``half`` is the kernel's half width in frames.
+    Used on decoded 6D features (core/generation/decoding.py: the decoded motion's jitter) and on
+    slow motion signals (core/motion/weight_shift.py); here, torch-free, so the Blender side can use
+    it too. ``half`` is the kernel's half width in frames.
     """
     if sigma <= 0 or x.shape[1] < 2:
         return x
