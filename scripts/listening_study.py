@@ -4,8 +4,8 @@ takes on held-out recordings, per setting, beside real BEAT2 mocap, with the wal
     .venv/bin/python scripts/listening_study.py [--model DIR] [--seeds 0 1 2] [--takes 3] \
         [--config beat=1,gain=1 --config beat=8,gain=1 ...] [--json out.json]
 
-A config sets ``beat`` (beat search choices) and ``gain`` (speech-activity gain strength, 0 = the
-model's motion alone). Each clip is scored against its own speech and, as the mismatched speech,
+A config sets ``beat`` (beat search choices), ``gain`` (speech-activity gain strength, 0 = the
+model's motion alone) and ``guidance`` ("Follow speech", classifier-free guidance; 1 = none). Each clip is scored against its own speech and, as the mismatched speech,
 the next clip's. Held-out recordings: the three BEAT2 clips without motion and the MFA corpus
 recording (none trains the bundled model). The real reference is the one BEAT2 clip with motion
 (2_scott_0_1_1, the training clip) against its own speech and 2_scott_0_2_2's.
@@ -31,10 +31,13 @@ FPS = 30.0
 
 
 def _config(text: str) -> dict:
-    out = {"beat": 1, "gain": 1.0}
+    out = {"beat": 1, "gain": 1.0, "guidance": 1.0}
     for part in text.split(","):
         key, _, value = part.partition("=")
-        out[key.strip()] = float(value) if key.strip() == "gain" else int(value)
+        key = key.strip()
+        if key not in out:
+            raise SystemExit(f"--config {text!r}: unknown key {key!r} (use {', '.join(out)})")
+        out[key] = int(value) if key == "beat" else float(value)
     return out
 
 
@@ -74,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             for i, (name, wav, words) in enumerate(clips):
                 _, other_wav, other_words = clips[(i + 1) % len(clips)]
                 settings = SamplingSettings(candidates=a.takes, seed=seed, beat_choices=cfg["beat"],
-                                            speech_gain=cfg["gain"])
+                                            speech_gain=cfg["gain"], guidance=cfg["guidance"])
                 t0 = time.perf_counter()
                 takes = gen.generate(wav, words, settings, fps=FPS)
                 t_total += time.perf_counter() - t0
@@ -85,19 +88,17 @@ def main(argv: list[str] | None = None) -> int:
         mean = {k: float(np.nanmean([r[k] for r in per])) for k in keys}
         seed_means = {k: [float(np.nanmean([r[k] for r in per if r["seed"] == s])) for s in a.seeds] for k in keys}
         rows.append({"config": cfg, "mean": mean, "seed_means": seed_means, "generate_s": t_total, "per_take": per})
-        print(f"beat={cfg['beat']} gain={cfg['gain']:g}  generate {t_total:.1f} s  "
+        print(f"beat={cfg['beat']} gain={cfg['gain']:g} guidance={cfg['guidance']:g}  generate {t_total:.1f} s  "
               + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()), flush=True)
     print("\nratios to real: wrist_jerk, arm_speed; real words/pauses speed "
           f"{real_scores['words_pause_speed']:.2f}")
     for r in rows:
         m = r["mean"]
-        print(f"beat={r['config']['beat']} gain={r['config']['gain']:g}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
+        print(f"beat={r['config']['beat']} gain={r['config']['gain']:g} guidance={r['config']['guidance']:g}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
               f"arm speed x{m['arm_speed'] / real_scores['arm_speed']:.2f}, words/pauses {m['words_pause_speed']:.2f}")
     if a.json:
         Path(a.json).write_text(json.dumps({"real": real_scores, "rows": rows}, indent=1))
     return 0
-
-
 
 
 if __name__ == "__main__":
