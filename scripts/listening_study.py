@@ -2,13 +2,18 @@
 takes on held-out recordings, per setting, beside real BEAT2 mocap, with the wall time of each.
 
     .venv/bin/python scripts/listening_study.py [--model DIR] [--seeds 0 1 2] [--takes 3] \
-        [--config beat=1,gain=1 --config beat=8,gain=1 ...] [--json out.json]
+        [--config beat=1,gain=1 --config beat=8,gain=1 ...] [--json out.json] \
+        [--audio A.wav --transcript A.TextGrid --audio B.wav --transcript B.TextGrid ...] \
+        [--real take.npz take.wav]
 
 A config sets ``beat`` (beat search choices), ``gain`` (speech-activity gain strength, 0 = the
-model's motion alone) and ``guidance`` ("Follow speech", classifier-free guidance; 1 = none). Each clip is scored against its own speech and, as the mismatched speech,
-the next clip's. Held-out recordings: the three BEAT2 clips without motion and the MFA corpus
-recording (none trains the bundled model). The real reference is the one BEAT2 clip with motion
-(2_scott_0_1_1, the training clip) against its own speech and 2_scott_0_2_2's.
+model's motion alone) and ``guidance`` ("Follow speech", classifier-free guidance; 1 = none). Each
+clip is scored against its own speech and, as the mismatched speech, the next clip's. Held-out
+recordings (``--audio`` with a timed ``--transcript`` each; by default the three BEAT2 clips without
+motion and the MFA corpus recording, none of which trains the bundled model). The real reference
+(``--real``; by default the one BEAT2 clip with motion, 2_scott_0_1_1, the training clip) is scored
+against its own speech and the first recording's. To pick among training runs, select on some
+recordings and confirm on others.
 """
 
 from __future__ import annotations
@@ -55,19 +60,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--takes", type=int, default=3)
     p.add_argument("--config", action="append", default=None)
     p.add_argument("--json", default=None)
+    p.add_argument("--audio", action="append", default=None,
+                   help="a held-out recording (two or more; default: the project's four)")
+    p.add_argument("--transcript", action="append", default=None,
+                   help="its timed transcript (TextGrid, SRT, JSON), one per --audio, in the same order")
+    p.add_argument("--real", nargs=2, metavar=("MOTION_NPZ", "AUDIO"), default=None,
+                   help="real motion and its speech (and a TextGrid beside the audio) for the reference row "
+                        "(default: BEAT2 2_scott_0_1_1)")
     a = p.parse_args(argv)
+    if a.audio is not None and (len(a.audio) < 2 or len(a.transcript or []) != len(a.audio)):
+        p.error("give two or more --audio, each with its --transcript")
     configs = [_config(c) for c in (a.config or ["beat=1,gain=1", "beat=1,gain=0", "beat=8,gain=1", "beat=8,gain=0"])]
 
+    pairs = list(zip(a.audio, a.transcript)) if a.audio else [(DATA / w, DATA / g) for w, g in HELD_OUT]
     clips = []
-    for wav_name, grid_name in HELD_OUT:
-        wav = load_audio(DATA / wav_name)
-        clips.append((Path(wav_name).stem, wav, load_transcript(DATA / grid_name, wav)))
+    for wav_path, grid_path in pairs:
+        wav = load_audio(wav_path)
+        clips.append((Path(wav_path).stem, wav, load_transcript(grid_path, wav)))
 
-    real_wav = load_audio(DATA / "beat2/2_scott_0_1_1.wav")
-    real_words = load_transcript(DATA / "beat2/2_scott_0_1_1.TextGrid", real_wav)
-    real = resample_motion(load_motion(DATA / "beat2/2_scott_0_1_1.npz"), FPS)
+    real_npz, real_audio = (Path(x) for x in (a.real or (DATA / "beat2/2_scott_0_1_1.npz",
+                                                          DATA / "beat2/2_scott_0_1_1.wav")))
+    real_wav = load_audio(real_audio)
+    real_words = load_transcript(real_audio.with_suffix(".TextGrid"), real_wav)
+    real = resample_motion(load_motion(real_npz), FPS)
     real_scores = coupling(real.poses, FPS, real_wav, real_words, clips[0][1], clips[0][2])
-    print("real BEAT2 2_scott_0_1_1:", json.dumps({k: round(v, 4) for k, v in real_scores.items()}))
+    print(f"real {real_npz.stem}:", json.dumps({k: round(v, 4) for k, v in real_scores.items()}))
 
     gen = Generator(a.model)
     rows = []
