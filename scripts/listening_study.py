@@ -7,7 +7,8 @@ takes on held-out recordings, per setting, beside real BEAT2 mocap, with the wal
         [--real take.npz take.wav]
 
 A config sets ``beat`` (beat search choices), ``gain`` (speech-activity gain strength, 0 = the
-model's motion alone) and ``guidance`` ("Follow speech", classifier-free guidance; 1 = none). Each
+model's motion alone), ``guidance`` ("Follow speech", classifier-free guidance; 1 = none),
+``temperature`` and ``top_k`` (sampling; defaults 1 and 10, the product's). Each
 clip is scored against its own speech and, as the mismatched speech, the next clip's. Held-out
 recordings (``--audio`` with a timed ``--transcript`` each; by default the three BEAT2 clips without
 motion and the MFA corpus recording, none of which trains the bundled model). The real reference
@@ -36,13 +37,13 @@ FPS = 30.0
 
 
 def _config(text: str) -> dict:
-    out = {"beat": 1, "gain": 1.0, "guidance": 1.0}
+    out = {"beat": 1, "gain": 1.0, "guidance": 1.0, "temperature": 1.0, "top_k": 10}
     for part in text.split(","):
         key, _, value = part.partition("=")
         key = key.strip()
         if key not in out:
             raise SystemExit(f"--config {text!r}: unknown key {key!r} (use {', '.join(out)})")
-        out[key] = int(value) if key == "beat" else float(value)
+        out[key] = int(value) if key in ("beat", "top_k") else float(value)
     return out
 
 
@@ -94,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             for i, (name, wav, words) in enumerate(clips):
                 _, other_wav, other_words = clips[(i + 1) % len(clips)]
                 settings = SamplingSettings(candidates=a.takes, seed=seed, beat_choices=cfg["beat"],
-                                            speech_gain=cfg["gain"], guidance=cfg["guidance"])
+                                            speech_gain=cfg["gain"], guidance=cfg["guidance"],
+                                            temperature=cfg["temperature"], top_k=cfg["top_k"])
                 t0 = time.perf_counter()
                 takes = gen.generate(wav, words, settings, fps=FPS)
                 t_total += time.perf_counter() - t0
@@ -105,13 +107,13 @@ def main(argv: list[str] | None = None) -> int:
         mean = {k: float(np.nanmean([r[k] for r in per])) for k in keys}
         seed_means = {k: [float(np.nanmean([r[k] for r in per if r["seed"] == s])) for s in a.seeds] for k in keys}
         rows.append({"config": cfg, "mean": mean, "seed_means": seed_means, "generate_s": t_total, "per_take": per})
-        print(f"beat={cfg['beat']} gain={cfg['gain']:g} guidance={cfg['guidance']:g}  generate {t_total:.1f} s  "
+        print(f"{cfg}  generate {t_total:.1f} s  "
               + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()), flush=True)
     print("\nratios to real: wrist_jerk, arm_speed; real words/pauses speed "
           f"{real_scores['words_pause_speed']:.2f}")
     for r in rows:
         m = r["mean"]
-        print(f"beat={r['config']['beat']} gain={r['config']['gain']:g} guidance={r['config']['guidance']:g}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
+        print(f"{r['config']}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
               f"arm speed x{m['arm_speed'] / real_scores['arm_speed']:.2f}, words/pauses {m['words_pause_speed']:.2f}")
     if a.json:
         Path(a.json).write_text(json.dumps({"real": real_scores, "rows": rows}, indent=1))
