@@ -69,7 +69,7 @@ class PriorConfig:
                                   # "speech here -> motion here" path beside the prefix; False = the paper
     energy_coupling: float = 0.0  # training: weight of the auxiliary objective that the expected motion energy
                                   # follows the speech's loudness (core/training/energy_coupling.py); 0 = off
-    energy_smoothing: int = 1     # slots (odd) the loudness target of that objective is averaged over
+    energy_smoothing: int = 1     # slots the loudness target of that objective is averaged over (centred)
     speakers: tuple[str, ...] = ()  # speaker (style) names, one embedding row each, added to the condition
                                   # (set from the corpus at training); () = none (models before speakers)
 

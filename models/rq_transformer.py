@@ -40,6 +40,11 @@ def starts_from_ids(word_ids: Tensor) -> Tensor:
     return change & (word_ids != 0)
 
 
+def token_nll(logits: Tensor, codes: Tensor) -> Tensor:
+    """Mean negative log-likelihood of ``codes`` (B, T, D) under ``logits`` (B, T, D, N)."""
+    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))
+
+
 class RQTransformer(nn.Module):
     def __init__(self, cfg: PriorConfig) -> None:
         super().__init__()
@@ -118,7 +123,7 @@ class RQTransformer(nn.Module):
         parts = [self.audio_encoder(wav)]
         if self.prosody is not None:
             parts.append(self.prosody(wav))
-        parts.append(self.text_encoder(word_ids, word_starts if self.cfg.word_starts else None))
+        parts.append(self.text_encoder(word_ids, word_starts))  # the encoder reads starts only with cfg.word_starts
         cond = torch.cat(parts, dim=-1)  # (B, F, C)
         if self.speaker_emb is not None:
             if speaker is None:
@@ -245,5 +250,4 @@ class RQTransformer(nn.Module):
 
     def loss(self, cond: Tensor, codes: Tensor) -> Tensor:
         """Mean negative log-likelihood over all (t, d) of the batch."""
-        logits = self(cond, codes)  # (B, T, D, N)
-        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))
+        return token_nll(self(cond, codes), codes)

@@ -74,6 +74,21 @@ def speaker_model(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -
 
 
 @pytest.fixture
+def no_unpickling(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Any attempt to unpickle (pickle.load/loads, torch.load) fails the test: model files load
+    from safetensors and JSON only."""
+    import pickle
+
+    import torch
+
+    def refuse(*a, **k):
+        raise AssertionError("model loading tried to unpickle")
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr(torch, "load", refuse)
+
+
+@pytest.fixture
 def conditioned_windows(monkeypatch: pytest.MonkeyPatch) -> Callable[[Any], list[list[int]]]:
     """``record(gen)``: until the test ends, ``gen``'s sampler appends the windows of each
     conditioning call to the list ``record`` returns (the real conditioning still runs), so a test

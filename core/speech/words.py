@@ -78,48 +78,41 @@ def split_words(text: str) -> list[str]:
     return [t for t in tokens if normalize_word(t)]
 
 
-def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
-                    start: float = 0.0) -> list[str | None]:
-    """The normalized word being spoken at each frame time ``start + i / fps``.
-
-    A frame inside ``[word.start, word.end)`` gets that word; where words overlap the one that
-    started last wins; frames in silence get None.
-
-    Returns:
-        list of length ``num_frames``.
-    """
+def _frame_words(words: Iterable[Word], num_frames: int, fps: float,
+                 start: float) -> tuple[list[Word], np.ndarray]:
+    """(the timed words sorted by start, (num_frames,) index into them of the word spoken at each
+    frame time ``start + i / fps``, -1 in silence). A frame inside ``[word.start, word.end)`` gets
+    that word; where words overlap the one that started last wins."""
     # Words with impossible times (NaN, end before start) cover no frame; dropping them keeps the
     # search below on sorted, comparable starts.
-    words = [w for w in words if normalize_word(w.text) and valid_time(w)]
-    out: list[str | None] = [None] * max(int(num_frames), 0)
-    if not words or not out:
-        return out
-    words.sort(key=lambda w: w.start)
+    words = sorted((w for w in words if normalize_word(w.text) and valid_time(w)), key=lambda w: w.start)
+    n = max(int(num_frames), 0)
+    if not words or not n:
+        return words, np.full(n, -1, dtype=np.int64)
     starts = np.array([w.start for w in words], dtype=np.float64)
     ends = np.array([w.end for w in words], dtype=np.float64)
     # Small epsilon so a frame exactly on a word boundary is not lost to float rounding.
-    t = start + np.arange(len(out), dtype=np.float64) / fps + 1e-9
+    t = start + np.arange(n, dtype=np.float64) / fps + 1e-9
     idx = np.searchsorted(starts, t, side="right") - 1  # last word that started at or before t
-    for i, k in enumerate(idx):
-        if k >= 0 and t[i] < ends[k]:
-            out[i] = normalize_word(words[k].text)
-    return out
+    spoken = (idx >= 0) & (t < ends[np.maximum(idx, 0)])
+    return words, np.where(spoken, idx, -1)
+
+
+def words_to_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0,
+                    start: float = 0.0) -> list[str | None]:
+    """The normalized word being spoken at each frame time ``start + i / fps`` (None in silence);
+    a list of length ``num_frames``. Which word a frame gets: :func:`_frame_words`."""
+    words, idx = _frame_words(words, num_frames, fps, start)
+    return [normalize_word(words[k].text) if k >= 0 else None for k in idx]
 
 
 def word_start_frames(words: Iterable[Word], num_frames: int, fps: float = 20.0, start: float = 0.0) -> np.ndarray:
-    """(num_frames,) bool: True at the first frame of each word (the first frame time
-    ``start + i / fps`` inside ``[word.start, word.end)``, as :func:`words_to_frames` assigns them),
-    so two words in a row are two starts even when the model knows neither of them."""
-    out = np.zeros(max(int(num_frames), 0), dtype=bool)
-    for w in words:
-        if not normalize_word(w.text) or not valid_time(w):
-            continue
-        i = int(np.ceil((w.start - start) * fps - 1e-6))  # first frame at or after the word's start
-        if 0 <= i < len(out) and start + i / fps < w.end:
-            out[i] = True
-        elif i < 0 and start < w.end and len(out):        # a word already under way at the window's start
-            out[0] = True
-    return out
+    """(num_frames,) bool: True at the first frame :func:`words_to_frames` gives each word (a word
+    already under way at ``start`` starts at frame 0), so two words in a row are two starts even
+    when the model knows neither of them, or they are the same word said twice."""
+    _, idx = _frame_words(words, num_frames, fps, start)
+    prev = np.concatenate(([-1], idx[:-1]))
+    return (idx >= 0) & (idx != prev)
 
 
 def spread_words(tokens: list[str], start: float, end: float) -> list[Word]:

@@ -17,6 +17,8 @@ Shapes: B windows, F frames, T = F / s slots, D depths, N codes, S audio samples
 
 from __future__ import annotations
 
+from typing import Iterable
+
 import numpy as np
 import torch
 
@@ -24,14 +26,16 @@ EPS = 1e-6
 
 
 @torch.no_grad()
-def code_energy(vae, features: np.ndarray, mean: np.ndarray, std: np.ndarray, device: torch.device) -> torch.Tensor:
-    """(N,) z-scored mean motion speed of the slots whose depth-0 code is c, from normalised training
-    windows ``features`` (B, F, P) and the normaliser's ``mean`` / ``std`` (P,). A code no training
-    slot has gets the mean (0): the objective neither pushes towards it nor away."""
+def code_energy(vae, batches: Iterable[np.ndarray], mean: np.ndarray, std: np.ndarray,
+                device: torch.device) -> torch.Tensor:
+    """(N,) z-scored mean motion speed of the slots whose depth-0 code is c, from batches of
+    normalised training windows (each (b, F, P); batches, so a large corpus is never in memory at
+    once) and the normaliser's ``mean`` / ``std`` (P,). A code no training slot has gets the mean
+    (0): the objective neither pushes towards it nor away."""
     n = vae.cfg.codebook_size
     sums, counts = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
-    for i in range(0, len(features), 256):
-        x = torch.from_numpy(np.asarray(features[i:i + 256], np.float32)).to(device)     # (b, F, P)
+    for features in batches:
+        x = torch.from_numpy(np.asarray(features, np.float32)).to(device)                # (b, F, P)
         codes = vae.encode(x)[..., 0].cpu()                                              # (b, T)
         raw = x.cpu().double() * torch.from_numpy(np.asarray(std, np.float64)) + torch.from_numpy(
             np.asarray(mean, np.float64))                                                # (b, F, P) 6D rotations
@@ -50,7 +54,7 @@ def code_energy(vae, features: np.ndarray, mean: np.ndarray, std: np.ndarray, de
 
 def slot_activity(wav: torch.Tensor, slots: int, smooth: int = 1) -> torch.Tensor:
     """wav (B, S) -> (B, T) log RMS of each slot's samples, averaged over ``smooth`` slots centred
-    on it (odd; edges repeated). Loudness moves at the syllable rate (4-5 per second); a motion
+    on it (an even count reaches one slot further back than ahead; edges repeated). Loudness moves at the syllable rate (4-5 per second); a motion
     energy made to follow it slot by slot jitters, while against a smoothed target the correlation
     itself penalises jitter (it adds variance the target does not explain)."""
     b, s = wav.shape
@@ -58,9 +62,9 @@ def slot_activity(wav: torch.Tensor, slots: int, smooth: int = 1) -> torch.Tenso
     chunks = wav[:, : per * slots].reshape(b, slots, per)
     level = torch.log(chunks.pow(2).mean(-1) + 1e-8)                                     # (B, T)
     if smooth > 1:
-        pad = smooth // 2
+        pads = (smooth // 2, (smooth - 1) // 2)  # (back, ahead): T outputs for any count
         level = torch.nn.functional.avg_pool1d(
-            torch.nn.functional.pad(level.unsqueeze(1), (pad, pad), mode="replicate"), smooth, stride=1).squeeze(1)
+            torch.nn.functional.pad(level.unsqueeze(1), pads, mode="replicate"), smooth, stride=1).squeeze(1)
     return level
 
 

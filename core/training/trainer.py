@@ -23,7 +23,7 @@ import torch
 
 from ...models.checkpoint import RESUME_HINT, load_part_meta, load_state, load_train_state, save_stage
 from ...models.config import PriorConfig, RQVAEConfig
-from ...models.rq_transformer import RQTransformer
+from ...models.rq_transformer import RQTransformer, token_nll
 from ...models.rqvae import RQVAE
 from .corpus import Corpus, WindowSource, open_corpus
 from .energy_coupling import code_energy, coupling, slot_activity
@@ -424,7 +424,7 @@ def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, code
     if energy is None:
         return model.loss(model.condition(wav, ids, speaker), codes)
     logits = model(model.condition(wav, ids, speaker), codes)                      # (B, T, D, N)
-    nll = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), codes.reshape(-1))
+    nll = token_nll(logits, codes)
     loudness = slot_activity(wav, codes.shape[1], model.cfg.energy_smoothing)          # (B, T)
     return nll - model.cfg.energy_coupling * coupling(logits, energy, loudness)
 
@@ -489,12 +489,15 @@ def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOpti
 
     energy = None
     if cfg.energy_coupling > 0:  # the training windows' code energies, once (every rank the same)
-        energy = code_energy(vae, source.batch(train[train[:, 2] == 0])["features"], norm.mean, norm.std, device)
+        unmirrored = train[train[:, 2] == 0]
+        energy = code_energy(vae, (source.batch(rows)["features"] for rows in _chunks(unmirrored)),
+                             norm.mean, norm.std, device)
     if main:
         log.info("RQ-Transformer: %d training windows, vocabulary %d words, %d speakers, world size %d",
                  len(train), len(vocab), len(cfg.speakers), world.world_size)
     stage = _Stage(
-        "prior", model_dir, model, cfg, functools.partial(_prior_loss, energy=energy), inputs=tensors, backward=lambda loss: loss,
+        "prior", model_dir, model, cfg, functools.partial(_prior_loss, energy=energy), inputs=tensors,
+        backward=lambda loss: loss,
         logged=lambda loss: loss.item(), columns=("train_loss",),
         validate=lambda rows: _prior_validation(model, tensors, rows),
         summary=lambda row: f"nll {row['train_loss']:.3f} val {row.get('val_loss', float('nan')):.3f}",
@@ -519,6 +522,6 @@ def _prior_validation(model: RQTransformer, tensors, rows: np.ndarray) -> dict:
     for chunk in _chunks(rows):
         wav, ids, codes, speaker = tensors(chunk)
         logits = model(model.condition(wav, ids, speaker), codes)         # (B, T, D, N)
-        nll += torch.nn.functional.cross_entropy(logits.flatten(0, 2), codes.flatten()).item() * len(chunk)
+        nll += token_nll(logits, codes).item() * len(chunk)
         acc += (logits.argmax(-1) == codes).float().mean().item() * len(chunk)
     return {"val_loss": nll / len(rows), "val_accuracy": acc / len(rows)}

@@ -125,7 +125,7 @@ def _add_engine_notes(info: dict, notes: Any) -> None:
     """Put what the engine noticed about the inputs (``warnings``: words past the audio's end, words
     the aligner skipped, a stretch timed by the estimate) into the job's warning, so the artist sees
     it in the status bar and the Info editor as a command line user sees it in the log."""
-    notes = [str(n) for n in notes or [] if str(n).strip()] if isinstance(notes, list) else []
+    notes = [str(n) for n in notes if str(n).strip()] if isinstance(notes, list) else []
     if not notes:
         return
     text = " ".join(notes[:MAX_NOTES]) + (f" (and {len(notes) - MAX_NOTES} more)" if len(notes) > MAX_NOTES else "")

@@ -4,7 +4,6 @@ files checked as one set, its training state restored."""
 from __future__ import annotations
 
 import json
-import pickle
 
 import pytest
 import torch
@@ -26,16 +25,11 @@ def _trained_step(module: torch.nn.Module) -> torch.optim.Optimizer:
     return optimizer
 
 
-def test_a_saved_part_loads_back_exactly_without_unpickling(tmp_path, monkeypatch):
+def test_a_saved_part_loads_back_exactly_without_unpickling(tmp_path, request):
     torch.manual_seed(0)
     model = FGDAutoencoder(TINY_FGD)
     save_stage(tmp_path, "fgd", model, TINY_FGD, extra={"epoch": 7}, companions={"notes.json": {"a": [1, 2]}})
-
-    def refuse(*a, **k):
-        raise AssertionError("model loading tried to unpickle")
-    monkeypatch.setattr(pickle, "load", refuse)
-    monkeypatch.setattr(pickle, "loads", refuse)
-    monkeypatch.setattr(torch, "load", refuse)
+    request.getfixturevalue("no_unpickling")  # from here on, saving is done
     loaded, meta = load_module(tmp_path, "fgd", FGDAutoencoder)
     assert meta["config"] == TINY_FGD and meta["epoch"] == 7
     assert set(meta["files"]) == {"fgd.safetensors", "notes.json"}

@@ -16,7 +16,7 @@ def test_code_energy_ranks_the_codes_of_fast_slots_above_those_of_still_ones(sha
     c = open_corpus(shared_data / "beat2", tmp_path / "cache", progress=False)
     rows = c.windows("train", 64, 10, 0.85, mirror=False)
     feats = WindowSource(c, norm, 64).batch(rows)["features"]                      # (B, 64, 126)
-    energy = code_energy(vae, feats, norm.mean, norm.std, torch.device("cpu"))      # (N,)
+    energy = code_energy(vae, [feats[:50], feats[50:]], norm.mean, norm.std, torch.device("cpu"))  # (N,)
     codes = vae.encode(torch.from_numpy(feats))[..., 0]                             # (B, 16)
     seen = torch.unique(codes)
     assert energy.shape == (vae.cfg.codebook_size,) and torch.isfinite(energy).all()
@@ -73,3 +73,13 @@ def test_a_smoothed_loudness_target_is_the_moving_average_and_penalises_jitter()
     target = (smooth - smooth.mean()) / smooth.std()
     jitter = target + torch.tensor([1.5, -1.5] * (t // 2))[None]
     assert coupling(logits_for(target), energy, smooth) > coupling(logits_for(jitter), energy, smooth) + 0.1
+
+
+def test_any_smoothing_count_gives_one_loudness_per_slot():
+    wav = torch.from_numpy(np.random.default_rng(1).standard_normal((2, 16 * 100)))
+    for smooth in range(1, 16):  # the config's range, even counts included
+        level = slot_activity(wav, 16, smooth)
+        assert level.shape == (2, 16) and torch.isfinite(level).all(), smooth
+    # An even count averages the slot, two before it and one after (edges repeated).
+    raw, four = slot_activity(wav, 16), slot_activity(wav, 16, 4)
+    torch.testing.assert_close(four[:, 8], raw[:, 6:10].mean(1))

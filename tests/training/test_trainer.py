@@ -1,8 +1,8 @@
 """Training on the real BEAT2 clip: losses drop, checkpoints reload without pickle, resume continues."""
 
 import csv
+import dataclasses
 import json
-import pickle
 from pathlib import Path
 
 import pytest
@@ -51,13 +51,7 @@ def test_prior_loss_clearly_drops_on_real_beat2(trained):
 
 
 @pytest.mark.slow  # trains
-def test_checkpoint_reloads_without_pickle(trained, monkeypatch):
-    # Any attempt to unpickle during loading fails the test.
-    def refuse(*a, **k):
-        raise AssertionError("model loading tried to unpickle")
-    monkeypatch.setattr(pickle, "load", refuse)
-    monkeypatch.setattr(pickle, "loads", refuse)
-    monkeypatch.setattr(torch, "load", refuse)
+def test_checkpoint_reloads_without_pickle(trained, no_unpickling):
     model, meta = load_module(trained, "rqvae", RQVAE)
     assert meta["config"] == TINY_VAE
     assert meta["epoch"] == 16
@@ -148,3 +142,43 @@ def test_schedule_reaches_the_optimizer_and_cuda_is_refused_without_a_gpu(tmp_pa
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="no CUDA GPU"):
             train_vae(shared_data / "beat2", tmp_path / "gpu", TINY_VAE, TrainOptions(epochs=1, device="cuda"))
+
+
+@pytest.mark.slow  # trains two priors
+def test_the_energy_objective_makes_the_prior_expect_motion_where_the_speech_is_loud(tmp_path, shared_data):
+    """train_prior with energy_coupling (the bundled recipe's objective, through the whole training
+    path: code energies from the corpus in batches, the loss, tempo reading) ends with a prior whose
+    expected motion energy follows the training windows' loudness more than the same prior trained
+    without it, same seed and data."""
+    import shutil
+
+    import numpy as np
+
+    from speech_gestures.core.generation.generator import DEFAULT_MODEL
+    from speech_gestures.core.generation.model_folder import load_prior, load_vae
+    from speech_gestures.core.training.corpus import WindowSource, open_corpus
+    from speech_gestures.core.training.energy_coupling import code_energy, coupling, slot_activity
+
+    listening = dict(tempo_augment=1.25, word_dropout=0.5, energy_smoothing=5)
+    scores = {}
+    for weight in (0.0, 2.0):
+        folder = tmp_path / f"coupling_{weight:g}"
+        folder.mkdir()
+        for name in ("rqvae.json", "rqvae.safetensors", "normalization.json"):
+            shutil.copy(DEFAULT_MODEL / name, folder / name)
+        cfg = dataclasses.replace(TINY_PRIOR, energy_coupling=weight, **listening)
+        train_prior(shared_data / "beat2", folder, cfg, TrainOptions(epochs=4, lr=2e-3, progress=False,
+                                                                     cache=str(tmp_path / "cache")))
+        vae, norm = load_vae(folder)
+        prior, vocab = load_prior(folder, vae)
+        corpus = open_corpus(shared_data / "beat2", tmp_path / "cache", progress=False)
+        rows = corpus.windows("train", 64, 10, 0.85, mirror=False)
+        b = WindowSource(corpus, norm, 64, audio=True, vocab=vocab).batch(rows)
+        with torch.no_grad():
+            feats, wav, ids = (torch.from_numpy(b[k]) for k in ("features", "wav", "ids"))
+            codes = vae.encode(feats)
+            logits = prior.eval()(prior.condition(wav, ids), codes)
+            energy = code_energy(vae, [b["features"]], norm.mean, norm.std, torch.device("cpu"))
+            scores[weight] = float(coupling(logits, energy, slot_activity(wav, codes.shape[1], 5)))
+    assert np.isfinite(list(scores.values())).all()
+    assert scores[2.0] > scores[0.0] + 0.1, scores
