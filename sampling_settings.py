@@ -31,7 +31,9 @@ class SamplingSettings:
     seed: int = 0               # seeds one torch.Generator for the whole request
     guidance: float = 1.0       # "Follow speech": classifier-free guidance strength; 1 = none (as trained)
     beat_choices: int = 1       # "Beat search": samples per window and take, the best on the speech's beats kept
-    speech_gain: float = 1.0    # "Calm in pauses": 0 = the model's motion alone, 1 = full calming where no one speaks
+    # "Calm in pauses": 0 = the model's motion alone, 1 = full calming where no one speaks. 0.6: real
+    # speakers keep gesturing through pauses (docs/performance.md, "Calm in Pauses").
+    speech_gain: float = 0.6
     speaker: str | None = None  # speaker (style) name of a multi-speaker model; None = the model's first
 
     def __post_init__(self) -> None:

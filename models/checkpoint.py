@@ -214,8 +214,9 @@ def check_files(folder: str | Path, part: str, meta: dict) -> None:
         path = folder / name if isinstance(name, str) else folder
         # Only files of the folder itself: a listed "../../x" or "/etc/x", or a link leading out,
         # would make loading read (and hash) any file the user can read.
-        if not isinstance(name, str) or not name or name != Path(name).name or name in (".", "..") \
-                or "\\" in name or path.resolve().parent != folder.resolve():
+        # A NUL byte cannot name a file (the OS refuses it; resolve() would raise ValueError).
+        if not isinstance(name, str) or not name or "\0" in name or name != Path(name).name \
+                or name in (".", "..") or "\\" in name or path.resolve().parent != folder.resolve():
             raise ModelError(f"{folder / (part + '.json')} is damaged: its 'files' lists {str(name)[:80]!r}, "
                              "which is not a file of the model folder itself.", REINSTALL)
         if not isinstance(digest, str):

@@ -26,7 +26,7 @@ def test_calm_in_pauses_reaches_the_engine_and_the_takes_rerolls(ext, tmp_path: 
     store, rr = ext.store, ext.reroll
     scene, strip, arm = fixture_with_armature(tmp_path)
     settings = scene.speech_gestures
-    assert settings.beat_choices == 1 and settings.speech_gain == 1.0  # the defaults: fast, fully calmed
+    assert settings.beat_choices == 1 and abs(settings.speech_gain - 0.6) < 1e-6  # the defaults: fast, some calm
     frames = range(strip.frame_final_start, strip.frame_final_end, 3)
     takes, motion = {}, {}
     for gain in (1.0, 0.0):

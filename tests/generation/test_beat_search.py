@@ -134,7 +134,7 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
     kept sample are the final take's joints over that window (decoded with its neighbours, blended,
     smoothed, with the speech dynamics), not its window decoded alone."""
     from speech_gestures.core.generation import beat_search
-    from speech_gestures.core.generation.speech_gain import QUIET_GAIN, apply_speech_dynamics, speech_activity, word_spans
+    from speech_gestures.core.generation.speech_gain import SpeechGain, apply_speech_dynamics, speech_activity, word_spans
     from speech_gestures.core.generation.generator import Generator
     from speech_gestures.core.evaluation.listening import load_clip
     from speech_gestures.core.motion.rotations import quat_to_matrix
@@ -155,7 +155,8 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
 
     monkeypatch.setattr(beat_search, "beat_scores", spy)
     k, n = 2, 3
-    take = gen.generate(wav, clip.words, SamplingSettings(candidates=k, seed=4, beat_choices=n), fps=MODEL_FPS)
+    settings = SamplingSettings(candidates=k, seed=4, beat_choices=n)
+    take = gen.generate(wav, clip.words, settings, fps=MODEL_FPS)
     plan = plan_windows(num_slots_for(len(wav) / 16000), gen.window_slots)
     all_onsets = gen.sampler.beats.onsets.of(wav)
     odd = [w for w in plan.passes()[1]]
@@ -168,7 +169,7 @@ def test_a_second_pass_sample_is_scored_as_the_take_moves(shared_data, monkeypat
         frames = (s * SLOT_FRAMES, min(plan.num_slots, s + gen.window_slots) * SLOT_FRAMES)
         q = gen.decoder.decode(take.tokens, plan, frames)  # the final take over the window
         act = speech_activity(wav, plan.num_slots * SLOT_FRAMES, MODEL_FPS, frames=frames, words=word_spans(clip.words))
-        q = apply_speech_dynamics(q, gen.decoder.mean_pose, act, QUIET_GAIN)
+        q = apply_speech_dynamics(q, gen.decoder.mean_pose, act, SpeechGain(strength=settings.speech_gain).quiet)
         local = np.concatenate([np.broadcast_to(np.eye(3, dtype=np.float32), q.shape[:2] + (1, 3, 3)),
                                 quat_to_matrix(q)], axis=2)
         final = forward_kinematics(local)  # (K, F, 22, 3)

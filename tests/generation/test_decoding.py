@@ -10,7 +10,7 @@ import pytest
 
 from speech_gestures.core.generation.decoding import CHUNK_ROWS, SMOOTH_FRAMES, output_quats
 from speech_gestures.core.generation.generator import Generator
-from speech_gestures.core.generation.speech_gain import QUIET_GAIN, apply_speech_dynamics, speech_activity, word_spans
+from speech_gestures.core.generation.speech_gain import SpeechGain, apply_speech_dynamics, speech_activity, word_spans
 from speech_gestures.core.motion.clip import output_positions
 from speech_gestures.core.motion.rotations import aa_to_quat
 from speech_gestures.core.motion.windows import SLOT_FRAMES, plan_windows
@@ -74,7 +74,7 @@ def test_chunked_decoding_equals_one_decode_of_the_whole_clip(gen, shared_data):
         m1 = min(plan.num_slots * SLOT_FRAMES, m1 + 1)  # the spline's neighbour past the last position
         activity = speech_activity(wav, plan.num_slots * SLOT_FRAMES, words=word_spans(words))[m0:m1]  # the speech dynamics stage too
         decoded = apply_speech_dynamics(gen.decoder.decode(takes.tokens, plan, (m0, m1)), gen.decoder.mean_pose,
-                                        activity, QUIET_GAIN)
+                                        activity, SpeechGain(strength=S().speech_gain).quiet)
         whole = output_quats(decoded, pos)
         np.testing.assert_allclose(takes.quats, whole, atol=2e-5)
 

@@ -296,7 +296,7 @@ def test_the_engine_answers_a_damaged_model_with_a_model_error(model, shared_dat
 # ---- issue 19: nothing read outside the folder, nothing allocated before the sizes are checked ---
 
 @pytest.mark.parametrize("entry", ["../outside.bin", "../../outside.bin", "/OUTSIDE", "sub/../../outside.bin",
-                                   "..", "", "link.bin"])
+                                   "..", "", "link.bin", "\x00", "prior\x00.bin"])  # NUL: found by the property test
 def test_a_files_entry_naming_a_path_outside_the_folder_is_refused(model, tmp_path, entry):
     outside = tmp_path / "outside.bin"
     outside.write_bytes(b"the user's private file")

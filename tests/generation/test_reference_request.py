@@ -28,7 +28,8 @@ def _request():
     """(generated, rerolled) of the fixed request."""
     wav = load_audio(REPO / "examples" / "example_speech.wav")[: 16000 * 8]
     words = [w for w in load_transcript(REPO / "examples" / "example_speech.TextGrid", wav) if w.start < 8]
-    settings = SamplingSettings(candidates=2, seed=7, beat_choices=2, top_k=10, temperature=1.0)
+    settings = SamplingSettings(candidates=2, seed=7, beat_choices=2, top_k=10, temperature=1.0,
+                                speech_gain=1.0)  # as recorded (the default was 1 then)
     gen = Generator()
     out = gen.generate(wav, words, settings, fps=30.0)
     return out, gen.reroll(wav, words, out.tokens[1], [5, 6], settings.replace(seed=11), fps=30.0)
