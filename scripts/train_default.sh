@@ -24,7 +24,7 @@ VAE_SIZES="--set hidden=64,96,128"
 PRIOR_SIZES="--set width=96 --set heads=4 --set temporal_layers=2 --set depth_layers=1 --set tcn_blocks=2 --set tcn_channels=64 --set dropout=0.3"
 # Listening: prosody tracks beside the waveform encoder, condition dropout for guidance (issue 6);
 # tempo augmentation, words hidden as <unk>, and the energy objective against a 5-slot loudness (issue 18).
-PRIOR_LISTENING="--set prosody=rms,onset --set cond_dropout=0.1 --set tempo_augment=1.25 --set word_dropout=0.5 --set energy_coupling=2.0 --set energy_smoothing=5"
+PRIOR_LISTENING="--set prosody=rms,onset --set cond_dropout=0.1 --set tempo_augment=1.25 --set word_dropout=0.5 --set energy_coupling=2.0 --set energy_smoothing=5 --set heard_level_db=-17"
 
 done_epochs() { python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('epoch', 0))" "$1" 2>/dev/null || echo 0; }
 

@@ -44,7 +44,7 @@ from .callbacks import Cancelled, Progress, report
 from .decoding import Decoder
 from .model_folder import load_prior, load_vae
 from .sampling import Sampler
-from .speech_gain import SpeechGain, word_spans
+from .speech_gain import SpeechGain, at_level, word_spans
 from .take_size import check_take_size
 
 log = logging.getLogger(__name__)
@@ -163,6 +163,14 @@ class Generator:
                  settings.guidance)
         return 1.0
 
+    def heard(self, wav: np.ndarray) -> np.ndarray:
+        """The recording as the prior hears it: at the model's speech level (cfg.heard_level_db;
+        0 = as recorded). A prior trained on one minute reacts to loudness itself, so a quiet
+        recording would otherwise get motion that ignores it (docs/performance.md, "Speech level").
+        Only sampling hears this; the speech dynamics measure the level themselves."""
+        level = self.prior.cfg.heard_level_db
+        return wav if level == 0.0 else at_level(wav, level)
+
     def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None,
               candidates: int) -> tuple[float, int, WindowPlan]:
         """(duration in s, output frame count, window plan) of a clip; InputError if it cannot fit."""
@@ -180,8 +188,8 @@ class Generator:
         report(progress, 0.02, "encoding speech")
         # When the transcript says someone speaks, and how strongly motion calms outside speech.
         gain = SpeechGain(word_spans(words), settings.speech_gain)
-        tokens = self.sampler.sample(wav, words, plan, settings, self.speaker_index(settings.speaker), locked=locked,
-                                     progress=progress, cancelled=cancelled, gain=gain)
+        tokens = self.sampler.sample(self.heard(wav), words, plan, settings, self.speaker_index(settings.speaker),
+                                     locked=locked, progress=progress, cancelled=cancelled, gain=gain)
         quats, hands = self.decoder.decode_span(wav, gain, tokens, plan, fps, span, progress, cancelled)
         report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],

@@ -44,6 +44,30 @@ def _frame_db(frames: np.ndarray) -> np.ndarray:
     return 10.0 * np.log10(np.einsum("ij,ij->i", frames, frames, dtype=np.float64) / frames.shape[1] + 1e-10)
 
 
+def speech_level_db(wav: np.ndarray, fps: float = MODEL_FPS) -> float:
+    """The speech level of 16 kHz ``wav`` in dBFS: the 95th percentile of its frame energies (frames
+    of 1 / fps s, at most _REF_FRAMES of them spread over the clip), never below
+    _QUIETEST_SPEECH_DB (a clip of silence has no speech level to speak of). The same recording at
+    another gain has the same level shifted by that gain."""
+    hop = int(round(SAMPLE_RATE / fps))
+    n = len(wav) // hop
+    if n == 0:
+        return _QUIETEST_SPEECH_DB
+    by_frame = np.asarray(wav[: n * hop]).reshape(n, hop)  # a view of the recording
+    return max(float(np.percentile(_frame_db(by_frame[:: max(1, -(-n // _REF_FRAMES))]), 95)), _QUIETEST_SPEECH_DB)
+
+
+def at_level(wav: np.ndarray, level_db: float, max_change_db: float = 40.0) -> np.ndarray:
+    """``wav`` scaled so its speech level (:func:`speech_level_db`) is ``level_db``, by at most
+    ``max_change_db``; a recording without speech (level at the floor) is returned as it is, so
+    silence is never raised into noise. float32."""
+    level = speech_level_db(wav)
+    if level <= _QUIETEST_SPEECH_DB:
+        return np.asarray(wav, np.float32)
+    change = float(np.clip(level_db - level, -max_change_db, max_change_db))
+    return (np.asarray(wav, np.float32) * np.float32(10.0 ** (change / 20.0))).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class SpeechGain:
     """The speech-activity gain of one request: when its transcript says someone speaks, and how
@@ -99,7 +123,7 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
         return out
     by_frame = np.asarray(wav[: n * hop]).reshape(n, hop)  # a view of the recording
     # The clip's speech level, but never below that of quiet speech: silence alone stays silent.
-    ref = max(float(np.percentile(_frame_db(by_frame[:: max(1, -(-n // _REF_FRAMES))]), 95)), _QUIETEST_SPEECH_DB)
+    ref = speech_level_db(wav, fps)
     before, after = (int(round(s * fps)) for s in (_HOLD_BEFORE_S, _HOLD_AFTER_S))
     sigma = _SMOOTH_S * fps
     k = np.arange(-int(3 * sigma), int(3 * sigma) + 1)

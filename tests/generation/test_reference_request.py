@@ -6,7 +6,8 @@ takes (seed 7, beat search 2, top-k 10), then reroll slots 5 and 6 of take 2 (se
 again only for a change meant to alter the takes (a retrained default model, another sampling
 rule) by running this file, and say so in the commit. Recorded again for: the C1 spline between
 model frames (rotations changed by at most 0.007, tokens unchanged); the default prior retrained
-to follow the speech by itself, with 0.075 s smoothing of the decoded motion (issue 18).
+to follow the speech by itself, with 0.075 s smoothing of the decoded motion (issue 18); the
+prior hearing every recording at its speech level of -17 dBFS (issue 18, tokens changed).
 """
 
 from __future__ import annotations

@@ -111,3 +111,34 @@ def test_speech_gain_setting_scales_the_calming_and_leaves_the_tokens(shared_dat
     for bad in (-0.1, 1.5, float("nan"), "high"):
         with pytest.raises(InputError, match="speech_gain"):
             SamplingSettings(speech_gain=bad)
+
+
+def test_at_level_sets_the_speech_level_and_leaves_silence_alone(shared_data):
+    from speech_gestures.core.generation.speech_gain import at_level, speech_level_db
+
+    wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")  # about -21 dBFS
+    for target in (-30.0, -17.0, -8.0):
+        assert abs(speech_level_db(at_level(wav, target)) - target) < 0.01, target
+    assert abs(speech_level_db(0.1 * wav) - (speech_level_db(wav) - 20.0)) < 0.01  # a gain shifts the level
+    np.testing.assert_allclose(at_level(0.1 * wav, -17.0), at_level(wav, -17.0), rtol=1e-4, atol=1e-7)
+    silence = np.full(16000 * 4, 1e-4, np.float32)  # -80 dBFS hiss: no speech, never raised into noise
+    np.testing.assert_array_equal(at_level(silence, -17.0), silence)
+    faint = wav * np.float32(10.0 ** ((-49.0 - speech_level_db(wav)) / 20.0))  # speech at -49 dBFS
+    assert abs(speech_level_db(at_level(faint, -8.0)) - (-49.0 + 40.0)) < 0.01  # raised by 40 dB at most
+
+
+@pytest.mark.slow
+def test_the_bundled_prior_hears_a_quiet_recording_as_a_loud_one(shared_data):
+    """The prior reacts to loudness (a recording 10 dB quieter lost all its listening before:
+    docs/performance.md, "Speech level"); at its heard level the same speech gives the same tokens."""
+    from speech_gestures.core.generation.generator import Generator
+    from speech_gestures.sampling_settings import SamplingSettings
+
+    wav = load_audio(shared_data / "beat2" / "2_scott_0_2_2.wav")[: 16000 * 12]
+    words = load_transcript(shared_data / "beat2" / "2_scott_0_2_2.TextGrid")
+    gen = Generator(None)
+    assert gen.prior.cfg.heard_level_db == -17.0
+    settings = SamplingSettings(candidates=2, seed=3)
+    loud, quiet = (gen.generate(w, words, settings, fps=20.0) for w in (wav, 0.3 * wav))
+    np.testing.assert_array_equal(loud.tokens, quiet.tokens)
+    np.testing.assert_allclose(loud.quats, quiet.quats, atol=1e-4)  # the calming measures the level itself too
