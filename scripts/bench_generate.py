@@ -146,7 +146,7 @@ def main() -> None:
             print(f"reroll of one slot through the engine (bundled, 60 s clip), median of "
                   f"{len(reroll_ms)}: {statistics.median(reroll_ms):6.1f} ms -> "
                   f"{statistics.median(reroll_ms) / 1000 / mm_all:5.3f}x the 100-GFLOP matmul time "
-                  f"(target <= 0.15x)")
+                  f"(issue 18: <= 0.05x)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
