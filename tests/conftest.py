@@ -98,9 +98,9 @@ def conditioned_windows(monkeypatch: pytest.MonkeyPatch) -> Callable[[Any], list
         calls: list[list[int]] = []
         real = gen.sampler.condition
 
-        def counting(wav, words, plan, windows, speaker=0):
+        def counting(wav, words, plan, windows, speaker=0, heard=1.0):
             calls.append(list(windows))
-            return real(wav, words, plan, windows, speaker)
+            return real(wav, words, plan, windows, speaker, heard)
 
         monkeypatch.setattr(gen.sampler, "condition", counting)
         return calls

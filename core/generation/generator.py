@@ -44,7 +44,7 @@ from .callbacks import Cancelled, Progress, report
 from .decoding import Decoder
 from .model_folder import load_prior, load_vae
 from .sampling import Sampler
-from .speech_gain import SpeechGain, at_level, word_spans
+from .speech_gain import SpeechGain, level_gain, word_spans
 from .take_size import check_take_size
 
 log = logging.getLogger(__name__)
@@ -122,9 +122,10 @@ class Generator:
     # -- 1. condition ---------------------------------------------------------------------------
     @torch.no_grad()
     def condition(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, windows: list[int],
-                  speaker: int = 0) -> torch.Tensor:
+                  speaker: int = 0, heard: float = 1.0) -> torch.Tensor:
         """(len(windows), F, C) speech condition of the given windows of ``plan``, as spoken by
-        speaker row ``speaker`` (:meth:`speaker_index`)."""
+        speaker row ``speaker`` (:meth:`speaker_index`), the audio scaled by ``heard``
+        (:meth:`heard_gain`)."""
         frames = self.window_slots * SLOT_FRAMES
         # Only the words the chunk can hear: words_to_frames scans its whole list per window.
         t_a = plan.starts[windows[0]] * SLOT_SECONDS
@@ -137,7 +138,7 @@ class Generator:
             ids.append(self.vocab.encode(words_to_frames(words, frames, MODEL_FPS, start=t0)))
             if self.prior.cfg.word_starts:
                 starts.append(word_start_frames(words, frames, MODEL_FPS, start=t0))
-        wav_t = torch.from_numpy(np.stack(wins).astype(np.float32)).to(self.device)   # (W', S)
+        wav_t = torch.from_numpy((np.stack(wins) * np.float32(heard)).astype(np.float32)).to(self.device)  # (W', S)
         ids_t = torch.from_numpy(np.stack(ids)).to(self.device)                      # (W', F)
         speakers = torch.full((len(windows),), speaker, dtype=torch.long, device=self.device)  # (W',)
         # (W', F) where each word starts, from the word times: unknown words in a row stay apart
@@ -163,13 +164,14 @@ class Generator:
                  settings.guidance)
         return 1.0
 
-    def heard(self, wav: np.ndarray) -> np.ndarray:
-        """The recording as the prior hears it: at the model's speech level (cfg.heard_level_db;
-        0 = as recorded). A prior trained on one minute reacts to loudness itself, so a quiet
-        recording would otherwise get motion that ignores it (docs/performance.md, "Speech level").
-        Only sampling hears this; the speech dynamics measure the level themselves."""
+    def heard_gain(self, wav: np.ndarray) -> float:
+        """The factor the prior hears the recording at: its speech level brought to the model's
+        (cfg.heard_level_db; 0 = as recorded, 1). A prior trained on one minute reacts to loudness
+        itself, so a quiet recording would otherwise get motion that ignores it
+        (docs/performance.md, "Speech level"). Only the condition hears it; the speech dynamics
+        and beat search measure the level themselves."""
         level = self.prior.cfg.heard_level_db
-        return wav if level == 0.0 else at_level(wav, level)
+        return 1.0 if level == 0.0 else level_gain(wav, level)
 
     def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None,
               candidates: int) -> tuple[float, int, WindowPlan]:
@@ -188,8 +190,8 @@ class Generator:
         report(progress, 0.02, "encoding speech")
         # When the transcript says someone speaks, and how strongly motion calms outside speech.
         gain = SpeechGain(word_spans(words), settings.speech_gain)
-        tokens = self.sampler.sample(self.heard(wav), words, plan, settings, self.speaker_index(settings.speaker),
-                                     locked=locked, progress=progress, cancelled=cancelled, gain=gain)
+        tokens = self.sampler.sample(wav, words, plan, settings, self.speaker_index(settings.speaker), locked=locked,
+                                     progress=progress, cancelled=cancelled, gain=gain, heard=self.heard_gain(wav))
         quats, hands = self.decoder.decode_span(wav, gain, tokens, plan, fps, span, progress, cancelled)
         report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],

@@ -29,8 +29,9 @@ from .speech_gain import SpeechGain
 # decoding internals").
 SAMPLE_ROWS = 256
 
-# (wav, words, plan, windows, speaker row) -> (len(windows), F, C) speech condition (Generator.condition)
-Condition = Callable[[np.ndarray, list[Word], WindowPlan, list[int], int], torch.Tensor]
+# (wav, words, plan, windows, speaker row, heard gain) -> (len(windows), F, C) speech condition
+# (Generator.condition)
+Condition = Callable[[np.ndarray, list[Word], WindowPlan, list[int], int, float], torch.Tensor]
 
 
 class Sampler:
@@ -49,8 +50,10 @@ class Sampler:
     @torch.no_grad()
     def sample(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                speaker: int = 0, locked: np.ndarray | None = None, progress: Progress | None = None,
-               cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain()) -> np.ndarray:
-        """Token stacks (K, num_slots, D) as spoken by speaker row ``speaker``; ``locked`` (K,
+               cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain(),
+               heard: float = 1.0) -> np.ndarray:
+        """Token stacks (K, num_slots, D) as spoken by speaker row ``speaker``; ``heard``: the factor
+        the condition hears the audio at (Generator.heard_gain); ``locked`` (K,
         num_slots, D) with -1 where free; ``gain``: the request's speech-activity gain, for beat search's scoring
         beat search scores with. ``settings.guidance`` is used as given (the caller has decided it:
         Generator.effective_guidance).
@@ -76,12 +79,14 @@ class Sampler:
                 if progress:
                     progress(0.1 + 0.7 * (i + n / len(chunks)) / len(passes),
                              f"sampling tokens (pass {i + 1}/{len(passes)}, part {n + 1}/{len(chunks)})")
-                self._sample_chunk(wav, words, plan, settings, speaker, tokens, chunk, free, gen, cancelled, gain)
+                self._sample_chunk(wav, words, plan, settings, speaker, tokens, chunk, free, gen, cancelled, gain,
+                                   heard)
         return tokens[:, : plan.num_slots].numpy()
 
     def _sample_chunk(self, wav: np.ndarray, words: list[Word], plan: WindowPlan, settings: SamplingSettings,
                       speaker: int, tokens: torch.Tensor, wins: list[int], free: torch.Tensor, gen: torch.Generator,
-                      cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain()) -> None:
+                      cancelled: Cancelled | None = None, gain: SpeechGain = SpeechGain(),
+                      heard: float = 1.0) -> None:
         """Sample the free tokens of windows ``wins`` (one batch) into ``tokens`` (K, padded_slots, D).
 
         ``free`` (padded_slots,) bool: the slots free in some candidate when this pass began (the
@@ -93,7 +98,7 @@ class Sampler:
         n = settings.beat_choices
         # Slots to run in each window: up to the last free one of the chunk.
         run = 1 + max(int(np.flatnonzero(free[plan.starts[w]:plan.starts[w] + t].numpy())[-1]) for w in wins)
-        cond = self.condition(wav, words, plan, wins, speaker)  # (Wc, F, C)
+        cond = self.condition(wav, words, plan, wins, speaker, heard)  # (Wc, F, C)
         # Batch = (candidates x choices) x windows of this chunk: (K * n * Wc, ...), row c * Wc + j
         # with c = take * n + choice.
         starts = [plan.starts[w] for w in wins]

@@ -57,15 +57,14 @@ def speech_level_db(wav: np.ndarray, fps: float = MODEL_FPS) -> float:
     return max(float(np.percentile(_frame_db(by_frame[:: max(1, -(-n // _REF_FRAMES))]), 95)), _QUIETEST_SPEECH_DB)
 
 
-def at_level(wav: np.ndarray, level_db: float, max_change_db: float = 40.0) -> np.ndarray:
-    """``wav`` scaled so its speech level (:func:`speech_level_db`) is ``level_db``, by at most
-    ``max_change_db``; a recording without speech (level at the floor) is returned as it is, so
-    silence is never raised into noise. float32."""
+def level_gain(wav: np.ndarray, level_db: float, max_change_db: float = 40.0) -> float:
+    """The factor that brings ``wav``'s speech level (:func:`speech_level_db`) to ``level_db``, by
+    at most ``max_change_db``; 1 for a recording without speech (its level at the floor), so silence
+    is never raised into noise. A factor, not a scaled copy: a 20-minute recording is 77 MB."""
     level = speech_level_db(wav)
     if level <= _QUIETEST_SPEECH_DB:
-        return np.asarray(wav, np.float32)
-    change = float(np.clip(level_db - level, -max_change_db, max_change_db))
-    return (np.asarray(wav, np.float32) * np.float32(10.0 ** (change / 20.0))).astype(np.float32)
+        return 1.0
+    return float(10.0 ** (np.clip(level_db - level, -max_change_db, max_change_db) / 20.0))
 
 
 @dataclass(frozen=True)

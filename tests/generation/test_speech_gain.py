@@ -113,18 +113,18 @@ def test_speech_gain_setting_scales_the_calming_and_leaves_the_tokens(shared_dat
             SamplingSettings(speech_gain=bad)
 
 
-def test_at_level_sets_the_speech_level_and_leaves_silence_alone(shared_data):
-    from speech_gestures.core.generation.speech_gain import at_level, speech_level_db
+def test_level_gain_brings_the_speech_level_there_and_leaves_silence_alone(shared_data):
+    from speech_gestures.core.generation.speech_gain import level_gain, speech_level_db
 
     wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")  # about -21 dBFS
     for target in (-30.0, -17.0, -8.0):
-        assert abs(speech_level_db(at_level(wav, target)) - target) < 0.01, target
+        assert abs(speech_level_db(wav * level_gain(wav, target)) - target) < 0.01, target
     assert abs(speech_level_db(0.1 * wav) - (speech_level_db(wav) - 20.0)) < 0.01  # a gain shifts the level
-    np.testing.assert_allclose(at_level(0.1 * wav, -17.0), at_level(wav, -17.0), rtol=1e-4, atol=1e-7)
+    assert level_gain(0.1 * wav, -17.0) == pytest.approx(10.0 * level_gain(wav, -17.0), rel=1e-4)
     silence = np.full(16000 * 4, 1e-4, np.float32)  # -80 dBFS hiss: no speech, never raised into noise
-    np.testing.assert_array_equal(at_level(silence, -17.0), silence)
+    assert level_gain(silence, -17.0) == 1.0
     faint = wav * np.float32(10.0 ** ((-49.0 - speech_level_db(wav)) / 20.0))  # speech at -49 dBFS
-    assert abs(speech_level_db(at_level(faint, -8.0)) - (-49.0 + 40.0)) < 0.01  # raised by 40 dB at most
+    assert abs(speech_level_db(faint * level_gain(faint, -8.0)) - (-49.0 + 40.0)) < 0.01  # raised by 40 dB at most
 
 
 @pytest.mark.slow
