@@ -1,4 +1,5 @@
-"""Add-on preferences: which Python runs the engine, which model it loads, on which device.
+"""Add-on preferences: which Python runs the engine, which model it loads, on which device, with
+how many CPU threads.
 
 These are per-user settings (stored in Blender's preferences, not in the .blend), so a file made on
 a machine with a CUDA environment still opens and generates on a laptop that only has the CPU wheels.
@@ -6,10 +7,11 @@ a machine with a CUDA environment still opens and generates on a laptop that onl
 
 from __future__ import annotations
 
+import os
 import sys
 
 import bpy
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import EnumProperty, IntProperty, StringProperty
 
 # Blender looks preferences up by the add-on's module name, which for an extension is
 # `bl_ext.<repo>.speech_gestures` and for a plain import `speech_gestures`: the parent of this package.
@@ -46,6 +48,15 @@ class SpeechGesturesPreferences(bpy.types.AddonPreferences):
         ),
         default="AUTO",
     )
+    engine_threads: IntProperty(
+        name="Engine Threads",
+        description=(
+            "CPU threads the engine generates with. 1 never slows Blender or other programs down; "
+            "more make generation faster on an otherwise idle machine (beat search most), and much "
+            "slower on a busy one"
+        ),
+        default=1, min=1, max=max(1, os.cpu_count() or 1),
+    )
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -64,6 +75,7 @@ class SpeechGesturesPreferences(bpy.types.AddonPreferences):
         if user:
             col.label(text=f"Keep your own models in: {user}", icon="FILE_FOLDER")
         col.prop(self, "device")
+        col.prop(self, "engine_threads")
 
 
 def user_models_dir() -> str:

@@ -8,3 +8,7 @@ that document and, when an older client could notice it, ``PROTOCOL_VERSION``.
 """
 
 PROTOCOL_VERSION = 2
+
+# The environment variable that gives the engine process its CPU threads (the client sets it from
+# the preferences; unset = 1, docs/engine-protocol.md).
+THREADS_ENV = "SG_ENGINE_THREADS"

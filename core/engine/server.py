@@ -16,7 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import CancelledError, EngineError, SpeechGesturesError
+from ...limits import check
 from .cache import LRUCache
+from .protocol import THREADS_ENV
 from .request import (MAX_LINE_BYTES, check_speaker, model_and_device, parse_line, parse_take_request,
                       parse_transcribe_request, request_id)
 
@@ -29,9 +31,24 @@ _WORDS_KEPT = 32  # aligned / recognised transcripts kept (a few kB each), per r
 _WORDS_SHARE = 0.2
 
 
+def engine_threads() -> int:
+    """The engine's CPU threads from THREADS_ENV: 1 when unset; a value outside 1..this machine's
+    cores is logged and 1 is used (the engine must start whatever the environment says)."""
+    text = os.environ.get(THREADS_ENV, "").strip()
+    if not text:
+        return 1
+    try:
+        threads = int(check("threads", int(text), THREADS_ENV))
+    except (ValueError, SpeechGesturesError) as e:
+        log.warning("%s=%r is not a thread count (%s); using 1", THREADS_ENV, text, e)
+        return 1
+    return max(threads, 1)
+
+
 class _Server:
     def __init__(self, out) -> None:
         self.out = out
+        self.threads = engine_threads()
         self.lock = threading.Lock()
         self.generators: dict[tuple[str, str], Any] = {}
         self.audio_cache: dict[tuple, tuple] = {}  # see audio()
@@ -139,11 +156,12 @@ class _Server:
             import torch
             from .protocol import PROTOCOL_VERSION
             return {"pid": os.getpid(), "python": sys.executable, "torch": torch.__version__, "protocol": PROTOCOL_VERSION,
-                    "cuda": torch.cuda.is_available()}
+                    "cuda": torch.cuda.is_available(), "threads": self.threads}
         if cmd == "load":
+            import torch
             g = self.generator(*model_and_device(req))
             return {"model_id": g.id, "depth": g.depth, "window_slots": g.window_slots, "slot_seconds": 0.2,
-                    **self.speaker_info(g)}
+                    "threads": torch.get_num_threads(), **self.speaker_info(g)}
         if cmd in ("generate", "reroll"):
             return self.generate(req, cmd == "reroll")
         if cmd == "transcribe":
@@ -160,7 +178,7 @@ class _Server:
         from ..generation.generator import Generator
         key = (model, device)
         if key not in self.generators:
-            self.generators[key] = Generator(model or None, device)
+            self.generators[key] = Generator(model or None, device, threads=self.threads)
         return self.generators[key]
 
     def audio(self, path: str):

@@ -1,8 +1,8 @@
 """The Blender session's engine process: which Python runs it (from the preferences) and its client.
 
 - :func:`client` returns the session's :class:`~..core.engine.client.EngineClient`, made on first
-  use from the preferences (engine Python, bundled wheels) and remade when the engine Python
-  changes. A crashed engine is reported as an EngineError on the request it was serving and
+  use from the preferences (engine Python, bundled wheels, threads) and remade when the engine
+  Python or the thread count changes. A crashed engine is reported as an EngineError on the request it was serving and
   restarts by itself on the next request.
 - :func:`stop` stops the process (the jobs module calls it on unregister and at interpreter exit,
   after releasing the jobs that wait for it).
@@ -20,13 +20,14 @@ import sys
 import bpy
 
 from ...core.engine.client import EngineClient
+from ...core.engine.protocol import THREADS_ENV
 from ...errors import ModelError
 from ..preferences import get_preferences
 
 log = logging.getLogger(__name__)
 
 _client: EngineClient | None = None
-_client_key: tuple | None = None  # (python, extra_paths) the client was made with
+_client_key: tuple | None = None  # (python, extra_paths, threads) the client was made with
 
 
 def wheels_site_packages() -> str | None:
@@ -80,17 +81,25 @@ def engine_params(context: bpy.types.Context | None = None) -> dict[str, str]:
     return {"model": model, "device": device}
 
 
+def engine_threads(context: bpy.types.Context | None = None) -> int:
+    """The engine's CPU threads from the preferences (1 without them)."""
+    prefs = get_preferences(context)
+    return max(1, int(prefs.engine_threads)) if prefs is not None else 1
+
+
 def client(context: bpy.types.Context | None = None) -> EngineClient:
-    """The session's engine client (its process starts on the first request; remade when the engine Python changes)."""
+    """The session's engine client (its process starts on the first request; remade when the
+    engine Python or its thread count changes)."""
     global _client, _client_key
     python, extra = engine_python(context)
-    key = (python, extra)
+    threads = engine_threads(context)
+    key = (python, extra, threads)
     if _client is not None and _client_key != key:
-        log.info("engine settings changed: restarting the engine with %s", python)
+        log.info("engine settings changed: restarting the engine with %s, %d thread(s)", python, threads)
         _client.stop()
         _client = None
     if _client is None:
-        _client = EngineClient(python=python, extra_paths=extra)
+        _client = EngineClient(python=python, extra_paths=extra, env={THREADS_ENV: str(threads)})
         _client_key = key
     return _client
 

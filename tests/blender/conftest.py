@@ -200,7 +200,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Install:
     # as a user with a separate torch environment would set it. find_spec does not import torch.
     other = os.environ.get("SG_ENGINE_PYTHON", "")
     engine_python = other if other and importlib.util.find_spec("torch") is None else ""
-    install.preferences = {"model_dir": "", "device": "CPU", "engine_python": engine_python}
+    install.preferences = {"model_dir": "", "device": "CPU", "engine_python": engine_python, "engine_threads": 1}
     if not bundled:  # a zip without the bundled default: generate with the tiny trained model
         install.preferences["model_dir"] = str(_tiny_model(install, tmp_path_factory))
     return install

@@ -207,6 +207,26 @@ def test_engine_python_preference(ext, record_property) -> None:
     prefs.engine_python = configured
 
 
+def test_engine_threads_preference_restarts_the_engine_with_that_many_threads(ext) -> None:
+    """Engine Threads (default 1) reaches the engine process: changing it restarts the engine, and
+    its generators run with that many torch threads."""
+    prefs = ext.prefs
+    assert prefs.engine_threads == 1  # the default: never slows Blender down
+    assert prefs.bl_rna.properties["engine_threads"].hard_max == max(1, os.cpu_count() or 1)
+    threads = min(2, os.cpu_count() or 1)
+    try:
+        first = ext.session.client().request("ping", timeout=120)
+        assert first["threads"] == 1, first
+        prefs.engine_threads = threads
+        res = ext.session.client().request("load", timeout=120, **ext.session.engine_params())
+        assert res["threads"] == threads, res
+        if threads > 1:
+            assert ext.session.client().request("ping", timeout=60)["pid"] != first["pid"]  # a new process
+    finally:
+        prefs.engine_threads = 1
+        ext.jobs.stop_all()
+
+
 @pytest.mark.disables_extension
 def test_stop_on_disable(ext) -> None:
     """Disabling the extension stops the engine process (the same runs at exit via atexit)."""
