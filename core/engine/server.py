@@ -38,7 +38,7 @@ def engine_threads() -> int:
     if not text:
         return 1
     try:
-        threads = int(check("threads", int(text), THREADS_ENV))
+        threads = check("threads", int(text), THREADS_ENV)  # 0 (torch's default) counts as 1 below
     except (ValueError, SpeechGesturesError) as e:
         log.warning("%s=%r is not a thread count (%s); using 1", THREADS_ENV, text, e)
         return 1

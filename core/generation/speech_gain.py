@@ -30,10 +30,7 @@ _FLOOR_DB = 28.0        # a frame this far below the clip's speech level is sile
 _WIDTH_DB = 4.0         # softness of that threshold
 _REF_FRAMES = 4000       # frames (200 s at 20 fps) the reference level is measured on, at most
 _QUIETEST_SPEECH_DB = -50.0  # dBFS: a clip whose loud frames are below this holds no speech
-# A frame counts as speaking if a speaking frame lies up to _HOLD_BEFORE_S before it or up to
-# _HOLD_AFTER_S after it: gaps shorter than their sum (between syllables) stay "speaking".
-_HOLD_BEFORE_S = 0.15   # how long the motion stays up after the speech stops
-_HOLD_AFTER_S = 0.15    # how early it rises before the speech starts
+_HOLD_S = 0.15          # gaps shorter than twice this (between syllables) stay "speaking"
 _SMOOTH_S = 0.12        # std of the Gaussian that smooths the gain (no jerk at its changes)
 # Measured on held-out speech (seed 0, beat search 8): hold 0.25 s / smoothing 0.2 s -> 0.15 / 0.12:
 # speech/pause arm speed 1.31 -> 1.38, silence 0.50 -> 0.44, jitter 1.03 -> 1.01; 0.1 / 0.1 no better.
@@ -110,8 +107,7 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     a reroll's activity costs the same on a 10 s or a 20 min clip.
 
     ``words``: (W, 2) spans of the transcript's timed words (:func:`word_spans`); a frame between
-    two of them is silent whatever its energy (the hold still joins gaps shorter than
-    _HOLD_BEFORE_S + _HOLD_AFTER_S).
+    two of them is silent whatever its energy (the hold still joins gaps shorter than 2 x _HOLD_S).
     None or empty: the recording alone decides.
     """
     hop = int(round(SAMPLE_RATE / fps))
@@ -123,20 +119,19 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     by_frame = np.asarray(wav[: n * hop]).reshape(n, hop)  # a view of the recording
     # The clip's speech level, but never below that of quiet speech: silence alone stays silent.
     ref = speech_level_db(wav, fps)
-    before, after = (int(round(s * fps)) for s in (_HOLD_BEFORE_S, _HOLD_AFTER_S))
+    h = max(1, int(round(_HOLD_S * fps)))
     sigma = _SMOOTH_S * fps
     k = np.arange(-int(3 * sigma), int(3 * sigma) + 1)
-    # Frame i depends on the energy of frames i - before - k.max() .. i + after + k.max(); pads
-    # are applied at the clip's ends only.
-    lo, hi = max(0, first - before - k.max()), min(n, end + after + k.max())
+    # Frame i depends on the energy of frames i +- (h + k.max()); pads are applied at the clip's ends only.
+    lo, hi = max(0, first - h - k.max()), min(n, end + h + k.max())
     if lo >= hi:
         return out
     act = 1.0 / (1.0 + np.exp(-(_frame_db(by_frame[lo:hi]) - (ref - _FLOOR_DB)) / _WIDTH_DB))
     if words is not None and len(words):
         act = act * _in_words((np.arange(lo, hi) + 0.5) / fps, words)
-    # Hold: frame i counts as speaking if any of frames i - before .. i + after does (syllable gaps are speech).
-    padded = np.pad(act, (before, after), mode="edge")
-    act = np.max(np.lib.stride_tricks.sliding_window_view(padded, before + after + 1), axis=1)
+    # Hold: a frame counts as speaking if any frame within _HOLD_S does (syllable gaps are speech).
+    padded = np.pad(act, h, mode="edge")
+    act = np.max(np.lib.stride_tricks.sliding_window_view(padded, 2 * h + 1), axis=1)
     # Smooth, so the gain itself adds no jerk.
     kernel = np.exp(-0.5 * (k / sigma) ** 2)
     act = np.convolve(np.pad(act, len(k) // 2, mode="edge"), kernel / kernel.sum(), mode="valid")

@@ -41,8 +41,8 @@ def test_the_engine_takes_its_threads_from_the_environment_and_starts_whatever_i
 
 
 @pytest.mark.slow
-def test_a_real_engine_process_generates_with_the_threads_it_was_given():
-    """The client's environment reaches the child: its generators run with that many threads."""
+def test_a_real_engine_process_loads_its_generators_with_the_threads_it_was_given():
+    """The client's environment reaches the child: its generators run with that many torch threads."""
     import os
 
     from speech_gestures.core.engine.client import EngineClient
