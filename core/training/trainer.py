@@ -421,10 +421,23 @@ def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, code
                 speaker: torch.Tensor, energy: torch.Tensor | None = None) -> torch.Tensor:
     """Token NLL; with ``energy`` (N,) (cfg.energy_coupling > 0) minus the weighted correlation of
     the expected motion energy with the speech's loudness (core/training/energy_coupling.py)."""
-    if energy is None:
+    cfg = model.cfg
+    if energy is None and cfg.mismatch_weight <= 0:
         return model.loss(model.condition(wav, ids, speaker), codes)
-    logits = model(model.condition(wav, ids, speaker), codes)                      # (B, T, D, N)
-    nll = token_nll(logits, codes)
+    cond = model.condition(wav, ids, speaker)
+    b = len(codes)
+    extra = 0.0
+    if cfg.mismatch_weight > 0 and b > 1:
+        both = model(torch.cat((cond, cond.roll(1, 0))), torch.cat((codes, codes)))  # (2B, T, D, N)
+        per = torch.nn.functional.cross_entropy(both.flatten(0, 2), torch.cat((codes, codes)).flatten(),
+                                                reduction="none").view(2, b, -1).mean(-1)  # (2, B)
+        logits = both[:b]
+        extra = cfg.mismatch_weight * torch.relu(cfg.mismatch_margin - (per[1] - per[0])).mean()
+    else:
+        logits = model(cond, codes)                                                  # (B, T, D, N)
+    nll = token_nll(logits, codes) + extra
+    if energy is None:
+        return nll
     loudness = slot_activity(wav, codes.shape[1], model.cfg.energy_smoothing)          # (B, T)
     return nll - model.cfg.energy_coupling * coupling(logits, energy, loudness)
 
