@@ -70,9 +70,9 @@ class PriorConfig:
     energy_coupling: float = 0.0  # training: weight of the auxiliary objective that the expected motion energy
                                   # follows the speech's loudness (core/training/energy_coupling.py); 0 = off
     energy_smoothing: int = 1     # slots the loudness target of that objective is averaged over (centred)
-    mismatch_weight: float = 0.0  # training: weight of the hinge that a window's motion be more likely under its
-                                  # own speech than under another window's, by mismatch_margin nats per token
-    mismatch_margin: float = 0.3
+    mismatch_weight: float = 0.0  # training: weight of the hinge that a window's motion be likelier under its own
+                                  # speech than under another window's (core/training/mismatch.py); 0 = off
+    mismatch_margin: float = 0.3  # that hinge's margin, nats per token
     heard_level_db: float = 0.0   # sampling: each recording is scaled so its speech level (core/generation/
                                   # speech_gain.py, speech_level_db) is this many dBFS before the prior hears
                                   # it, as the prior reacts to loudness; 0 = as recorded. Training reads

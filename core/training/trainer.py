@@ -27,6 +27,7 @@ from ...models.rq_transformer import RQTransformer, token_nll
 from ...models.rqvae import RQVAE
 from .corpus import Corpus, WindowSource, open_corpus
 from .energy_coupling import code_energy, coupling, slot_activity
+from .mismatch import logits_and_hinge
 from .distributed import (World, all_reduce_sum, barrier, global_batches, no_sync, process_group, rank_chunks, world_from_env, wrap)
 from ..generation.model_folder import load_normalizer, load_vae, load_vocab, vae_fingerprint
 from ...errors import DataError, InputError, ModelError
@@ -419,27 +420,24 @@ def train_prior(data: str | Path, model_dir: str | Path, cfg: PriorConfig | None
 
 def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, codes: torch.Tensor,
                 speaker: torch.Tensor, energy: torch.Tensor | None = None) -> torch.Tensor:
-    """Token NLL; with ``energy`` (N,) (cfg.energy_coupling > 0) minus the weighted correlation of
-    the expected motion energy with the speech's loudness (core/training/energy_coupling.py)."""
+    """Token NLL; with cfg.mismatch_weight > 0 plus the weighted hinge that the motion be likelier
+    under its own speech than another window's (core/training/mismatch.py); with ``energy`` (N,)
+    (cfg.energy_coupling > 0) minus the weighted correlation of the expected motion energy with the
+    speech's loudness (core/training/energy_coupling.py)."""
     cfg = model.cfg
-    if energy is None and cfg.mismatch_weight <= 0:
-        return model.loss(model.condition(wav, ids, speaker), codes)
     cond = model.condition(wav, ids, speaker)
-    b = len(codes)
-    extra = 0.0
-    if cfg.mismatch_weight > 0 and b > 1:
-        both = model(torch.cat((cond, cond.roll(1, 0))), torch.cat((codes, codes)))  # (2B, T, D, N)
-        per = torch.nn.functional.cross_entropy(both.flatten(0, 2), torch.cat((codes, codes)).flatten(),
-                                                reduction="none").view(2, b, -1).mean(-1)  # (2, B)
-        logits = both[:b]
-        extra = cfg.mismatch_weight * torch.relu(cfg.mismatch_margin - (per[1] - per[0])).mean()
+    if energy is None and cfg.mismatch_weight <= 0:
+        return model.loss(cond, codes)
+    if cfg.mismatch_weight > 0:
+        logits, miss = logits_and_hinge(model, cond, codes, cfg.mismatch_margin)     # (B, T, D, N), ()
+        loss = token_nll(logits, codes) + cfg.mismatch_weight * miss
     else:
         logits = model(cond, codes)                                                  # (B, T, D, N)
-    nll = token_nll(logits, codes) + extra
+        loss = token_nll(logits, codes)
     if energy is None:
-        return nll
-    loudness = slot_activity(wav, codes.shape[1], model.cfg.energy_smoothing)          # (B, T)
-    return nll - model.cfg.energy_coupling * coupling(logits, energy, loudness)
+        return loss
+    loudness = slot_activity(wav, codes.shape[1], cfg.energy_smoothing)              # (B, T)
+    return loss - cfg.energy_coupling * coupling(logits, energy, loudness)
 
 
 def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World,

@@ -7,7 +7,8 @@ again only for a change meant to alter the takes (a retrained default model, ano
 rule) by running this file, and say so in the commit. Recorded again for: the C1 spline between
 model frames (rotations changed by at most 0.007, tokens unchanged); the default prior retrained
 to follow the speech by itself, with 0.075 s smoothing of the decoded motion (issue 18); the
-prior hearing every recording at its speech level of -17 dBFS (issue 18, tokens changed).
+prior hearing every recording at its speech level of -17 dBFS (issue 18, tokens changed); the
+default prior retrained with the mismatch objective (issue 18, training seed 5).
 """
 
 from __future__ import annotations

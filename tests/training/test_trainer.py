@@ -182,3 +182,30 @@ def test_the_energy_objective_makes_the_prior_expect_motion_where_the_speech_is_
             scores[weight] = float(coupling(logits, energy, slot_activity(wav, codes.shape[1], 5)))
     assert np.isfinite(list(scores.values())).all()
     assert scores[2.0] > scores[0.0] + 0.1, scores
+
+
+@pytest.mark.slow  # trains two priors
+def test_the_mismatch_objective_is_part_of_the_trained_loss(tmp_path, shared_data):
+    """train_prior with mismatch_weight (the bundled recipe's objective) trains on NLL + weight x the
+    hinge through the whole training path (config, loss, log): on one minute the motion never becomes
+    likelier under its own speech by the 0.3-nat margin (the bundled prior ends 0.008 nats per token
+    apart), so each logged training loss sits about weight x margin above the same run's without it,
+    and the saved prior records the objective."""
+    import shutil
+
+    from speech_gestures.core.generation.generator import DEFAULT_MODEL
+
+    logs = {}
+    for weight in (0.0, 1.0):
+        folder = tmp_path / f"mismatch_{weight:g}"
+        folder.mkdir()
+        for name in ("rqvae.json", "rqvae.safetensors", "normalization.json"):
+            shutil.copy(DEFAULT_MODEL / name, folder / name)
+        cfg = dataclasses.replace(TINY_PRIOR, mismatch_weight=weight, mismatch_margin=0.3)
+        train_prior(shared_data / "beat2", folder, cfg, TrainOptions(epochs=2, lr=2e-3, progress=False,
+                                                                     cache=str(tmp_path / "cache")))
+        logs[weight] = [r["train_loss"] for r in _log(folder, "prior")]
+        saved = json.loads((folder / "prior.json").read_text())["config"]
+        assert saved["mismatch_weight"] == weight and saved["mismatch_margin"] == 0.3
+    for with_it, without in zip(logs[1.0], logs[0.0]):
+        assert 0.2 < with_it - without < 0.4, logs
