@@ -137,7 +137,8 @@ CONFIG_LIMITS: dict[str, tuple[float, float]] = {
     "tcn_kernel": (1, 16), "width": (8, 4096), "heads": (1, 64), "temporal_layers": (1, 64),
     "depth_layers": (1, 64), "prosody_features": (1, 1024), "cond_dropout": (0.0, 0.9),
     "word_dropout": (0.0, 0.9), "energy_coupling": (0.0, 10.0), "energy_smoothing": (1, 15),
-    "tempo_augment": (1.0, 1.5), "heard_level_db": (-60.0, 0.0),
+    "tempo_augment": (1.0, 1.5), "heard_level_db": (-60.0, 0.0), "mismatch_weight": (0.0, 10.0),
+    "mismatch_margin": (0.0, 10.0),
 }
 
 

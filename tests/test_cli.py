@@ -126,6 +126,8 @@ def test_generate_options_out_of_range_say_the_range(generate_args, tmp_path, ca
     (["--set", "hidden=32,0"], "Config field 'hidden' must be"),
     (["prior", "--set", "width=100", "--set", "heads=8"], "must be a multiple of 'heads'"),
     (["prior", "--set", "temporal_layers=0"], "Config field 'temporal_layers' must be a whole number from 1"),
+    (["prior", "--set", "mismatch_weight=-1"], "Config field 'mismatch_weight' must be a number from 0 to 10, not -1"),
+    (["prior", "--set", "mismatch_margin=nan"], "Config field 'mismatch_margin' must be a number from 0 to 10"),
 ])
 def test_training_options_out_of_range_say_the_range(shared_data, tmp_path, capsys, argv, message):
     # Checked before the data or the model folder is read (both would be fine here).
