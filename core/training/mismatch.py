@@ -44,6 +44,10 @@ def logits_and_hinge(model, cond: Tensor, codes: Tensor, margin: float) -> tuple
     b = codes.shape[0]
     if b < 2:
         return model(cond, codes), cond.new_zeros(())
-    both = model(torch.cat((cond, mismatched(cond))), torch.cat((codes, codes)))  # (2B, T, D, N)
-    nll = window_nll(both, torch.cat((codes, codes))).view(2, b)                   # (2, B)
+    twice = torch.cat((codes, codes))                                              # (2B, T, D)
+    both = model(torch.cat((cond, mismatched(cond))), twice)                       # (2B, T, D, N)
+    nll = window_nll(both, twice).view(2, b)                                       # (2, B)
+    # The caller's token NLL computes the own half's cross-entropy again rather than averaging
+    # nll[0]: a mean of window means rounds differently, and the bundled prior's training is kept
+    # bit for bit.
     return both[:b], hinge(nll[0], nll[1], margin)

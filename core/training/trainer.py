@@ -426,18 +426,16 @@ def _prior_loss(model: RQTransformer, wav: torch.Tensor, ids: torch.Tensor, code
     speech's loudness (core/training/energy_coupling.py)."""
     cfg = model.cfg
     cond = model.condition(wav, ids, speaker)
-    if energy is None and cfg.mismatch_weight <= 0:
-        return model.loss(cond, codes)
     if cfg.mismatch_weight > 0:
         logits, miss = logits_and_hinge(model, cond, codes, cfg.mismatch_margin)     # (B, T, D, N), ()
         loss = token_nll(logits, codes) + cfg.mismatch_weight * miss
     else:
         logits = model(cond, codes)                                                  # (B, T, D, N)
         loss = token_nll(logits, codes)
-    if energy is None:
-        return loss
-    loudness = slot_activity(wav, codes.shape[1], cfg.energy_smoothing)              # (B, T)
-    return loss - cfg.energy_coupling * coupling(logits, energy, loudness)
+    if energy is not None:
+        loudness = slot_activity(wav, codes.shape[1], cfg.energy_smoothing)          # (B, T)
+        loss = loss - cfg.energy_coupling * coupling(logits, energy, loudness)
+    return loss
 
 
 def _train_prior(data, model_dir: Path, cfg: PriorConfig | None, opts: TrainOptions, fasttext, world: World,

@@ -19,6 +19,18 @@ TINY_VAE = RQVAEConfig(hidden=(32, 64, 64), attn_blocks=1, res_blocks=1)
 TINY_PRIOR = PriorConfig(width=64, heads=4, temporal_layers=2, depth_layers=1, tcn_blocks=2, tcn_channels=64)
 
 
+def _with_bundled_vae(folder: Path) -> Path:
+    """A new model folder holding the bundled RQ-VAE (and its normalisation), for training a prior on."""
+    import shutil
+
+    from speech_gestures.core.generation.generator import DEFAULT_MODEL
+
+    folder.mkdir()
+    for name in ("rqvae.json", "rqvae.safetensors", "normalization.json"):
+        shutil.copy(DEFAULT_MODEL / name, folder / name)
+    return folder
+
+
 def _log(folder: Path, part: str) -> list[dict]:
     with (folder / f"{part}_log.csv").open() as f:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
@@ -150,11 +162,8 @@ def test_the_energy_objective_makes_the_prior_expect_motion_where_the_speech_is_
     path: code energies from the corpus in batches, the loss, tempo reading) ends with a prior whose
     expected motion energy follows the training windows' loudness more than the same prior trained
     without it, same seed and data."""
-    import shutil
-
     import numpy as np
 
-    from speech_gestures.core.generation.generator import DEFAULT_MODEL
     from speech_gestures.core.generation.model_folder import load_prior, load_vae
     from speech_gestures.core.training.corpus import WindowSource, open_corpus
     from speech_gestures.core.training.energy_coupling import code_energy, coupling, slot_activity
@@ -162,10 +171,7 @@ def test_the_energy_objective_makes_the_prior_expect_motion_where_the_speech_is_
     listening = dict(tempo_augment=1.25, word_dropout=0.5, energy_smoothing=5)
     scores = {}
     for weight in (0.0, 2.0):
-        folder = tmp_path / f"coupling_{weight:g}"
-        folder.mkdir()
-        for name in ("rqvae.json", "rqvae.safetensors", "normalization.json"):
-            shutil.copy(DEFAULT_MODEL / name, folder / name)
+        folder = _with_bundled_vae(tmp_path / f"coupling_{weight:g}")
         cfg = dataclasses.replace(TINY_PRIOR, energy_coupling=weight, **listening)
         train_prior(shared_data / "beat2", folder, cfg, TrainOptions(epochs=4, lr=2e-3, progress=False,
                                                                      cache=str(tmp_path / "cache")))
@@ -191,16 +197,9 @@ def test_the_mismatch_objective_is_part_of_the_trained_loss(tmp_path, shared_dat
     likelier under its own speech by the 0.3-nat margin (the bundled prior ends 0.008 nats per token
     apart), so each logged training loss sits about weight x margin above the same run's without it,
     and the saved prior records the objective."""
-    import shutil
-
-    from speech_gestures.core.generation.generator import DEFAULT_MODEL
-
     logs = {}
     for weight in (0.0, 1.0):
-        folder = tmp_path / f"mismatch_{weight:g}"
-        folder.mkdir()
-        for name in ("rqvae.json", "rqvae.safetensors", "normalization.json"):
-            shutil.copy(DEFAULT_MODEL / name, folder / name)
+        folder = _with_bundled_vae(tmp_path / f"mismatch_{weight:g}")
         cfg = dataclasses.replace(TINY_PRIOR, mismatch_weight=weight, mismatch_margin=0.3)
         train_prior(shared_data / "beat2", folder, cfg, TrainOptions(epochs=2, lr=2e-3, progress=False,
                                                                      cache=str(tmp_path / "cache")))
