@@ -15,6 +15,9 @@ motion and the MFA corpus recording, none of which trains the bundled model). Th
 (``--real``; by default the one BEAT2 clip with motion, 2_scott_0_1_1, the training clip) is scored
 against its own speech and the first recording's. To pick among training runs, select on some
 recordings and confirm on others.
+
+Voicing coupling and the pitch / energy accent gains (``coupling(..., prosody=True)``) are on unless
+``--no-prosody``: their pitch tracking costs about 9 s per minute of each recording, once.
 """
 
 from __future__ import annotations
@@ -68,7 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--real", nargs=2, metavar=("MOTION_NPZ", "AUDIO"), default=None,
                    help="real motion and its speech (and a TextGrid beside the audio) for the reference row "
                         "(default: BEAT2 2_scott_0_1_1)")
+    p.add_argument("--no-prosody", action="store_true", help="skip the voicing and accent measures (pitch tracking)")
     a = p.parse_args(argv)
+    prosody = not a.no_prosody
     if a.audio is not None and (len(a.audio) < 2 or len(a.transcript or []) != len(a.audio)):
         p.error("give two or more --audio, each with its --transcript")
     configs = [_config(c) for c in (a.config or ["beat=1,gain=1", "beat=1,gain=0", "beat=8,gain=1", "beat=8,gain=0"])]
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     real_wav = load_audio(real_audio)
     real_words = load_transcript(real_audio.with_suffix(".TextGrid"), real_wav)
     real = resample_motion(load_motion(real_npz), FPS)
-    real_scores = coupling(real.poses, FPS, real_wav, real_words, clips[0][1], clips[0][2])
+    real_scores = coupling(real.poses, FPS, real_wav, real_words, clips[0][1], clips[0][2], prosody=prosody)
     print(f"real {real_npz.stem}:", json.dumps({k: round(v, 4) for k, v in real_scores.items()}))
 
     gen = Generator(a.model)
@@ -101,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                 takes = gen.generate(wav, words, settings, fps=FPS)
                 t_total += time.perf_counter() - t0
                 for k in range(a.takes):
-                    s = coupling(takes.motion(k).poses, FPS, wav, words, other_wav, other_words)
+                    s = coupling(takes.motion(k).poses, FPS, wav, words, other_wav, other_words, prosody=prosody)
                     per.append({"clip": name, "seed": seed, **s})
         keys = [k for k in per[0] if k not in ("clip", "seed")]
         mean = {k: float(np.nanmean([r[k] for r in per])) for k in keys}

@@ -11,7 +11,16 @@ about 0:
 - ``envelope_coupling``: the best Pearson correlation, over lags within 0.5 s, between upper-body
   speed and the speech's RMS envelope;
 - ``wrist_jerk``: mean positional jerk of both wrists (m/s^3), against real motion's (not a gain);
-- ``words_pause_speed``: arm speed inside words over arm speed in pauses of 0.4 s or more.
+- ``words_pause_speed``: arm speed inside words over arm speed in pauses of 0.4 s or more;
+
+and, with ``prosody=True`` (pitch tracking costs about 9 s per minute of speech, once per recording):
+
+- ``voicing_coupling``: the best correlation, over lags within 0.5 s, between upper-body speed and
+  the voicing probability (librosa's pYIN);
+- ``pitch_accent_gain@0.2``: fraction of pitch accents (f0 peaks standing 1.5 semitones above the
+  voiced track around them) with a hand-speed peak within 0.2 s;
+- ``energy_accent_gain@0.2``: the same for energy accents (loudness peaks standing 6 dB above the
+  frames around them, in the louder half of the recording).
 
 Positions come from the SMPL-X skeleton of the poses (``motion.skeleton.joint_positions``), at the
 motion's own frame rate. Everything is numpy.
@@ -19,6 +28,8 @@ motion's own frame rate. Everything is numpy.
 
 from __future__ import annotations
 
+import hashlib
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -32,6 +43,12 @@ WRISTS = (20, 21)
 UPPER_BODY = (9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 MAX_LAG_S = 0.5
 PAUSE_MIN_S = 0.4
+PROSODY_HOP = 640          # samples between pitch / loudness frames (40 ms at 16 kHz)
+PITCH_PROMINENCE_ST = 1.5  # semitones a pitch accent stands above the voiced track beside it
+ENERGY_PROMINENCE_DB = 6.0  # decibels an energy accent stands above the frames beside it
+ACCENT_GAP_S = 0.2         # accents closer than this are one
+ACCENT_TOL_S = 0.2
+MIN_VOICED_S = 0.1         # voiced stretches shorter than this (pYIN's blips in noise) are not speech
 
 
 def _smooth(x: np.ndarray, fps: float, sigma_s: float = 0.05) -> np.ndarray:
@@ -127,26 +144,98 @@ def words_pause_speed(joints: np.ndarray, fps: float, words: Sequence[Word], dur
     return float(speed[inside].mean() / max(speed[paused].mean(), 1e-9))
 
 
+@dataclass(frozen=True)
+class Prosody:
+    """A recording's pitch and loudness events, for the prosody measures (:func:`prosody_of`)."""
+
+    voicing: np.ndarray         # (P,) voicing probability per PROSODY_HOP frame, 0-1
+    pitch_accents: np.ndarray   # (A,) times in s
+    energy_accents: np.ndarray  # (B,) times in s
+    fps: float                  # frames per second of ``voicing``
+
+    def shifted(self, offset: float, duration: float) -> "Prosody":
+        """The same recording circularly shifted by ``offset`` s within ``duration`` s (as np.roll of its audio)."""
+        roll = int(round(offset * self.fps))
+        return Prosody(np.roll(self.voicing, roll), np.sort((self.pitch_accents + offset) % duration),
+                       np.sort((self.energy_accents + offset) % duration), self.fps)
+
+
+_PROSODY_CACHE: dict[str, Prosody] = {}  # by the audio's content: a study scores every take against the same few recordings
+
+
+def prosody_of(wav: np.ndarray) -> Prosody:
+    """Pitch accents, energy accents and voicing of 16 kHz audio ``wav`` (S,), computed once per content."""
+    import librosa  # slow to import; only the prosody measures need it
+    from scipy.signal import find_peaks
+
+    y = np.ascontiguousarray(wav, np.float32)
+    key = hashlib.sha1(y.tobytes()).hexdigest()
+    if key in _PROSODY_CACHE:
+        return _PROSODY_CACHE[key]
+    fps = SAMPLE_RATE / PROSODY_HOP
+    gap = max(1, int(round(ACCENT_GAP_S * fps)))
+    f0, voiced, prob = librosa.pyin(y, fmin=65.0, fmax=500.0, sr=SAMPLE_RATE, frame_length=1024,
+                                    hop_length=PROSODY_HOP)  # (P,) Hz (nan unvoiced), bool, probability
+    # pYIN's Viterbi path may call a frame voiced at a probability near 0 (the tail after a phrase).
+    voiced = _without_blips(voiced & (np.nan_to_num(prob) >= 0.5), max(2, int(round(MIN_VOICED_S * fps))))
+    pitch = np.zeros(0)
+    if voiced.sum() > 2:
+        st = 12.0 * np.log2(np.where(voiced, f0, np.nan) / np.nanmedian(f0[voiced]))
+        # Unvoiced frames sit below every voiced one, so each voiced stretch is its own hill and an
+        # accent's prominence is measured within the speech around it.
+        track = np.where(voiced, st, np.nanmin(st) - PITCH_PROMINENCE_ST)
+        peaks, _ = find_peaks(track, prominence=PITCH_PROMINENCE_ST, distance=gap)
+        inner = voiced[peaks] & voiced[np.maximum(peaks - 1, 0)] & voiced[np.minimum(peaks + 1, len(voiced) - 1)]
+        pitch = peaks[inner] / fps  # a stretch's edge frame is no accent
+    rms = librosa.feature.rms(y=y, frame_length=1024, hop_length=PROSODY_HOP)[0]
+    db = 20.0 * np.log10(np.maximum(rms, 1e-5))
+    peaks, _ = find_peaks(db, prominence=ENERGY_PROMINENCE_DB, distance=gap)
+    energy = peaks[db[peaks] > np.median(db)] / fps
+    out = Prosody(np.nan_to_num(prob.astype(np.float64)), pitch, energy, fps)
+    if len(_PROSODY_CACHE) > 32:
+        _PROSODY_CACHE.clear()
+    _PROSODY_CACHE[key] = out
+    return out
+
+
+def _without_blips(mask: np.ndarray, min_len: int) -> np.ndarray:
+    """``mask`` (P,) bool with its True runs shorter than ``min_len`` frames set False."""
+    out = mask.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a < min_len:
+            out[a:b] = False
+    return out
+
+
 def _speech_scores(joints: np.ndarray, fps: float, speed: np.ndarray, events: tuple[np.ndarray, np.ndarray],
-                   wav: np.ndarray, starts: np.ndarray) -> dict[str, float]:
-    """The event and envelope scores of one motion against one speech (audio, word starts)."""
+                   wav: np.ndarray, starts: np.ndarray, prosody: Prosody | None = None) -> dict[str, float]:
+    """The event and envelope scores of one motion against one speech (audio, word starts, and
+    its prosody when given)."""
     acc_t, speed_t = events
     out = {}
     for tol in (0.1, 0.2):
         out[f"word_wrist_gain@{tol}"] = hit_rate(starts, acc_t, tol)
         out[f"word_hand_gain@{tol}"] = hit_rate(starts, speed_t, tol)
-    out["envelope_coupling"] = best_lag_correlation(speed, speech_envelope(wav, len(joints), fps),
-                                                    int(round(MAX_LAG_S * fps)))
+    max_lag = int(round(MAX_LAG_S * fps))
+    out["envelope_coupling"] = best_lag_correlation(speed, speech_envelope(wav, len(joints), fps), max_lag)
+    if prosody is not None:
+        t = np.arange(len(joints)) / fps  # the voicing at the motion's frames (0 past the audio's end)
+        voicing = np.interp(t, np.arange(len(prosody.voicing)) / prosody.fps, prosody.voicing, right=0.0)
+        out["voicing_coupling"] = best_lag_correlation(speed, voicing, max_lag)
+        out[f"pitch_accent_gain@{ACCENT_TOL_S}"] = hit_rate(prosody.pitch_accents, speed_t, ACCENT_TOL_S)
+        out[f"energy_accent_gain@{ACCENT_TOL_S}"] = hit_rate(prosody.energy_accents, speed_t, ACCENT_TOL_S)
     return out
 
 
 def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[Word],
              other_wav: np.ndarray | None = None, other_words: Sequence[Word] | None = None,
-             shifts: int = 8) -> dict[str, float]:
+             shifts: int = 8, prosody: bool = False) -> dict[str, float]:
     """The measures of one motion (N, 55, 3) axis-angle at ``fps`` against its own speech
     (``wav``, ``words``) minus the mean of mismatched speeches: the own speech circularly shifted
     by ``shifts`` offsets spread over the clip (the same speech statistics, other timing), and
-    ``other_wav`` / ``other_words`` (another recording, cut or repeated to the length) when given."""
+    ``other_wav`` / ``other_words`` (another recording, cut or repeated to the length) when given.
+    ``prosody``: also the voicing and accent measures (module docstring)."""
     joints = joint_positions(np.asarray(poses_aa, np.float64))
     n = len(joints)
     duration = n / fps
@@ -154,15 +243,20 @@ def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[
     speed = upper_body_speed(joints, fps)
     wav = np.resize(np.asarray(wav, np.float32), int(round(duration * SAMPLE_RATE)))
     starts = np.array([w.start for w in words if w.start < duration])
-    own = _speech_scores(joints, fps, speed, events, wav, starts)
+    tracks = prosody_of(wav) if prosody else None
+    own = _speech_scores(joints, fps, speed, events, wav, starts, tracks)
     nulls = []
     for i in range(1, shifts + 1):
         offset = duration * i / (shifts + 1)
         nulls.append(_speech_scores(joints, fps, speed, events, np.roll(wav, int(offset * SAMPLE_RATE)),
-                                    np.sort((starts + offset) % duration)))
+                                    np.sort((starts + offset) % duration),
+                                    None if tracks is None else tracks.shifted(int(offset * SAMPLE_RATE) / SAMPLE_RATE,
+                                                                                 duration)))
     if other_wav is not None and other_words is not None:
-        nulls.append(_speech_scores(joints, fps, speed, events, np.resize(other_wav, len(wav)),
-                                    np.array([w.start for w in other_words if w.start < duration])))
+        other = np.resize(np.asarray(other_wav, np.float32), len(wav))
+        nulls.append(_speech_scores(joints, fps, speed, events, other,
+                                    np.array([w.start for w in other_words if w.start < duration]),
+                                    prosody_of(other) if prosody else None))
     out = {k: v - float(np.mean([s[k] for s in nulls])) for k, v in own.items()}
     out["wrist_jerk"] = wrist_jerk(joints, fps)
     out["words_pause_speed"] = words_pause_speed(joints, fps, words, duration)

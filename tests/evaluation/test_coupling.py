@@ -77,3 +77,50 @@ def test_real_mocap_against_its_own_speech(shared_data):
     # jerk and speed are those of a person (not a still or a shaking pose).
     assert s["word_wrist_gain@0.1"] > 0 and s["word_hand_gain@0.2"] > 0
     assert 20 < s["wrist_jerk"] < 200 and 0.1 < s["arm_speed"] < 1.0
+
+
+def _accented_speech_and_motion(seconds: float, seed: int, follow: bool):
+    """A voiced tone (120 Hz, harmonics) in phrases, with accents at random times where its pitch
+    rises 3 semitones and its level 12 dB for about 0.15 s, and elbows that swing so the hands are
+    fastest at each accent (``follow``) or at unrelated times."""
+    rng = np.random.default_rng(seed)
+    sr = SAMPLE_RATE
+    t = np.arange(int(seconds * sr)) / sr
+    grid = np.arange(0.8, seconds - 0.8, 1.3)
+    accents = grid + rng.uniform(-0.25, 0.25, len(grid))
+    accents = accents[(accents % 2.6 > 0.3) & (accents % 2.6 < 1.9)]  # inside the phrases (below)
+    bump = sum(np.exp(-0.5 * ((t - a) / 0.06) ** 2) for a in accents)
+    f0 = 120.0 * 2.0 ** (3.0 * bump / 12.0)
+    phase = 2 * np.pi * np.cumsum(f0) / sr
+    tone = sum(np.sin(h * phase) / h for h in range(1, 6))
+    voiced = (t % 2.6) < 2.2  # phrases with short pauses (a clip of whole phrases: 2.6 s each)
+    wav = (0.05 * (1.0 + 3.0 * bump) * tone * voiced + rng.normal(0, 1e-4, len(t))).astype(np.float32)
+    words = [Word(f"w{i}", float(a) - 0.15, float(a) + 0.2) for i, a in enumerate(accents)]
+    n = int(seconds * FPS)
+    tm = np.arange(n) / FPS
+    events = accents if follow else np.sort(rng.uniform(0.5, seconds - 0.5, len(accents)))
+    swing = np.zeros(n)
+    for a in events:  # a 0.4 s raised-cosine swing whose speed peaks 0.1 s in: start it 0.1 s early
+        s = a - 0.1
+        inside = (tm >= s) & (tm < s + 0.4)
+        swing[inside] += 0.5 * (1 - np.cos(2 * np.pi * (tm[inside] - s) / 0.4))
+    poses = np.zeros((n, 55, 3))
+    poses[:, 18, 1] = -0.8 * swing
+    poses[:, 19, 1] = 0.8 * swing
+    return poses, wav, words, accents
+
+
+def test_prosody_measures_find_the_accents_and_score_motion_that_meets_them():
+    from speech_gestures.core.evaluation.coupling import prosody_of
+
+    poses, wav, words, accents = _accented_speech_and_motion(15.6, 0, True)
+    tracks = prosody_of(wav)
+    for found in (tracks.pitch_accents, tracks.energy_accents):  # every accent found, nothing else
+        assert len(found) == len(accents), (found, accents)
+        assert np.abs(found - accents).max() < 0.1
+    assert tracks.voicing.min() < 0.2 < 0.8 < tracks.voicing.max()  # pauses unvoiced, phrases voiced
+    follows = coupling(poses, FPS, wav, words, prosody=True)
+    ignores = coupling(_accented_speech_and_motion(15.6, 0, False)[0], FPS, wav, words, prosody=True)
+    for key in ("pitch_accent_gain@0.2", "energy_accent_gain@0.2"):
+        assert follows[key] > 0.3 and follows[key] > ignores[key] + 0.3, (key, follows[key], ignores[key])
+    assert "voicing_coupling" in follows and "pitch_accent_gain@0.2" not in coupling(poses, FPS, wav, words)
