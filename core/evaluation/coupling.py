@@ -17,10 +17,15 @@ and, with ``prosody=True`` (pitch tracking costs about 9 s per minute of speech,
 
 - ``voicing_coupling``: the best correlation, over lags within 0.5 s, between upper-body speed and
   the voicing probability (librosa's pYIN);
-- ``pitch_accent_gain@0.2``: fraction of pitch accents (f0 peaks standing 1.5 semitones above the
-  voiced track around them) with a hand-speed peak within 0.2 s;
-- ``energy_accent_gain@0.2``: the same for energy accents (loudness peaks standing 6 dB above the
-  frames around them, in the louder half of the recording).
+- ``pitch_accent_wrist_gain@0.2`` / ``pitch_accent_hand_gain@0.2``: fraction of pitch accents (f0
+  peaks standing 1.5 semitones above the voiced track around them) with a wrist acceleration peak /
+  a hand-speed peak within 0.2 s;
+- ``energy_accent_wrist_gain@0.2`` / ``energy_accent_hand_gain@0.2``: the same for energy accents
+  (loudness peaks standing 6 dB above the frames around them, in the louder half of the recording).
+
+Both kinds of hand event are reported because real motion treats them differently: the BEAT2
+mocap's wrists accelerate near accents (pitch +0.02, energy +0.06) while its hand-speed peaks keep
+away from pitch accents (-0.10: a stroke ends, and the hand slows, on the accent).
 
 Positions come from the SMPL-X skeleton of the poses (``motion.skeleton.joint_positions``), at the
 motion's own frame rate. Everything is numpy.
@@ -223,8 +228,9 @@ def _speech_scores(joints: np.ndarray, fps: float, speed: np.ndarray, events: tu
         t = np.arange(len(joints)) / fps  # the voicing at the motion's frames (0 past the audio's end)
         voicing = np.interp(t, np.arange(len(prosody.voicing)) / prosody.fps, prosody.voicing, right=0.0)
         out["voicing_coupling"] = best_lag_correlation(speed, voicing, max_lag)
-        out[f"pitch_accent_gain@{ACCENT_TOL_S}"] = hit_rate(prosody.pitch_accents, speed_t, ACCENT_TOL_S)
-        out[f"energy_accent_gain@{ACCENT_TOL_S}"] = hit_rate(prosody.energy_accents, speed_t, ACCENT_TOL_S)
+        for kind, accents in (("pitch", prosody.pitch_accents), ("energy", prosody.energy_accents)):
+            out[f"{kind}_accent_wrist_gain@{ACCENT_TOL_S}"] = hit_rate(accents, acc_t, ACCENT_TOL_S)
+            out[f"{kind}_accent_hand_gain@{ACCENT_TOL_S}"] = hit_rate(accents, speed_t, ACCENT_TOL_S)
     return out
 
 

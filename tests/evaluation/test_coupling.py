@@ -121,6 +121,7 @@ def test_prosody_measures_find_the_accents_and_score_motion_that_meets_them():
     assert tracks.voicing.min() < 0.2 < 0.8 < tracks.voicing.max()  # pauses unvoiced, phrases voiced
     follows = coupling(poses, FPS, wav, words, prosody=True)
     ignores = coupling(_accented_speech_and_motion(15.6, 0, False)[0], FPS, wav, words, prosody=True)
-    for key in ("pitch_accent_gain@0.2", "energy_accent_gain@0.2"):
+    for key in ("pitch_accent_hand_gain@0.2", "energy_accent_hand_gain@0.2",
+                "pitch_accent_wrist_gain@0.2", "energy_accent_wrist_gain@0.2"):
         assert follows[key] > 0.3 and follows[key] > ignores[key] + 0.3, (key, follows[key], ignores[key])
-    assert "voicing_coupling" in follows and "pitch_accent_gain@0.2" not in coupling(poses, FPS, wav, words)
+    assert "voicing_coupling" in follows and "pitch_accent_hand_gain@0.2" not in coupling(poses, FPS, wav, words)
