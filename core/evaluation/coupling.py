@@ -24,8 +24,8 @@ and, with ``prosody=True`` (pitch tracking costs about 9 s per minute of speech,
   (loudness peaks standing 6 dB above the frames around them, in the louder half of the recording).
 
 Both kinds of hand event are reported because real motion treats them differently: the BEAT2
-mocap's wrists accelerate near accents (pitch +0.02, energy +0.06) while its hand-speed peaks keep
-away from pitch accents (-0.10: a stroke ends, and the hand slows, on the accent).
+mocap's wrists accelerate near accents (pitch +0.01, energy +0.06) while its hand-speed peaks keep
+away from pitch accents (-0.10 to -0.12: a stroke ends, and the hand slows, on the accent).
 
 Positions come from the SMPL-X skeleton of the poses (``motion.skeleton.joint_positions``), at the
 motion's own frame rate. Everything is numpy.
