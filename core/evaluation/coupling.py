@@ -165,7 +165,8 @@ class Prosody:
                        np.sort((self.energy_accents + offset) % duration), self.fps)
 
 
-_PROSODY_CACHE: dict[str, Prosody] = {}  # by the audio's content: a study scores every take against the same few recordings
+# By the audio's content: a study scores every take against the same few recordings.
+_PROSODY_CACHE: dict[str, Prosody] = {}
 
 
 def prosody_of(wav: np.ndarray) -> Prosody:
