@@ -17,7 +17,7 @@ against its own speech and the first recording's. To pick among training runs, s
 recordings and confirm on others.
 
 Voicing coupling and the pitch / energy accent gains (``coupling(..., prosody=True)``) are on unless
-``--no-prosody``: their pitch tracking costs about 9 s per minute of each recording, once.
+``--no-prosody``: their pitch tracking costs about 5 s per minute of each recording, once.
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ about 0:
 - ``wrist_jerk``: mean positional jerk of both wrists (m/s^3), against real motion's (not a gain);
 - ``words_pause_speed``: arm speed inside words over arm speed in pauses of 0.4 s or more;
 
-and, with ``prosody=True`` (pitch tracking costs about 9 s per minute of speech, once per recording):
+and, with ``prosody=True`` (pitch tracking costs about 5 s per minute of speech on one thread, once per
+recording: 5.6 s for the 64 s BEAT2 clip):
 
 - ``voicing_coupling``: the best correlation, over lags within 0.5 s, between upper-body speed and
   the voicing probability (librosa's pYIN);
@@ -49,6 +50,7 @@ UPPER_BODY = (9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 MAX_LAG_S = 0.5
 PAUSE_MIN_S = 0.4
 PROSODY_HOP = 640          # samples between pitch / loudness frames (40 ms at 16 kHz)
+PROSODY_FPS = SAMPLE_RATE / PROSODY_HOP
 PITCH_PROMINENCE_ST = 1.5  # semitones a pitch accent stands above the voiced track beside it
 ENERGY_PROMINENCE_DB = 6.0  # decibels an energy accent stands above the frames beside it
 ACCENT_GAP_S = 0.2         # accents closer than this are one
@@ -153,16 +155,15 @@ def words_pause_speed(joints: np.ndarray, fps: float, words: Sequence[Word], dur
 class Prosody:
     """A recording's pitch and loudness events, for the prosody measures (:func:`prosody_of`)."""
 
-    voicing: np.ndarray         # (P,) voicing probability per PROSODY_HOP frame, 0-1
+    voicing: np.ndarray         # (P,) voicing probability per PROSODY_HOP frame (PROSODY_FPS), 0-1
     pitch_accents: np.ndarray   # (A,) times in s
     energy_accents: np.ndarray  # (B,) times in s
-    fps: float                  # frames per second of ``voicing``
 
     def shifted(self, offset: float, duration: float) -> "Prosody":
         """The same recording circularly shifted by ``offset`` s within ``duration`` s (as np.roll of its audio)."""
-        roll = int(round(offset * self.fps))
-        return Prosody(np.roll(self.voicing, roll), np.sort((self.pitch_accents + offset) % duration),
-                       np.sort((self.energy_accents + offset) % duration), self.fps)
+        return Prosody(np.roll(self.voicing, int(round(offset * PROSODY_FPS))),
+                       np.sort((self.pitch_accents + offset) % duration),
+                       np.sort((self.energy_accents + offset) % duration))
 
 
 # By the audio's content: a study scores every take against the same few recordings.
@@ -178,7 +179,7 @@ def prosody_of(wav: np.ndarray) -> Prosody:
     key = hashlib.sha1(y.tobytes()).hexdigest()
     if key in _PROSODY_CACHE:
         return _PROSODY_CACHE[key]
-    fps = SAMPLE_RATE / PROSODY_HOP
+    fps = PROSODY_FPS
     gap = max(1, int(round(ACCENT_GAP_S * fps)))
     f0, voiced, prob = librosa.pyin(y, fmin=65.0, fmax=500.0, sr=SAMPLE_RATE, frame_length=1024,
                                     hop_length=PROSODY_HOP)  # (P,) Hz (nan unvoiced), bool, probability
@@ -197,7 +198,7 @@ def prosody_of(wav: np.ndarray) -> Prosody:
     db = 20.0 * np.log10(np.maximum(rms, 1e-5))
     peaks, _ = find_peaks(db, prominence=ENERGY_PROMINENCE_DB, distance=gap)
     energy = peaks[db[peaks] > np.median(db)] / fps
-    out = Prosody(np.nan_to_num(prob.astype(np.float64)), pitch, energy, fps)
+    out = Prosody(np.nan_to_num(prob.astype(np.float64)), pitch, energy)
     if len(_PROSODY_CACHE) > 32:
         _PROSODY_CACHE.clear()
     _PROSODY_CACHE[key] = out
@@ -227,7 +228,7 @@ def _speech_scores(joints: np.ndarray, fps: float, speed: np.ndarray, events: tu
     out["envelope_coupling"] = best_lag_correlation(speed, speech_envelope(wav, len(joints), fps), max_lag)
     if prosody is not None:
         t = np.arange(len(joints)) / fps  # the voicing at the motion's frames (0 past the audio's end)
-        voicing = np.interp(t, np.arange(len(prosody.voicing)) / prosody.fps, prosody.voicing, right=0.0)
+        voicing = np.interp(t, np.arange(len(prosody.voicing)) / PROSODY_FPS, prosody.voicing, right=0.0)
         out["voicing_coupling"] = best_lag_correlation(speed, voicing, max_lag)
         for kind, accents in (("pitch", prosody.pitch_accents), ("energy", prosody.energy_accents)):
             out[f"{kind}_accent_wrist_gain@{ACCENT_TOL_S}"] = hit_rate(accents, acc_t, ACCENT_TOL_S)
@@ -255,10 +256,10 @@ def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[
     nulls = []
     for i in range(1, shifts + 1):
         offset = duration * i / (shifts + 1)
-        nulls.append(_speech_scores(joints, fps, speed, events, np.roll(wav, int(offset * SAMPLE_RATE)),
+        roll = int(offset * SAMPLE_RATE)  # samples: the audio, its word starts and its prosody move together
+        nulls.append(_speech_scores(joints, fps, speed, events, np.roll(wav, roll),
                                     np.sort((starts + offset) % duration),
-                                    None if tracks is None else tracks.shifted(int(offset * SAMPLE_RATE) / SAMPLE_RATE,
-                                                                                 duration)))
+                                    None if tracks is None else tracks.shifted(roll / SAMPLE_RATE, duration)))
     if other_wav is not None and other_words is not None:
         other = np.resize(np.asarray(other_wav, np.float32), len(wav))
         nulls.append(_speech_scores(joints, fps, speed, events, other,

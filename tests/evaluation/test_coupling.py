@@ -125,3 +125,13 @@ def test_prosody_measures_find_the_accents_and_score_motion_that_meets_them():
                 "pitch_accent_wrist_gain@0.2", "energy_accent_wrist_gain@0.2"):
         assert follows[key] > 0.3 and follows[key] > ignores[key] + 0.3, (key, follows[key], ignores[key])
     assert "voicing_coupling" in follows and "pitch_accent_hand_gain@0.2" not in coupling(poses, FPS, wav, words)
+    # Voicing: arms that swing through the voiced phrases follow the voicing; arms that swing only
+    # in the pauses do not.
+    tm = np.arange(len(poses)) / FPS
+    scores = {}
+    for name, moving in (("phrases", tm % 2.6 < 2.2), ("pauses", tm % 2.6 >= 2.2)):
+        swinging = np.zeros_like(poses)
+        swinging[:, 18, 1] = -0.5 * np.sin(2 * np.pi * 2.0 * tm) * moving
+        swinging[:, 19, 1] = 0.5 * np.sin(2 * np.pi * 2.0 * tm) * moving
+        scores[name] = coupling(swinging, FPS, wav, words, prosody=True)["voicing_coupling"]
+    assert scores["phrases"] > 0.2 and scores["phrases"] > scores["pauses"] + 0.2, scores
