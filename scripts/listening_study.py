@@ -115,11 +115,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{cfg}  generate {t_total:.1f} s  "
               + "  ".join(f"{k} {v:.4f}" for k, v in mean.items()), flush=True)
     print("\nratios to real: wrist_jerk, arm_speed; real words/pauses speed "
-          f"{real_scores['words_pause_speed']:.2f}")
+          f"{real_scores['words_pause_speed']:.2f}, by arm angles {real_scores['words_pause_turn']:.2f}")
     for r in rows:
         m = r["mean"]
         print(f"{r['config']}: jerk x{m['wrist_jerk'] / real_scores['wrist_jerk']:.2f}, "
-              f"arm speed x{m['arm_speed'] / real_scores['arm_speed']:.2f}, words/pauses {m['words_pause_speed']:.2f}")
+              f"arm speed x{m['arm_speed'] / real_scores['arm_speed']:.2f}, words/pauses {m['words_pause_speed']:.2f}, "
+              f"by arm angles {m['words_pause_turn']:.2f}")
     if a.json:
         Path(a.json).write_text(json.dumps({"real": real_scores, "rows": rows}, indent=1))
     return 0

@@ -47,8 +47,29 @@ def test_motion_that_follows_its_words_scores_above_motion_that_does_not():
         a, b = np.mean([f[key] for f in follows]), np.mean([f[key] for f in ignores])
         assert a > 0.1 and a > b + 0.1, (key, a, b)
         assert abs(b) < 0.15, (key, b)
-    # Motion only inside words: faster in words than in pauses.
+    # Motion only inside words: faster in words than in pauses, by positions and by arm angles.
     assert np.mean([f["words_pause_speed"] for f in follows]) > 2.0
+    assert np.mean([f["words_pause_turn"] for f in follows]) > 2.0
+
+
+def test_words_pause_turn_counts_turns_that_move_no_joint():
+    """A torso that sways all the time (it carries the arms, their own angles still) and straight
+    arms that twist about themselves only inside words: the twist moves the arm's joints little,
+    so by positions the arms are about as fast in words as in pauses, while by arm angles they are
+    clearly faster in words."""
+    from speech_gestures.core.motion.skeleton import REST_JOINTS
+
+    poses, wav, words = _speech_and_motion(40.0, 0, True)
+    twist = poses[:, 19, 1].copy() / 0.8  # 0..1, a raised cosine at each word start
+    t = np.arange(len(poses)) / FPS
+    poses[:, 18:20] = 0.0
+    poses[:, 9, 1] = 0.3 * np.sin(2 * np.pi * t / 2.0)  # spine 3 turns the shoulders about the body
+    poses[:, 20, 0] = 0.05 * np.sin(2 * np.pi * t / 2.0)  # and the wrists turn a little (no position)
+    for shoulder, elbow in ((16, 18), (17, 19)):
+        axis = REST_JOINTS[elbow] - REST_JOINTS[shoulder]
+        poses[:, shoulder] = 0.8 * twist[:, None] * axis / np.linalg.norm(axis)
+    s = coupling(poses, FPS, wav, words)
+    assert s["words_pause_speed"] < 1.3 and s["words_pause_turn"] > 1.8, (s["words_pause_speed"], s["words_pause_turn"])
 
 
 def test_hit_rate_and_jerk():
@@ -77,6 +98,8 @@ def test_real_mocap_against_its_own_speech(shared_data):
     # jerk and speed are those of a person (not a still or a shaking pose).
     assert s["word_wrist_gain@0.1"] > 0 and s["word_hand_gain@0.2"] > 0
     assert 20 < s["wrist_jerk"] < 200 and 0.1 < s["arm_speed"] < 1.0
+    # A real speaker keeps moving in pauses: words/pauses near 1 by positions, 1.2 by arm angles.
+    assert 0.9 < s["words_pause_speed"] < 1.15 and 1.1 < s["words_pause_turn"] < 1.3
 
 
 def _accented_speech_and_motion(seconds: float, seed: int, follow: bool):
