@@ -6,6 +6,8 @@ default within 2x of its time with beat search off).
 The strip is the first 25 s of held-out BEAT2 speech (2_scott_0_2_2) when ../shared/data is there,
 else the example speech repeated to 25 s; no transcript, so the first (untimed) run recognises the
 words once and every timed run reads them from the cache, as an animator's second Generate does.
+Blender 4.2's PyPI build cannot make a sound strip (no Audaspace): there it times the test fixture's
+strip instead (the example speech, 17.6 s), and says so.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from blender_support import REPO, WAV, run_op, strip_collection
+from blender_support import FIXTURE, REPO, WAV, run_op, strip_collection
 
 SECONDS = 25.0
 ROUNDS = 3
@@ -49,7 +51,11 @@ def test_bench_generate(ext, tmp_path: Path) -> None:
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 25, 1.0
-    strip_collection(scene).new_sound("speech", str(_strip_audio(tmp_path)), 1, 1)
+    try:
+        strip = strip_collection(scene).new_sound("speech", str(_strip_audio(tmp_path)), 1, 1)
+    except RuntimeError:  # no Audaspace (the PyPI Blender 4.2): the fixture's strip
+        scene, strip = FIXTURE.open(25, tmp_path)
+    seconds = strip.frame_final_duration / 25.0
     assert bpy.ops.speech_gestures.add_armature(name="SMPLX") == {"FINISHED"}
     settings = scene.speech_gestures
 
@@ -67,7 +73,7 @@ def test_bench_generate(ext, tmp_path: Path) -> None:
         for beat in (1, 8):
             times[beat].append(generate(beat))
     default, searched = (statistics.median(times[b]) for b in (1, 8))
-    print(f"\nGenerate in Blender {bpy.app.version_string}, {SECONDS:.0f} s strip, 2 takes "
+    print(f"\nGenerate in Blender {bpy.app.version_string}, {seconds:.1f} s strip, 2 takes "
           f"(first run with engine start and recognition {first:.2f} s):")
     print(f"  default (beat search 1): {default:.3f} s  (runs {', '.join(f'{t:.3f}' for t in times[1])})")
     print(f"  beat search 8:           {searched:.3f} s  (runs {', '.join(f'{t:.3f}' for t in times[8])})")
