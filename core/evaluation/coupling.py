@@ -47,7 +47,7 @@ from ..speech.audio import SAMPLE_RATE
 from ..speech.words import Word
 
 WRISTS = (20, 21)
-ARMS = [16, 17, 18, 19, 20, 21]  # shoulders, elbows, wrists (SMPL-X indices)
+ARMS = (16, 17, 18, 19, 20, 21)  # shoulders, elbows, wrists (SMPL-X indices)
 # Spine 3, neck, collars, shoulders, elbows, wrists (SMPL-X indices): what a viewer reads as gesture.
 UPPER_BODY = (9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 MAX_LAG_S = 0.5
@@ -136,15 +136,16 @@ def wrist_jerk(joints: np.ndarray, fps: float) -> float:
 def words_pause_speed(joints: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
     """Arm (shoulder..wrist) speed inside words over speed in pauses of PAUSE_MIN_S or more; nan
     without such a pause."""
-    return _words_over_pauses(np.linalg.norm(np.diff(joints[:, ARMS], axis=0), axis=-1).mean(1), fps, words,
+    return _words_over_pauses(np.linalg.norm(np.diff(joints[:, list(ARMS)], axis=0), axis=-1).mean(1), fps, words,
                               duration)
 
 
 def words_pause_turn(poses_aa: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
     """The same ratio with the arm joints' angular speed (the local rotations of shoulders, elbows
-    and wrists, radians a frame) instead of their positions' speed: the collar and shoulder turns
-    that move the elbow little count too (the real BEAT2 mocap reads 1.18 here, 1.02 by positions)."""
-    q = aa_to_quat(np.asarray(poses_aa, np.float64)[:, ARMS])             # (N, 6, 4)
+    and wrists, radians a frame) instead of their positions' speed, so a turn that moves the joints
+    little (an arm twisting about itself, a wrist turning) counts as much as a swing. The real
+    BEAT2 mocap reads 1.21 here (issue 18's figure for it), 1.02 by positions."""
+    q = aa_to_quat(np.asarray(poses_aa, np.float64)[:, list(ARMS)])  # (N, 6, 4)
     dot = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)          # (N-1, 6)
     return _words_over_pauses((2.0 * np.arccos(dot)).mean(1), fps, words, duration)
 
@@ -287,5 +288,5 @@ def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[
     out["wrist_jerk"] = wrist_jerk(joints, fps)
     out["words_pause_speed"] = words_pause_speed(joints, fps, words, duration)
     out["words_pause_turn"] = words_pause_turn(poses_aa, fps, words, duration)
-    out["arm_speed"] = float(np.linalg.norm(np.diff(joints[:, ARMS], axis=0), axis=-1).mean() * fps)
+    out["arm_speed"] = float(np.linalg.norm(np.diff(joints[:, list(ARMS)], axis=0), axis=-1).mean() * fps)
     return out
