@@ -146,7 +146,7 @@ def words_pause_turn(poses_aa: np.ndarray, fps: float, words: Sequence[Word], du
     little (an arm twisting about itself, a wrist turning) counts as much as a swing. The real
     BEAT2 mocap reads 1.21 here (issue 18's figure for it), 1.02 by positions."""
     q = aa_to_quat(np.asarray(poses_aa, np.float64)[:, list(ARMS)])  # (N, 6, 4)
-    dot = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)          # (N-1, 6)
+    dot = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)  # (N-1, 6)
     return _words_over_pauses((2.0 * np.arccos(dot)).mean(1), fps, words, duration)
 
 
