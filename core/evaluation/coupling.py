@@ -41,17 +41,16 @@ from typing import Sequence
 
 import numpy as np
 
-from ..motion.rotations import aa_to_quat
 from ..motion.skeleton import joint_positions
 from ..speech.audio import SAMPLE_RATE
 from ..speech.words import Word
+from .listening import PAUSE_MIN_S, angular_speed, pauses
+from .metrics import ARM_JOINTS
 
 WRISTS = (20, 21)
-ARMS = (16, 17, 18, 19, 20, 21)  # shoulders, elbows, wrists (SMPL-X indices)
 # Spine 3, neck, collars, shoulders, elbows, wrists (SMPL-X indices): what a viewer reads as gesture.
 UPPER_BODY = (9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 MAX_LAG_S = 0.5
-PAUSE_MIN_S = 0.4
 PROSODY_HOP = 640          # samples between pitch / loudness frames (40 ms at 16 kHz)
 PROSODY_FPS = SAMPLE_RATE / PROSODY_HOP
 PITCH_PROMINENCE_ST = 1.5  # semitones a pitch accent stands above the voiced track beside it
@@ -136,34 +135,26 @@ def wrist_jerk(joints: np.ndarray, fps: float) -> float:
 def words_pause_speed(joints: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
     """Arm (shoulder..wrist) speed inside words over speed in pauses of PAUSE_MIN_S or more; nan
     without such a pause."""
-    return _words_over_pauses(np.linalg.norm(np.diff(joints[:, list(ARMS)], axis=0), axis=-1).mean(1), fps, words,
-                              duration)
+    return _words_over_pauses(np.linalg.norm(np.diff(joints[:, list(ARM_JOINTS)], axis=0), axis=-1).mean(1),
+                              fps, words, duration)
 
 
 def words_pause_turn(poses_aa: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
     """The same ratio with the arm joints' angular speed (the local rotations of shoulders, elbows
-    and wrists, radians a frame) instead of their positions' speed, so a turn that moves the joints
-    little (an arm twisting about itself, a wrist turning) counts as much as a swing. The real
-    BEAT2 mocap reads 1.21 here (issue 18's figure for it), 1.02 by positions."""
-    q = aa_to_quat(np.asarray(poses_aa, np.float64)[:, list(ARMS)])  # (N, 6, 4)
-    dot = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)  # (N-1, 6)
-    return _words_over_pauses((2.0 * np.arccos(dot)).mean(1), fps, words, duration)
+    and wrists) instead of their positions' speed, so a turn that moves the joints little (an arm
+    twisting about itself, a wrist turning) counts as much as a swing. The real BEAT2 mocap reads
+    1.21 here (issue 18's figure for it), 1.02 by positions."""
+    return _words_over_pauses(angular_speed(poses_aa, fps, ARM_JOINTS).mean(1), fps, words, duration)
 
 
 def _words_over_pauses(speed: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
     """Mean of ``speed`` (N-1,) (frame i to i + 1) inside words over its mean in pauses of
-    PAUSE_MIN_S or more (before the first word and after the last included); nan without both."""
+    PAUSE_MIN_S or more (listening.pauses); nan without both."""
     t = (np.arange(len(speed)) + 0.5) / fps
-    inside = np.zeros(len(t), bool)
+    inside, paused = np.zeros(len(t), bool), np.zeros(len(t), bool)
     for w in words:
         inside |= (t >= w.start) & (t < w.end)
-    gaps = [(a.end, b.start) for a, b in zip(words, words[1:]) if b.start - a.end >= PAUSE_MIN_S]
-    if words and words[0].start >= PAUSE_MIN_S:
-        gaps.append((0.0, words[0].start))
-    if words and duration - words[-1].end >= PAUSE_MIN_S:
-        gaps.append((words[-1].end, duration))
-    paused = np.zeros(len(t), bool)
-    for a, b in gaps:
+    for a, b in pauses(words, duration):
         paused |= (t >= a) & (t < b)
     if not paused.any() or not inside.any():
         return float("nan")
@@ -288,5 +279,5 @@ def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[
     out["wrist_jerk"] = wrist_jerk(joints, fps)
     out["words_pause_speed"] = words_pause_speed(joints, fps, words, duration)
     out["words_pause_turn"] = words_pause_turn(poses_aa, fps, words, duration)
-    out["arm_speed"] = float(np.linalg.norm(np.diff(joints[:, list(ARMS)], axis=0), axis=-1).mean() * fps)
+    out["arm_speed"] = float(np.linalg.norm(np.diff(joints[:, list(ARM_JOINTS)], axis=0), axis=-1).mean() * fps)
     return out
