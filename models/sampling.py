@@ -108,8 +108,10 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
             .reshape(2 * b, *locked.shape[1:])  # (2B, T, D)
 
     # Dropout would make the cached and uncached paths differ; sample in eval mode, then restore.
+    # A loaded model is in eval mode already: switching every submodule each call costs a reroll 5 %.
     was_training = model.training
-    model.eval()
+    if was_training:
+        model.eval()
     try:
         with torch.inference_mode():  # less per-op bookkeeping than no_grad (docs/performance.md)
             codes = _sample(model, cond, locked, top_k, temperature, generator, use_cache, candidates,
@@ -118,7 +120,8 @@ def sample_codes(model: RQTransformer, cond: Tensor, locked: Tensor | None = Non
             codes = codes.view(candidates, 2, wp, *codes.shape[1:])[:, 0].reshape(b, *codes.shape[1:])
         return codes.clone()  # an ordinary tensor again, which callers may change in place
     finally:
-        model.train(was_training)
+        if was_training:
+            model.train()
 
 
 def _sample(model: RQTransformer, cond: Tensor, locked: Tensor, top_k: int | None,

@@ -131,7 +131,8 @@ class Decoder:
         as strongly as ``gain`` says: the take's motion there, as the whole take has it."""
         if gain.quiet >= 1.0:  # strength 0: the model's motion alone
             return q
-        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=gain.spans)  # (M,): as the whole clip's
+        activity = speech_activity(wav, total, MODEL_FPS, frames=frames, words=gain.spans,
+                                   level_db=gain.level_db)  # (M,): as the whole clip's
         return apply_speech_dynamics(q, self.mean_pose, activity, gain.quiet)
 
     def decode_span(self, wav: np.ndarray, gain: SpeechGain, tokens: np.ndarray, plan: WindowPlan, fps: float,

@@ -44,7 +44,7 @@ from .callbacks import Cancelled, Progress, report
 from .decoding import Decoder
 from .model_folder import load_prior, load_vae
 from .sampling import Sampler
-from .speech_gain import SpeechGain, level_gain, word_spans
+from .speech_gain import SpeechGain, level_gain, speech_level_db, word_spans
 from .take_size import check_take_size
 
 log = logging.getLogger(__name__)
@@ -164,14 +164,15 @@ class Generator:
                  settings.guidance)
         return 1.0
 
-    def heard_gain(self, wav: np.ndarray) -> float:
+    def heard_gain(self, wav: np.ndarray, level: float | None = None) -> float:
         """The factor the prior hears the recording at: its speech level brought to the model's
         (cfg.heard_level_db; 0 = as recorded, 1). A prior trained on one minute reacts to loudness
         itself, so a quiet recording would otherwise get motion that ignores it
         (docs/performance.md, "Speech level"). Only the condition hears it; the speech dynamics
-        and beat search measure the level themselves."""
-        level = self.prior.cfg.heard_level_db
-        return 1.0 if level == 0.0 else level_gain(wav, level)
+        and beat search measure the level themselves. ``level``: the recording's speech_level_db,
+        when the caller measured it."""
+        target = self.prior.cfg.heard_level_db
+        return 1.0 if target == 0.0 else level_gain(wav, target, level=level)
 
     def _plan(self, wav: np.ndarray, fps: float, num_frames: int | None,
               candidates: int) -> tuple[float, int, WindowPlan]:
@@ -188,10 +189,13 @@ class Generator:
         speaker = self.speaker_name(settings.speaker)  # an unknown name fails here, before any work
         settings = settings.replace(guidance=self.effective_guidance(settings))  # decided (and logged) once
         report(progress, 0.02, "encoding speech")
-        # When the transcript says someone speaks, and how strongly motion calms outside speech.
-        gain = SpeechGain(word_spans(words), settings.speech_gain)
+        # When the transcript says someone speaks, and how strongly motion calms outside speech;
+        # the recording's speech level measured once for the gain and the level the prior hears.
+        level = speech_level_db(wav, MODEL_FPS)
+        gain = SpeechGain(word_spans(words), settings.speech_gain, level)
         tokens = self.sampler.sample(wav, words, plan, settings, self.speaker_index(settings.speaker), locked=locked,
-                                     progress=progress, cancelled=cancelled, gain=gain, heard=self.heard_gain(wav))
+                                     progress=progress, cancelled=cancelled, gain=gain,
+                                     heard=self.heard_gain(wav, level))
         quats, hands = self.decoder.decode_span(wav, gain, tokens, plan, fps, span, progress, cancelled)
         report(progress, 1.0, "done")
         return GeneratedMotion(quats, tokens, fps, settings.seed, self.id, duration, list(words), first_frame=span[0],

@@ -54,11 +54,12 @@ def speech_level_db(wav: np.ndarray, fps: float = MODEL_FPS) -> float:
     return max(float(np.percentile(_frame_db(by_frame[:: max(1, -(-n // _REF_FRAMES))]), 95)), _QUIETEST_SPEECH_DB)
 
 
-def level_gain(wav: np.ndarray, level_db: float, max_change_db: float = 40.0) -> float:
-    """The factor that brings ``wav``'s speech level (:func:`speech_level_db`) to ``level_db``, by
-    at most ``max_change_db``; 1 for a recording without speech (its level at the floor), so silence
-    is never raised into noise. A factor, not a scaled copy: a 20-minute recording is 77 MB."""
-    level = speech_level_db(wav)
+def level_gain(wav: np.ndarray, level_db: float, max_change_db: float = 40.0, level: float | None = None) -> float:
+    """The factor that brings ``wav``'s speech level (:func:`speech_level_db`, or ``level`` when the
+    caller measured it) to ``level_db``, by at most ``max_change_db``; 1 for a recording without
+    speech (its level at the floor), so silence is never raised into noise. A factor, not a scaled
+    copy: a 20-minute recording is 77 MB."""
+    level = speech_level_db(wav) if level is None else level
     if level <= _QUIETEST_SPEECH_DB:
         return 1.0
     return float(10.0 ** (np.clip(level_db - level, -max_change_db, max_change_db) / 20.0))
@@ -72,6 +73,7 @@ class SpeechGain:
 
     spans: np.ndarray | None = None  # (W, 2) seconds of the words (word_spans), None: the audio alone
     strength: float = 1.0
+    level_db: float | None = None    # the recording's speech_level_db, measured once per request; None: measure
 
     @property
     def quiet(self) -> float:
@@ -96,7 +98,8 @@ def _in_words(times: np.ndarray, spans: np.ndarray) -> np.ndarray:
 
 
 def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
-                    frames: tuple[int, int] | None = None, words: np.ndarray | None = None) -> np.ndarray:
+                    frames: tuple[int, int] | None = None, words: np.ndarray | None = None,
+                    level_db: float | None = None) -> np.ndarray:
     """Speech activity in [0, 1] at ``fps`` for 16 kHz ``wav`` (frame i at i / fps): of frames
     ``[first, end)`` (default all ``num_frames``), (end - first,).
 
@@ -109,6 +112,9 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     ``words``: (W, 2) spans of the transcript's timed words (:func:`word_spans`); a frame between
     two of them is silent whatever its energy (the hold still joins gaps shorter than 2 x _HOLD_S).
     None or empty: the recording alone decides.
+
+    ``level_db``: the clip's :func:`speech_level_db` at ``fps`` when the caller has it (a chunked
+    decode asks for every chunk; measuring it costs a one-slot reroll 5 %).
     """
     hop = int(round(SAMPLE_RATE / fps))
     n = len(wav) // hop
@@ -118,7 +124,7 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
         return out
     by_frame = np.asarray(wav[: n * hop]).reshape(n, hop)  # a view of the recording
     # The clip's speech level, but never below that of quiet speech: silence alone stays silent.
-    ref = speech_level_db(wav, fps)
+    ref = speech_level_db(wav, fps) if level_db is None else level_db
     h = max(1, int(round(_HOLD_S * fps)))
     sigma = _SMOOTH_S * fps
     k = np.arange(-int(3 * sigma), int(3 * sigma) + 1)

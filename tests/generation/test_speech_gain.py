@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from speech_gestures.core.speech.audio import load_audio
-from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, word_spans
+from speech_gestures.core.generation.speech_gain import apply_speech_dynamics, speech_activity, speech_level_db, word_spans
 from speech_gestures.core.motion.clip import smooth_frames
 from speech_gestures.core.motion.rotations import aa_to_quat, quat_to_aa
 from speech_gestures.core.speech.transcript import load_transcript
@@ -25,6 +25,10 @@ def test_speech_activity_follows_the_words_and_ignores_the_recording_level(share
     assert act[spoken].mean() > 0.85 and act[quiet].max() < 0.1, (act[spoken].mean(), act[quiet].max())
     np.testing.assert_allclose(speech_activity(0.1 * wav, n), act, atol=1e-3)  # level-independent
     assert speech_activity(np.zeros_like(wav), n).max() < 0.01  # digital silence
+    # The level a request measured once is the one the activity would measure; a louder reference
+    # (speech 20 dB louder than this) makes the same recording read as quieter.
+    np.testing.assert_array_equal(speech_activity(wav, n, level_db=speech_level_db(wav)), act)
+    assert speech_activity(wav, n, level_db=speech_level_db(wav) + 20.0)[spoken].mean() < act[spoken].mean() - 0.1
 
 
 def test_a_timed_transcripts_pauses_are_silence_in_a_noisy_recording(shared_data):
@@ -114,7 +118,7 @@ def test_speech_gain_setting_scales_the_calming_and_leaves_the_tokens(shared_dat
 
 
 def test_level_gain_brings_the_speech_level_there_and_leaves_silence_alone(shared_data):
-    from speech_gestures.core.generation.speech_gain import level_gain, speech_level_db
+    from speech_gestures.core.generation.speech_gain import level_gain
 
     wav = load_audio(shared_data / "speech" / "acoustic_corpus.wav")  # about -21 dBFS
     for target in (-30.0, -17.0, -8.0):
