@@ -169,8 +169,8 @@ class Generator:
         (cfg.heard_level_db; 0 = as recorded, 1). A prior trained on one minute reacts to loudness
         itself, so a quiet recording would otherwise get motion that ignores it
         (docs/performance.md, "Speech level"). Only the condition hears it; the speech dynamics
-        and beat search measure the level themselves. ``level``: the recording's speech_level_db,
-        when the caller measured it."""
+        work from the recording's own level. ``level``: the recording's speech_level_db, when the
+        caller measured it."""
         target = self.prior.cfg.heard_level_db
         return 1.0 if target == 0.0 else level_gain(wav, target, level=level)
 

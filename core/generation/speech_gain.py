@@ -114,7 +114,7 @@ def speech_activity(wav: np.ndarray, num_frames: int, fps: float = MODEL_FPS,
     None or empty: the recording alone decides.
 
     ``level_db``: the clip's :func:`speech_level_db` at ``fps`` when the caller has it (a chunked
-    decode asks for every chunk; measuring it costs a one-slot reroll 5 %).
+    decode asks for every chunk; each measurement is about 2 % of a one-slot reroll).
     """
     hop = int(round(SAMPLE_RATE / fps))
     n = len(wav) // hop
