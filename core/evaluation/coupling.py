@@ -11,8 +11,9 @@ about 0:
 - ``envelope_coupling``: the best Pearson correlation, over lags within 0.5 s, between upper-body
   speed and the speech's RMS envelope;
 - ``wrist_jerk``: mean positional jerk of both wrists (m/s^3), against real motion's (not a gain);
-- ``words_pause_speed``: arm speed inside words over arm speed in pauses of 0.4 s or more;
-  ``words_pause_turn`` the same by the arm joints' angular speed (not a gain either);
+- ``words_pause_speed``: arm speed inside words over arm speed in pauses of 0.4 s or more
+  (listening.py's ``speech_pause_ratio``); ``words_pause_turn`` the same by the arm joints'
+  angular speed (not gains either);
 
 and, with ``prosody=True`` (pitch tracking costs about 5 s per minute of speech on one thread, once per
 recording: 5.6 s for the 64 s BEAT2 clip):
@@ -44,7 +45,7 @@ import numpy as np
 from ..motion.skeleton import joint_positions
 from ..speech.audio import SAMPLE_RATE
 from ..speech.words import Word
-from .listening import PAUSE_MIN_S, angular_speed, pauses
+from .listening import angular_speed, arm_speed, speech_pause_ratio, words_over_pauses
 from .metrics import ARM_JOINTS
 
 WRISTS = (20, 21)
@@ -132,33 +133,12 @@ def wrist_jerk(joints: np.ndarray, fps: float) -> float:
     return float(np.linalg.norm(j3, axis=-1).mean())
 
 
-def words_pause_speed(joints: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
-    """Arm (shoulder..wrist) speed inside words over speed in pauses of PAUSE_MIN_S or more; nan
-    without such a pause."""
-    return _words_over_pauses(np.linalg.norm(np.diff(joints[:, list(ARM_JOINTS)], axis=0), axis=-1).mean(1),
-                              fps, words, duration)
-
-
 def words_pause_turn(poses_aa: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
-    """The same ratio with the arm joints' angular speed (the local rotations of shoulders, elbows
-    and wrists) instead of their positions' speed, so a turn that moves the joints little (an arm
-    twisting about itself, a wrist turning) counts as much as a swing. The real BEAT2 mocap reads
-    1.21 here (issue 18's figure for it), 1.02 by positions."""
-    return _words_over_pauses(angular_speed(poses_aa, fps, ARM_JOINTS).mean(1), fps, words, duration)
-
-
-def _words_over_pauses(speed: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
-    """Mean of ``speed`` (N-1,) (frame i to i + 1) inside words over its mean in pauses of
-    PAUSE_MIN_S or more (listening.pauses); nan without both."""
-    t = (np.arange(len(speed)) + 0.5) / fps
-    inside, paused = np.zeros(len(t), bool), np.zeros(len(t), bool)
-    for w in words:
-        inside |= (t >= w.start) & (t < w.end)
-    for a, b in pauses(words, duration):
-        paused |= (t >= a) & (t < b)
-    if not paused.any() or not inside.any():
-        return float("nan")
-    return float(speed[inside].mean() / max(speed[paused].mean(), 1e-9))
+    """``words_pause_speed`` (listening.speech_pause_ratio) with the arm joints' angular speed (the
+    local rotations of shoulders, elbows and wrists) instead of their positions' speed, so a turn
+    that moves the joints little (an arm twisting about itself, a wrist turning) counts as much as
+    a swing. The real BEAT2 mocap reads 1.21 here (issue 18's figure for it), 1.02 by positions."""
+    return words_over_pauses(angular_speed(poses_aa, fps, ARM_JOINTS).mean(1), fps, words, duration)
 
 
 @dataclass(frozen=True)
@@ -277,7 +257,7 @@ def coupling(poses_aa: np.ndarray, fps: float, wav: np.ndarray, words: Sequence[
                                     prosody_of(other) if prosody else None))
     out = {k: v - float(np.mean([s[k] for s in nulls])) for k, v in own.items()}
     out["wrist_jerk"] = wrist_jerk(joints, fps)
-    out["words_pause_speed"] = words_pause_speed(joints, fps, words, duration)
+    out["words_pause_speed"] = speech_pause_ratio(joints, fps, words, duration)
     out["words_pause_turn"] = words_pause_turn(poses_aa, fps, words, duration)
-    out["arm_speed"] = float(np.linalg.norm(np.diff(joints[:, list(ARM_JOINTS)], axis=0), axis=-1).mean() * fps)
+    out["arm_speed"] = float(arm_speed(joints, fps).mean())
     return out

@@ -174,7 +174,13 @@ def seam_ratio(poses_aa: np.ndarray | Sequence[np.ndarray], fps: float, half_wid
 
 
 def speech_pause_ratio(joints: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
-    speed = arm_speed(joints, fps)
+    """Arm speed (positions, :func:`arm_speed`) inside words over in pauses (:func:`words_over_pauses`)."""
+    return words_over_pauses(arm_speed(joints, fps), fps, words, duration)
+
+
+def words_over_pauses(speed: np.ndarray, fps: float, words: Sequence[Word], duration: float) -> float:
+    """Mean of a per-step ``speed`` (N - 1,) (frame i to i + 1, at ``fps``) inside words over its
+    mean in pauses of PAUSE_MIN_S or more (:func:`pauses`); nan without either."""
     t = (np.arange(len(speed)) + 0.5) / fps
     spoken = _mask(t, [(w.start, w.end) for w in words])
     quiet = _mask(t, pauses(words, duration))

@@ -63,9 +63,9 @@ def test_bench_generate(ext, tmp_path: Path) -> None:
         settings.beat_choices = beat
         t = time.perf_counter()
         ret, out = run_op(bpy.ops.speech_gestures.generate, candidates=2, seed=0)
-        seconds = time.perf_counter() - t
+        elapsed = time.perf_counter() - t
         assert ret == {"FINISHED"}, out
-        return seconds
+        return elapsed
 
     first = generate(1)  # starts the engine, loads the model, recognises the words
     times: dict[int, list[float]] = {1: [], 8: []}
